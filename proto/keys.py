@@ -1,0 +1,172 @@
+"""The one place that spells key expressions: `footpath/<robot>/<producer>/<topic>`.
+
+Every chunk is a single `[a-z0-9_]+` word. A `Topic` binds a producer and a topic name to the
+message type carried there, so a subscriber (or the recorder) can decode any key strictly into
+its registered type. Diagnostics use the topic name `diagnostics` under any producer, and
+liveliness tokens use `alive`; both are spelled here too.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Final
+
+from proto.messages import (
+    CircleSet,
+    Clock,
+    ContactEvent,
+    ControllerStatus,
+    CostGrid,
+    Diagnostics,
+    LaserScan,
+    Message,
+    OccupancyGrid,
+    Odometry,
+    Path,
+    PlanReply,
+    PlanRequest,
+    PointCloud,
+    PositionGoal,
+    VelocityCommand,
+)
+
+ROOT: Final = "footpath"
+DEFAULT_ROBOT: Final = "digit"
+_CHUNK = re.compile(r"^[a-z0-9_]+$")
+
+
+class KeyExprError(ValueError):
+    """A key expression or one of its chunks is not of footpath's form."""
+
+
+def check_chunk(chunk: str, what: str = "chunk") -> str:
+    """Return `chunk` if it is a valid single key chunk, else raise `KeyExprError`."""
+    if not _CHUNK.match(chunk):
+        raise KeyExprError(f"{what} {chunk!r} must be one or more of [a-z0-9_]")
+    return chunk
+
+
+@dataclass(frozen=True)
+class Topic:
+    """A producer/topic pair and the message type its samples carry."""
+
+    producer: str
+    name: str
+    type: type[Message]
+
+    def key(self, robot: str = DEFAULT_ROBOT) -> str:
+        return f"{ROOT}/{check_chunk(robot, 'robot')}/{self.producer}/{self.name}"
+
+
+@dataclass(frozen=True)
+class Service:
+    """A queryable: requests of `request` type answered with `reply` type."""
+
+    producer: str
+    name: str
+    request: type[Message]
+    reply: type[Message]
+
+    def key(self, robot: str = DEFAULT_ROBOT) -> str:
+        return f"{ROOT}/{check_chunk(robot, 'robot')}/{self.producer}/{self.name}"
+
+
+# Simulator
+CLOCK = Topic("sim", "clock", Clock)
+POSE = Topic("sim", "pose", Odometry)
+SCAN = Topic("sim", "scan", LaserScan)
+CLOUD = Topic("sim", "cloud", PointCloud)
+CONTACT = Topic("sim", "contact", ContactEvent)
+GOTO_STATUS = Topic("sim", "goto_status", ControllerStatus)
+# Mapper
+GRID = Topic("mapper", "grid", OccupancyGrid)
+COSTMAP = Topic("mapper", "costmap", CostGrid)
+CIRCLES = Topic("mapper", "circles", CircleSet)
+# Planner
+PATH = Topic("planner", "path", Path)
+PLAN = Service("planner", "plan", PlanRequest, PlanReply)
+# Controller
+CMD_VEL = Topic("controller", "cmd_vel", VelocityCommand)
+CONTROLLER_STATUS = Topic("controller", "status", ControllerStatus)
+# Navigation requests from users (CLI, mission runner)
+GOAL = Topic("nav", "goal", PositionGoal)
+GOTO = Topic("nav", "goto", PositionGoal)  # straight-line walk executed by the simulator
+
+TOPICS: Final[tuple[Topic, ...]] = (
+    CLOCK,
+    POSE,
+    SCAN,
+    CLOUD,
+    CONTACT,
+    GOTO_STATUS,
+    GRID,
+    COSTMAP,
+    CIRCLES,
+    PATH,
+    CMD_VEL,
+    CONTROLLER_STATUS,
+    GOAL,
+    GOTO,
+)
+SERVICES: Final[tuple[Service, ...]] = (PLAN,)
+
+DIAGNOSTICS_NAME: Final = "diagnostics"
+ALIVE_NAME: Final = "alive"
+_BY_SUFFIX: Final[dict[tuple[str, str], type[Message]]] = {
+    (t.producer, t.name): t.type for t in TOPICS
+}
+
+
+def diagnostics(producer: str) -> Topic:
+    """The diagnostics topic of one service."""
+    return Topic(check_chunk(producer, "service"), DIAGNOSTICS_NAME, Diagnostics)
+
+
+def alive_key(robot: str, service: str) -> str:
+    """The liveliness token key of one running service."""
+    return f"{ROOT}/{check_chunk(robot, 'robot')}/{check_chunk(service, 'service')}/{ALIVE_NAME}"
+
+
+def alive_pattern(robot: str = "*") -> str:
+    """Liveliness key expression matching every service of `robot` (`*` = every robot)."""
+    return f"{ROOT}/{robot}/*/{ALIVE_NAME}"
+
+
+def everything(robot: str = "*") -> str:
+    """Key expression matching every footpath sample of `robot` (`*` = all robots)."""
+    return f"{ROOT}/{robot}/**" if robot != "*" else f"{ROOT}/**"
+
+
+@dataclass(frozen=True)
+class ParsedKey:
+    robot: str
+    producer: str
+    name: str
+
+
+def parse(key: str) -> ParsedKey:
+    """Split a concrete key into robot, producer and topic; raise `KeyExprError` if malformed."""
+    parts = key.split("/")
+    if len(parts) != 4 or parts[0] != ROOT:
+        raise KeyExprError(f"key {key!r} is not of the form {ROOT}/<robot>/<producer>/<topic>")
+    for part, what in zip(parts[1:], ("robot", "producer", "topic"), strict=True):
+        check_chunk(part, what)
+    return ParsedKey(parts[1], parts[2], parts[3])
+
+
+def type_for_key(key: str) -> type[Message]:
+    """The message type registered for a concrete key; raise `KeyExprError` if none is."""
+    p = parse(key)
+    if p.name == DIAGNOSTICS_NAME:
+        return Diagnostics
+    try:
+        return _BY_SUFFIX[(p.producer, p.name)]
+    except KeyError:
+        raise KeyExprError(f"no message type is registered for key {key!r}") from None
+
+
+def remap_robot(key: str, robot: str) -> str:
+    """The same key for another robot id (used by replay's --robot)."""
+    p = parse(key)
+    return f"{ROOT}/{check_chunk(robot, 'robot')}/{p.producer}/{p.name}"

@@ -1,0 +1,317 @@
+"""Every message footpath sends between processes, as msgspec Structs.
+
+Conventions (DESIGN.md): SI units; frames `map` (world, x east, y north, yaw CCW from +x) and
+`base` (robot body, x forward, y left). Grids are row-major with row 0 at the bottom (y up) and
+`origin` the world pose of cell (0, 0)'s outer corner, like ROS `nav_msgs/OccupancyGrid`.
+Occupancy values follow ROS (-1 unknown, 0..100); costs follow Nav2 (0 free .. 252 graded,
+253 inscribed, 254 lethal, 255 unknown).
+
+Every float field must be finite: `Message.__post_init__` rejects NaN and inf both when a
+message is built in Python and when one is decoded from the wire (msgspec runs `__post_init__`
+on decode and turns the error into a `ValidationError`). Sensor arrays (`LaserScan.ranges`) are
+the one place where non-finite values are legal data; they live inside packed `Array`s.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, ClassVar, Literal
+
+import msgspec
+
+from proto.arrays import Array
+
+# Nav2 cost values (nav2_costmap_2d/cost_values.hpp).
+FREE_SPACE = 0
+MAX_GRADED_COST = 252
+INSCRIBED_INFLATED_OBSTACLE = 253
+LETHAL_OBSTACLE = 254
+NO_INFORMATION = 255
+
+# ROS occupancy values.
+OCC_UNKNOWN = -1
+OCC_FREE = 0
+OCC_OCCUPIED = 100
+
+NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
+Positive = Annotated[float, msgspec.Meta(gt=0.0)]
+Count = Annotated[int, msgspec.Meta(ge=0)]
+
+
+class NonFiniteError(ValueError):
+    """A float field that must be finite holds NaN or inf."""
+
+
+class Message(msgspec.Struct, kw_only=True, frozen=True):
+    """Base of every footpath message: all float fields are checked to be finite."""
+
+    def __post_init__(self) -> None:
+        for name in self.__struct_fields__:
+            value = getattr(self, name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise NonFiniteError(f"field {name!r} must be finite, got {value}")
+
+
+class Header(Message, kw_only=True):
+    """Who sent a message and when."""
+
+    stamp_ns: Count = 0  # time on the stack's clock (simulation or wall), ns
+    frame_id: str = "map"  # frame of the message's coordinates
+    seq: Count = 0  # per-publisher sequence number, starts at 0
+
+
+class Pose2D(Message, kw_only=True):
+    """A planar pose in the `map` frame."""
+
+    x: float = 0.0  # m
+    y: float = 0.0  # m
+    yaw: float = 0.0  # rad, CCW from +x
+
+
+class Pose3D(Message, kw_only=True):
+    """A sensor pose in the `map` frame (roll, pitch, yaw applied as Rz·Ry·Rx)."""
+
+    x: float = 0.0  # m
+    y: float = 0.0  # m
+    z: float = 0.0  # m, above the floor
+    roll: float = 0.0  # rad
+    pitch: float = 0.0  # rad
+    yaw: float = 0.0  # rad
+
+
+class Odometry(Message, kw_only=True):
+    """The robot's pose in `map` and its velocity in `base` (ground truth in simulation)."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    x: float = 0.0  # m, map frame
+    y: float = 0.0  # m, map frame
+    yaw: float = 0.0  # rad, map frame
+    vx: float = 0.0  # m/s, base frame (forward)
+    vy: float = 0.0  # m/s, base frame (left)
+    wz: float = 0.0  # rad/s, yaw rate
+
+
+class VelocityCommand(Message, kw_only=True):
+    """A body-frame velocity command, like Digit's `action-move`."""
+
+    header: Header = msgspec.field(default_factory=lambda: Header(frame_id="base"))
+    vx: float = 0.0  # m/s forward
+    vy: float = 0.0  # m/s left
+    wz: float = 0.0  # rad/s, CCW
+
+
+PlannerName = Literal[
+    "astar",
+    "astar_thesis",
+    "rrt",
+    "rrtstar",
+    "rrtconnect",
+    "informed_rrtstar",
+    "bitstar",
+    "prmstar",
+]
+
+
+class PositionGoal(Message, kw_only=True):
+    """A target position, like Digit's `action-goto`: reach (x, y) and optionally a heading."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    goal_id: str = ""  # chosen by the sender; echoed in paths and statuses
+    x: float = 0.0  # m, map frame
+    y: float = 0.0  # m, map frame
+    yaw: float | None = None  # rad; None = any final heading
+    position_tolerance_m: Positive = 0.25
+    yaw_tolerance_rad: Positive = 0.25
+    planner: PlannerName = "astar"
+
+
+class LaserScan(Message, kw_only=True):
+    """A planar scan; beam i points at `angle_min_rad + i*angle_increment_rad` in the sensor frame.
+
+    `ranges` is float32 (N,), m. A value outside [range_min_m, range_max_m], NaN or inf means
+    no valid return for that beam (a max-range reading, `range_max_m` or more, means no hit).
+    """
+
+    header: Header = msgspec.field(default_factory=Header)
+    sensor_pose: Pose3D = msgspec.field(default_factory=Pose3D)  # map frame, at capture time
+    angle_min_rad: float = 0.0
+    angle_increment_rad: float = 0.0
+    range_min_m: NonNegative = 0.0
+    range_max_m: Positive = 20.0
+    ranges: Array
+
+
+class PointCloud(Message, kw_only=True):
+    """A 3D point cloud, float32 (N, 3) in the sensor frame (x forward, y left, z up), m."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    sensor_pose: Pose3D = msgspec.field(default_factory=Pose3D)  # map frame, at capture time
+    points: Array
+
+
+class OccupancyGrid(Message, kw_only=True):
+    """Occupancy, int8 (height, width), row 0 at the bottom; -1 unknown, 0..100 probability."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    resolution_m: Positive = 0.05  # cell edge, m
+    origin: Pose2D = msgspec.field(default_factory=Pose2D)  # map pose of cell (0,0)'s corner
+    data: Array
+
+
+class CostGrid(Message, kw_only=True):
+    """Nav2 costs, uint8 (height, width), same geometry conventions as `OccupancyGrid`."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    resolution_m: Positive = 0.05
+    origin: Pose2D = msgspec.field(default_factory=Pose2D)
+    data: Array
+    source_stamp_ns: Count = 0  # stamp of the occupancy grid this was computed from
+    method: str = "inflation"  # "inflation" (metric, Nav2) or "layers" (thesis boundary layers)
+
+
+class CircleSet(Message, kw_only=True):
+    """Obstacles as circles (the continuous C-space): centres float64 (N, 2), radii float64 (N,).
+
+    A configuration is strictly safe when its distance to every circle edge is at least
+    `margin_m`.
+    """
+
+    header: Header = msgspec.field(default_factory=Header)
+    centers: Array  # m, map frame
+    radii: Array  # m
+    margin_m: NonNegative = 0.35
+    source_stamp_ns: Count = 0
+    method: str = "cover"  # "thesis" (Algorithm 1) or "cover"
+    bounds: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # xmin, ymin, xmax, ymax, m
+
+
+PathStatus = Literal[
+    "ok", "no_path", "start_in_collision", "goal_in_collision", "timeout", "invalid_request"
+]
+
+
+class Path(Message, kw_only=True):
+    """A planned path and how it was found; `waypoints` float64 (N, 2), m, map frame."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    goal_id: str = ""
+    status: PathStatus = "ok"
+    message: str = ""  # human-readable reason when status != "ok"
+    planner: str = ""
+    waypoints: Array
+    cost: NonNegative = 0.0  # planner's objective value
+    length_m: NonNegative = 0.0
+    planning_time_ms: NonNegative = 0.0
+    iterations: Count = 0
+    min_clearance_m: float = 0.0  # least distance from the path to an obstacle edge
+
+
+class PlanRequest(Message, kw_only=True):
+    """Ask the planner's queryable for a path between two points (offline or for another client)."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    request_id: str = ""
+    start: Pose2D = msgspec.field(default_factory=Pose2D)
+    goal: Pose2D = msgspec.field(default_factory=Pose2D)
+    planner: PlannerName = "astar"
+    margin_m: NonNegative | None = None  # None = the planner's configured margin
+    seed: Count = 0
+    time_limit_s: Positive = 1.0
+    max_iterations: Count = 0  # 0 = no iteration budget (time only)
+
+
+class PlanReply(Message, kw_only=True):
+    """The planner's answer to a `PlanRequest`."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    request_id: str = ""
+    path: Path
+
+
+ControllerState = Literal["idle", "following", "reached", "blocked", "stopped_by_gate"]
+
+
+class ControllerStatus(Message, kw_only=True):
+    """What a path follower (the controller, or the simulator's goto walker) is doing."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    state: ControllerState = "idle"
+    goal_id: str = ""
+    controller: str = ""
+    message: str = ""
+    waypoint_index: Count = 0
+    cross_track_m: float = 0.0  # signed distance from the path, m (left positive)
+    heading_error_rad: float = 0.0
+    distance_to_goal_m: NonNegative = 0.0
+
+
+ClockMode = Literal["realtime", "speed", "lockstep", "wall"]
+
+
+class Clock(Message, kw_only=True):
+    """The stack's time, published by the simulator (`header.stamp_ns` is the current time)."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    mode: ClockMode = "realtime"
+    speed_factor: Positive = 1.0  # simulated seconds per wall second requested
+    step: Count = 0  # control periods advanced so far
+
+
+class ContactEvent(Message, kw_only=True):
+    """The robot's body touched an obstacle."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    x: float = 0.0  # m, contact point, map frame
+    y: float = 0.0
+    other: str = ""  # name of the obstacle geom
+    depth_m: float = 0.0  # penetration depth (positive = overlap)
+
+
+DiagnosticLevel = Literal["ok", "warn", "error"]
+
+
+class Diagnostics(Message, kw_only=True):
+    """Per-service health, published at 1 Hz: rates and counters per key expression."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    service: str = ""
+    level: DiagnosticLevel = "ok"
+    message: str = ""
+    uptime_s: NonNegative = 0.0
+    rates_hz: dict[str, float] = msgspec.field(default_factory=dict)  # received + published
+    received: dict[str, int] = msgspec.field(default_factory=dict)
+    published: dict[str, int] = msgspec.field(default_factory=dict)
+    decode_errors: dict[str, int] = msgspec.field(default_factory=dict)
+    dropped: dict[str, int] = msgspec.field(default_factory=dict)  # overwritten in ring buffers
+    values: dict[str, float] = msgspec.field(default_factory=dict)  # service-specific figures
+
+    _finite_dicts: ClassVar[tuple[str, ...]] = ("rates_hz", "values")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        for name in self._finite_dicts:
+            for key, value in getattr(self, name).items():
+                if not math.isfinite(value):
+                    raise NonFiniteError(f"{name}[{key!r}] must be finite, got {value}")
+
+
+ALL_MESSAGES: tuple[type[Message], ...] = (
+    Header,
+    Pose2D,
+    Pose3D,
+    Odometry,
+    VelocityCommand,
+    PositionGoal,
+    LaserScan,
+    PointCloud,
+    OccupancyGrid,
+    CostGrid,
+    CircleSet,
+    Path,
+    PlanRequest,
+    PlanReply,
+    ControllerStatus,
+    Clock,
+    ContactEvent,
+    Diagnostics,
+)
