@@ -52,7 +52,7 @@ class Message(msgspec.Struct, kw_only=True, frozen=True):
                 raise NonFiniteError(f"field {name!r} must be finite, got {value}")
 
 
-class Header(Message, kw_only=True):
+class Header(Message, frozen=True, kw_only=True):
     """Who sent a message and when."""
 
     stamp_ns: Count = 0  # time on the stack's clock (simulation or wall), ns
@@ -60,7 +60,7 @@ class Header(Message, kw_only=True):
     seq: Count = 0  # per-publisher sequence number, starts at 0
 
 
-class Pose2D(Message, kw_only=True):
+class Pose2D(Message, frozen=True, kw_only=True):
     """A planar pose in the `map` frame."""
 
     x: float = 0.0  # m
@@ -68,7 +68,7 @@ class Pose2D(Message, kw_only=True):
     yaw: float = 0.0  # rad, CCW from +x
 
 
-class Pose3D(Message, kw_only=True):
+class Pose3D(Message, frozen=True, kw_only=True):
     """A sensor pose in the `map` frame (roll, pitch, yaw applied as Rz·Ry·Rx)."""
 
     x: float = 0.0  # m
@@ -79,7 +79,7 @@ class Pose3D(Message, kw_only=True):
     yaw: float = 0.0  # rad
 
 
-class Odometry(Message, kw_only=True):
+class Odometry(Message, frozen=True, kw_only=True):
     """The robot's pose in `map` and its velocity in `base` (ground truth in simulation)."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -91,7 +91,7 @@ class Odometry(Message, kw_only=True):
     wz: float = 0.0  # rad/s, yaw rate
 
 
-class VelocityCommand(Message, kw_only=True):
+class VelocityCommand(Message, frozen=True, kw_only=True):
     """A body-frame velocity command, like Digit's `action-move`."""
 
     header: Header = msgspec.field(default_factory=lambda: Header(frame_id="base"))
@@ -112,7 +112,7 @@ PlannerName = Literal[
 ]
 
 
-class PositionGoal(Message, kw_only=True):
+class PositionGoal(Message, frozen=True, kw_only=True):
     """A target position, like Digit's `action-goto`: reach (x, y) and optionally a heading."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -125,7 +125,7 @@ class PositionGoal(Message, kw_only=True):
     planner: PlannerName = "astar"
 
 
-class LaserScan(Message, kw_only=True):
+class LaserScan(Message, frozen=True, kw_only=True):
     """A planar scan; beam i points at `angle_min_rad + i*angle_increment_rad` in the sensor frame.
 
     `ranges` is float32 (N,), m. A value outside [range_min_m, range_max_m], NaN or inf means
@@ -141,7 +141,7 @@ class LaserScan(Message, kw_only=True):
     ranges: Array
 
 
-class PointCloud(Message, kw_only=True):
+class PointCloud(Message, frozen=True, kw_only=True):
     """A 3D point cloud, float32 (N, 3) in the sensor frame (x forward, y left, z up), m."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -149,7 +149,7 @@ class PointCloud(Message, kw_only=True):
     points: Array
 
 
-class OccupancyGrid(Message, kw_only=True):
+class OccupancyGrid(Message, frozen=True, kw_only=True):
     """Occupancy, int8 (height, width), row 0 at the bottom; -1 unknown, 0..100 probability."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -158,7 +158,7 @@ class OccupancyGrid(Message, kw_only=True):
     data: Array
 
 
-class CostGrid(Message, kw_only=True):
+class CostGrid(Message, frozen=True, kw_only=True):
     """Nav2 costs, uint8 (height, width), same geometry conventions as `OccupancyGrid`."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -169,7 +169,7 @@ class CostGrid(Message, kw_only=True):
     method: str = "inflation"  # "inflation" (metric, Nav2) or "layers" (thesis boundary layers)
 
 
-class CircleSet(Message, kw_only=True):
+class CircleSet(Message, frozen=True, kw_only=True):
     """Obstacles as circles (the continuous C-space): centres float64 (N, 2), radii float64 (N,).
 
     A configuration is strictly safe when its distance to every circle edge is at least
@@ -190,7 +190,7 @@ PathStatus = Literal[
 ]
 
 
-class Path(Message, kw_only=True):
+class Path(Message, frozen=True, kw_only=True):
     """A planned path and how it was found; `waypoints` float64 (N, 2), m, map frame."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -206,7 +206,7 @@ class Path(Message, kw_only=True):
     min_clearance_m: float = 0.0  # least distance from the path to an obstacle edge
 
 
-class PlanRequest(Message, kw_only=True):
+class PlanRequest(Message, frozen=True, kw_only=True):
     """Ask the planner's queryable for a path between two points (offline or for another client)."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -220,7 +220,7 @@ class PlanRequest(Message, kw_only=True):
     max_iterations: Count = 0  # 0 = no iteration budget (time only)
 
 
-class PlanReply(Message, kw_only=True):
+class PlanReply(Message, frozen=True, kw_only=True):
     """The planner's answer to a `PlanRequest`."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -231,7 +231,7 @@ class PlanReply(Message, kw_only=True):
 ControllerState = Literal["idle", "following", "reached", "blocked", "stopped_by_gate"]
 
 
-class ControllerStatus(Message, kw_only=True):
+class ControllerStatus(Message, frozen=True, kw_only=True):
     """What a path follower (the controller, or the simulator's goto walker) is doing."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -248,7 +248,7 @@ class ControllerStatus(Message, kw_only=True):
 ClockMode = Literal["realtime", "speed", "lockstep", "wall"]
 
 
-class Clock(Message, kw_only=True):
+class Clock(Message, frozen=True, kw_only=True):
     """The stack's time, published by the simulator (`header.stamp_ns` is the current time)."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -257,7 +257,7 @@ class Clock(Message, kw_only=True):
     step: Count = 0  # control periods advanced so far
 
 
-class ContactEvent(Message, kw_only=True):
+class ContactEvent(Message, frozen=True, kw_only=True):
     """The robot's body touched an obstacle."""
 
     header: Header = msgspec.field(default_factory=Header)
@@ -270,7 +270,7 @@ class ContactEvent(Message, kw_only=True):
 DiagnosticLevel = Literal["ok", "warn", "error"]
 
 
-class Diagnostics(Message, kw_only=True):
+class Diagnostics(Message, frozen=True, kw_only=True):
     """Per-service health, published at 1 Hz: rates and counters per key expression."""
 
     header: Header = msgspec.field(default_factory=Header)

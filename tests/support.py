@@ -45,7 +45,7 @@ def python_process(args: Sequence[str], **kw: object) -> subprocess.Popen[bytes]
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         **kw,
-    )  # type: ignore[call-overload, no-any-return]
+    )  # type: ignore[call-overload]
 
 
 def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> int:

@@ -66,9 +66,8 @@ def open_session(rt: RuntimeConfig) -> zenoh.Session:
     try:
         return zenoh.open(conf)
     except Exception as exc:
-        raise ConfigError(
-            f"cannot open a zenoh session ({rt.mode}, connect={list(rt.connect)}, listen={list(rt.listen)}): {exc}"
-        ) from None
+        where = f"{rt.mode}, connect={list(rt.connect)}, listen={list(rt.listen)}"
+        raise ConfigError(f"cannot open a zenoh session ({where}): {exc}") from None
 
 
 @dataclass
@@ -436,7 +435,8 @@ class Node:
                     return codec.decode_as(service.reply, reply.ok.payload.to_bytes(), key)
                 except codec.ProtoDecodeError as exc:
                     raise RequestError(str(exc)) from None
-            raise RequestError(f"{key}: {reply.err.payload.to_string()}")
+            reason = reply.err.payload.to_string() if reply.err is not None else "empty reply"
+            raise RequestError(f"{key}: {reason}")
         raise RequestError(f"{key}: no reply within {timeout_s} s (is the service running?)")
 
     def every(

@@ -11,9 +11,10 @@ A bad file or value prints one line and exits 2; SIGINT/SIGTERM end the loop and
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from collections.abc import Callable, Sequence
-from typing import TypeVar
+from typing import NoReturn, TypeVar
 
 from services.runtime.config import ConfigError, RuntimeConfig, load_config
 from services.runtime.node import Node
@@ -22,7 +23,7 @@ C = TypeVar("C")
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage dump
+    def error(self, message: str) -> NoReturn:  # one line, no usage dump
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
@@ -31,7 +32,7 @@ def standard_parser(name: str, description: str) -> argparse.ArgumentParser:
         prog=f"python -m services.{name}" if name != "sim" else "python -m sim",
         description=description,
     )
-    p.add_argument("--config", help="stack TOML file ([runtime] and [%s] tables)" % name)
+    p.add_argument("--config", help=f"stack TOML file ([runtime] and [{name}] tables)")
     p.add_argument(
         "--set",
         dest="overrides",
@@ -61,11 +62,11 @@ def load_all(name: str, tp: type[C], args: argparse.Namespace) -> tuple[C, Runti
     runtime_over = [o.removeprefix("runtime.") for o in args.overrides if o.startswith("runtime.")]
     own_over = [o for o in args.overrides if not o.startswith("runtime.")]
     if args.robot:
-        runtime_over.append(f"robot={args.robot!r}".replace("'", '"'))
+        runtime_over.append(f"robot={json.dumps(args.robot)}")
     if args.connect:
-        runtime_over.append("connect=[%s]" % ", ".join(f'"{e}"' for e in args.connect))
+        runtime_over.append(f"connect={json.dumps(args.connect)}")
     if args.listen:
-        runtime_over.append("listen=[%s]" % ", ".join(f'"{e}"' for e in args.listen))
+        runtime_over.append(f"listen={json.dumps(args.listen)}")
     rt = load_config(RuntimeConfig, args.config, runtime_over, table="runtime")
     cfg = load_config(tp, args.config, own_over, table=name)
     return cfg, rt
