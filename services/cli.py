@@ -13,6 +13,7 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 # Modules that provide subcommands, in help order.
 COMMAND_MODULES: tuple[str, ...] = ("services.runtime.status",)
@@ -21,7 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = ("services.runtime.status",)
 class OneLineParser(argparse.ArgumentParser):
     """argparse that reports a bad argument in one line instead of a usage dump."""
 
-    def error(self, message: str) -> None:
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
