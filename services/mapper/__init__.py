@@ -1,0 +1,1 @@
+"""Mapper: map files, sensor occupancy, safety layers and the circle C-space."""
