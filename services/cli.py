@@ -16,7 +16,10 @@ from collections.abc import Sequence
 from typing import NoReturn
 
 # Modules that provide subcommands, in help order.
-COMMAND_MODULES: tuple[str, ...] = ("services.runtime.status",)
+COMMAND_MODULES: tuple[str, ...] = (
+    "services.runtime.status",
+    "services.stack.goal",
+)
 
 
 class OneLineParser(argparse.ArgumentParser):
