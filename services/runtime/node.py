@@ -243,6 +243,11 @@ class Publisher(Generic[M]):
         _Counters.bump(self._node._counters.published, self.key)
         return msg
 
+    @property
+    def has_subscribers(self) -> bool:
+        """True once some subscriber matches this publisher's key."""
+        return bool(self._pub.matching_status.matching)
+
     def undeclare(self) -> None:
         if self._qbl is not None:
             self._qbl.undeclare()
