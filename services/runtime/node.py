@@ -246,7 +246,8 @@ class Publisher(Generic[M]):
     @property
     def has_subscribers(self) -> bool:
         """True once some subscriber matches this publisher's key."""
-        return bool(self._pub.matching_status.matching)
+        status: Any = self._pub.matching_status  # the stub says bool; it is a MatchingStatus
+        return bool(status.matching)
 
     def undeclare(self) -> None:
         if self._qbl is not None:
