@@ -1,0 +1,1 @@
+"""Visualisation in Rerun: the message mapping, the live bridge and the MCAP -> .rrd converter."""

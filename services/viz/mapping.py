@@ -1,0 +1,711 @@
+"""Footpath messages -> Rerun archetypes, logged on an explicit `RecordingStream` for one robot.
+
+This is the one mapping shared by the live bridge (`services.viz.node`) and the MCAP converter
+(`services.viz.convert`): given a key and its decoded message, `RerunMapper.log` sets the
+timelines and logs the archetypes below. It does no I/O of its own beyond the stream it is given.
+
+Entity paths (robot `digit`):
+
+    /digit/map                      AnnotationContext (static): the cost/safety-layer legend
+    /digit/map/occupancy            Image (L8) + Transform3D: occupancy grid in world metres
+    /digit/map/costmap              SegmentationImage (class id = Nav2 cost) + Transform3D
+    /digit/map/circles              Points2D (filled disks of the obstacle radii)
+    /digit/map/circles_margin       Ellipses2D (radius + safety margin: the strict-safety edge)
+    /digit/plan/path                LineStrips2D of the planned path
+    /digit/plan/waypoints           Points2D of its waypoints
+    /digit/goal                     Points2D + Ellipses2D (position tolerance)
+    /digit/robot/pose               Points2D + Arrows2D (heading)
+    /digit/robot/footprint          Ellipses2D (body collision radius)
+    /digit/robot/trajectory         LineStrips2D, one short segment per `trajectory_step_m`
+                                    travelled; the blueprint shows every segment up to the cursor
+    /digit/lidar/points             Points2D of the latest scan's hits, map frame
+    /digit/metrics/{vx,vy,wz}/{commanded,measured}   Scalars (the thesis's Figure 4.6)
+    /digit/metrics/cross_track_m, heading_error_rad, distance_to_goal_m   Scalars
+    /digit/events                   TextLog: goals, plan results, controller state changes
+
+Map view frame. Rerun's 2D views draw their second axis downwards (image convention). Every
+spatial entity is therefore logged in *view metres* `(u, v) = (x, -y)`: the same scale as the map
+frame, east to the right and north up on the screen. Grids are placed in that frame by a
+`Transform3D` on their entity (translation, rotation about z, uniform scale = resolution; no
+mirroring), after flipping their rows so that image row 0 is the grid's top row (highest y).
+`grid_transform` documents the algebra; `to_view`/`from_view` convert points.
+
+Timelines: `sim_time` (duration) = the message's `header.stamp_ns` on the stack clock; `step`
+(sequence) = the index of the message in the mapper's input order, so a converted recording and
+the live bridge number samples the same way.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import rerun as rr
+import rerun.blueprint as rrb
+
+from proto import keys
+from proto.messages import (
+    INSCRIBED_INFLATED_OBSTACLE,
+    LETHAL_OBSTACLE,
+    MAX_GRADED_COST,
+    NO_INFORMATION,
+    CircleSet,
+    ContactEvent,
+    ControllerStatus,
+    CostGrid,
+    LaserScan,
+    Message,
+    OccupancyGrid,
+    Odometry,
+    Path,
+    Pose2D,
+    PositionGoal,
+    VelocityCommand,
+)
+
+F64 = npt.NDArray[np.float64]
+
+SIM_TIME = "sim_time"
+STEP = "step"
+
+# Draw order in the map view: grids underneath, then obstacles, plan, robot on top.
+_ORDER_OCCUPANCY = -30.0
+_ORDER_COSTMAP = -20.0
+
+# Colours (RGB or RGBA). The safety-layer palette follows the thesis's Figure 4.4: obstacles
+# red, first safety layer purple, further layers cyan then yellow as their cost decreases.
+RED = (220, 30, 30)
+PURPLE = (150, 60, 200)
+CYAN = (0, 200, 220)
+YELLOW = (240, 220, 40)
+PATH_GREEN = (20, 170, 60)
+ROBOT_BLUE = (30, 110, 230)
+GOAL_ORANGE = (255, 140, 0)
+LIDAR_MAGENTA = (230, 40, 160)
+COMMANDED = (240, 120, 20)
+MEASURED = (30, 110, 230)
+
+
+class MappingError(ValueError):
+    """A message cannot be drawn (for instance a grid whose data is not 2-D)."""
+
+
+# --------------------------------------------------------------------------- entity paths
+@dataclass(frozen=True)
+class EntityPaths:
+    """Every entity path the mapper logs for one robot."""
+
+    robot: str
+
+    @property
+    def root(self) -> str:
+        return f"/{self.robot}"
+
+    @property
+    def map(self) -> str:
+        return f"{self.root}/map"
+
+    @property
+    def occupancy(self) -> str:
+        return f"{self.root}/map/occupancy"
+
+    @property
+    def costmap(self) -> str:
+        return f"{self.root}/map/costmap"
+
+    @property
+    def circles(self) -> str:
+        return f"{self.root}/map/circles"
+
+    @property
+    def circles_margin(self) -> str:
+        return f"{self.root}/map/circles_margin"
+
+    @property
+    def plan(self) -> str:
+        return f"{self.root}/plan"
+
+    @property
+    def path(self) -> str:
+        return f"{self.root}/plan/path"
+
+    @property
+    def waypoints(self) -> str:
+        return f"{self.root}/plan/waypoints"
+
+    @property
+    def goal(self) -> str:
+        return f"{self.root}/goal"
+
+    @property
+    def robot_root(self) -> str:
+        return f"{self.root}/robot"
+
+    @property
+    def pose(self) -> str:
+        return f"{self.root}/robot/pose"
+
+    @property
+    def footprint(self) -> str:
+        return f"{self.root}/robot/footprint"
+
+    @property
+    def trajectory(self) -> str:
+        return f"{self.root}/robot/trajectory"
+
+    @property
+    def contacts(self) -> str:
+        return f"{self.root}/robot/contacts"
+
+    @property
+    def lidar(self) -> str:
+        return f"{self.root}/lidar/points"
+
+    @property
+    def metrics(self) -> str:
+        return f"{self.root}/metrics"
+
+    def velocity(self, axis: str, which: str) -> str:
+        """`axis` in vx/vy/wz, `which` in commanded/measured."""
+        return f"{self.root}/metrics/{axis}/{which}"
+
+    def error(self, name: str) -> str:
+        return f"{self.root}/metrics/{name}"
+
+    @property
+    def events(self) -> str:
+        return f"{self.root}/events"
+
+
+VELOCITY_AXES: tuple[str, ...] = ("vx", "vy", "wz")
+ERROR_SERIES: tuple[str, ...] = ("cross_track_m", "heading_error_rad", "distance_to_goal_m")
+_VELOCITY_UNITS = {"vx": "m/s", "vy": "m/s", "wz": "rad/s"}
+
+
+# --------------------------------------------------------------------------- geometry
+def to_view(xy: npt.ArrayLike) -> F64:
+    """Map-frame points (N, 2) in metres -> map-view coordinates (u, v) = (x, -y)."""
+    a = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    out = a.copy()
+    out[:, 1] *= -1.0
+    return out
+
+
+def from_view(uv: npt.ArrayLike) -> F64:
+    """Inverse of `to_view` (the flip is its own inverse)."""
+    return to_view(uv)
+
+
+@dataclass(frozen=True)
+class GridPlacement:
+    """Where an image of a grid goes in the map view: view = T + R(angle) · (scale · pixel)."""
+
+    translation: tuple[float, float]  # view metres of the image's top-left corner
+    angle_rad: float  # rotation about the view's z axis
+    scale: float  # view metres per pixel (the grid resolution)
+
+    def pixel_to_view(self, px: npt.ArrayLike) -> F64:
+        """Image pixel coordinates (column, row from the top; N, 2) -> view metres."""
+        p = np.asarray(px, dtype=np.float64).reshape(-1, 2) * self.scale
+        c, s = math.cos(self.angle_rad), math.sin(self.angle_rad)
+        rot = np.array([[c, -s], [s, c]])
+        return p @ rot.T + np.asarray(self.translation)
+
+    def transform(self) -> rr.Transform3D:
+        return rr.Transform3D(
+            translation=[self.translation[0], self.translation[1], 0.0],
+            rotation=rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=self.angle_rad),
+            scale=self.scale,
+        )
+
+
+def grid_placement(origin: Pose2D, resolution_m: float, height: int) -> GridPlacement:
+    """Placement of a grid image whose rows were flipped so image row 0 is the grid's top row.
+
+    A cell corner at grid indices (c, r) (r counted from the bottom) lies at map point
+    `o + R(yaw)·res·(c, r)`. The image pixel (c, r') with r' = height - r maps to view point
+    `F·(o + R(yaw)·res·(c, height - r'))` with F = diag(1, -1). Since F·R(yaw)·F = R(-yaw), this is
+    `res·R(-yaw)·(c, r') + F·(o + R(yaw)·(0, res·height))`: a rotation by -yaw, a uniform scale
+    and a translation, i.e. a proper (non-mirroring) transform.
+    """
+    c, s = math.cos(origin.yaw), math.sin(origin.yaw)
+    top_left_x = origin.x - s * resolution_m * height
+    top_left_y = origin.y + c * resolution_m * height
+    return GridPlacement((top_left_x, -top_left_y), -origin.yaw, resolution_m)
+
+
+def occupancy_image(data: npt.NDArray[np.int8]) -> npt.NDArray[np.uint8]:
+    """Occupancy (-1 unknown, 0..100) -> grey L8 image, rows flipped (row 0 = top).
+
+    Free is white, occupied black (map_server's trinary look); unknown is mid grey.
+    """
+    if data.ndim != 2:
+        raise MappingError(f"occupancy data must be 2-D, got shape {data.shape}")
+    lut = np.full(256, 160, dtype=np.uint8)  # index = value as uint8; -1 -> 255 -> unknown grey
+    lut[:101] = np.round(255.0 - np.arange(101) * 2.55).astype(np.uint8)
+    return lut[np.flipud(data).view(np.uint8)]
+
+
+def cost_classes() -> rr.AnnotationContext:
+    """The legend of the cost grid's class ids (= Nav2 cost values) and safety layers."""
+    infos: list[rr.AnnotationInfo] = [rr.AnnotationInfo(id=0, label="free", color=(0, 0, 0, 0))]
+    for cost in range(1, MAX_GRADED_COST + 1):
+        # Graded costs fade from cyan (just outside the first layer) to yellow (far away),
+        # the colours of the thesis's second and third safety layers.
+        t = cost / MAX_GRADED_COST
+        rgb = tuple(round(YELLOW[i] + t * (CYAN[i] - YELLOW[i])) for i in range(3))
+        infos.append(
+            rr.AnnotationInfo(id=cost, label=f"graded safety layer, cost {cost}", color=(*rgb, 150))
+        )
+    infos.append(
+        rr.AnnotationInfo(
+            id=INSCRIBED_INFLATED_OBSTACLE,
+            label="first safety layer (inscribed, lethal to the CoM)",
+            color=(*PURPLE, 200),
+        )
+    )
+    infos.append(rr.AnnotationInfo(id=LETHAL_OBSTACLE, label="obstacle", color=(*RED, 230)))
+    infos.append(rr.AnnotationInfo(id=NO_INFORMATION, label="unknown", color=(128, 128, 128, 90)))
+    return rr.AnnotationContext(infos)
+
+
+def scan_points(scan: LaserScan) -> F64:
+    """The map-frame (N, 2) hits of a planar scan (invalid and max-range beams dropped).
+
+    The sensor's roll and pitch are ignored: the scan is treated as horizontal.
+    """
+    ranges = scan.ranges.to_numpy((None,)).astype(np.float64)
+    n = ranges.shape[0]
+    angles = scan.sensor_pose.yaw + scan.angle_min_rad + scan.angle_increment_rad * np.arange(n)
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(ranges) & (ranges >= scan.range_min_m) & (ranges < scan.range_max_m)
+    r, a = ranges[ok], angles[ok]
+    pts = np.empty((r.shape[0], 2))
+    pts[:, 0] = scan.sensor_pose.x + r * np.cos(a)
+    pts[:, 1] = scan.sensor_pose.y + r * np.sin(a)
+    return pts
+
+
+# --------------------------------------------------------------------------- blueprint
+def blueprint(robot: str = keys.DEFAULT_ROBOT) -> rrb.Blueprint:
+    """The default layout: the 2D map beside velocity and tracking-error time series."""
+    p = EntityPaths(robot)
+    trajectory_range = rrb.VisibleTimeRanges(
+        timeline=SIM_TIME,
+        start=rr.TimeRangeBoundary.infinite(),
+        end=rr.TimeRangeBoundary.cursor_relative(),
+    )
+    map_view = rrb.Spatial2DView(
+        origin=p.root,
+        name=f"{robot}: map (north up, metres)",
+        contents=[
+            f"{p.map}/**",
+            f"{p.plan}/**",
+            f"{p.goal}/**",
+            f"{p.robot_root}/**",
+            f"{p.root}/lidar/**",
+        ],
+        overrides={p.trajectory: trajectory_range, p.contacts: trajectory_range},
+    )
+    series = [
+        rrb.TimeSeriesView(
+            origin=f"{p.metrics}/{axis}",
+            name=f"{axis} commanded vs measured [{_VELOCITY_UNITS[axis]}]",
+        )
+        for axis in VELOCITY_AXES
+    ]
+    errors = rrb.TimeSeriesView(
+        origin=p.metrics,
+        name="tracking errors",
+        contents=[p.error(name) for name in ERROR_SERIES],
+    )
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                map_view, rrb.TextLogView(origin=p.events, name="events"), row_shares=[4, 1]
+            ),
+            rrb.Vertical(*series, errors),
+            column_shares=[3, 2],
+            name=robot,
+        ),
+        collapse_panels=True,
+    )
+
+
+# --------------------------------------------------------------------------- mapper
+@dataclass
+class MapperStats:
+    """What the mapper did: samples seen and logged per key, grids skipped as unchanged."""
+
+    seen: dict[str, int] = field(default_factory=dict)
+    logged: dict[str, int] = field(default_factory=dict)
+    unchanged_skipped: int = 0
+    ignored: int = 0  # keys the mapper draws nothing for
+
+    def bump(self, table: dict[str, int], key: str) -> None:
+        table[key] = table.get(key, 0) + 1
+
+
+@dataclass
+class _Rows:
+    """Buffered rows of one series entity (batch mode)."""
+
+    kind: str
+    stamps_ns: list[int] = field(default_factory=list)
+    steps: list[int] = field(default_factory=list)
+    values: list[tuple[float, ...]] = field(default_factory=list)
+
+
+def _row_archetypes(kind: str, values: tuple[float, ...]) -> list[Any]:
+    """The archetypes of one series row, for `rec.log` (see `RerunMapper._row`)."""
+    if kind == "scalar":
+        return [rr.Scalars(values[0])]
+    uv = [[values[0], values[1]]]
+    if kind == "pose":
+        return [rr.Points2D(uv), rr.Arrows2D(origins=uv, vectors=[[values[2], values[3]]])]
+    if kind == "center":
+        return [rr.Ellipses2D.from_fields(centers=uv)]
+    raise MappingError(f"unknown series kind {kind!r}")
+
+
+def _row_columns(kind: str, values: F64) -> list[Any]:
+    """The same rows as columns, for `rec.send_columns` (one instance per row)."""
+    if kind == "scalar":
+        return list(rr.Scalars.columns(scalars=values[:, 0]))
+    if kind == "pose":
+        return [
+            *rr.Points2D.columns(positions=values[:, :2]),
+            *rr.Arrows2D.columns(origins=values[:, :2], vectors=values[:, 2:4]),
+        ]
+    if kind == "center":
+        return list(rr.Ellipses2D.columns(centers=values[:, :2]))
+    raise MappingError(f"unknown series kind {kind!r}")
+
+
+def _grid_signature(
+    origin: Pose2D, resolution_m: float, data: Any, extra: str = ""
+) -> tuple[Any, ...]:
+    return (origin.x, origin.y, origin.yaw, resolution_m, data.dtype, data.shape, data.data, extra)
+
+
+class RerunMapper:
+    """Logs footpath messages of one robot onto a `RecordingStream` (see the module docstring)."""
+
+    def __init__(
+        self,
+        rec: rr.RecordingStream,
+        robot: str = keys.DEFAULT_ROBOT,
+        *,
+        footprint_radius_m: float = 0.25,
+        trajectory_step_m: float = 0.05,
+        lidar_point_radius_m: float = 0.03,
+        batch_rows: int = 0,
+    ) -> None:
+        self.rec = rec
+        self.robot = robot
+        self.paths = EntityPaths(robot)
+        self.footprint_radius_m = footprint_radius_m
+        self.trajectory_step_m = trajectory_step_m
+        self.lidar_point_radius_m = lidar_point_radius_m
+        self.stats = MapperStats()
+        # batch_rows > 0: high-rate series (pose, velocities, errors) are buffered and sent as
+        # columns every `batch_rows` rows (and by `flush`), about 20x cheaper than one log call
+        # per row; the converter uses it, the live bridge logs each row at once.
+        self.batch_rows = batch_rows
+        self._batches: dict[str, _Rows] = {}
+        self._stamp_ns = 0
+        self._route: dict[str, Callable[[Any], bool] | None] = {}
+        self._step = 0
+        self._grid_sig: dict[str, tuple[Any, ...]] = {}
+        self._last_traj_xy: tuple[float, float] | None = None
+        self._controller_state: dict[str, str] = {}
+        self._handlers: dict[tuple[str, str], Callable[[Any], bool]] = {
+            (keys.GRID.producer, keys.GRID.name): self._occupancy,
+            (keys.COSTMAP.producer, keys.COSTMAP.name): self._costmap,
+            (keys.CIRCLES.producer, keys.CIRCLES.name): self._circles,
+            (keys.PATH.producer, keys.PATH.name): self._path,
+            (keys.GOAL.producer, keys.GOAL.name): self._goal,
+            (keys.GOTO.producer, keys.GOTO.name): self._goal,
+            (keys.POSE.producer, keys.POSE.name): self._pose,
+            (keys.SCAN.producer, keys.SCAN.name): self._scan,
+            (keys.CMD_VEL.producer, keys.CMD_VEL.name): self._cmd_vel,
+            (keys.CONTROLLER_STATUS.producer, keys.CONTROLLER_STATUS.name): self._status,
+            (keys.GOTO_STATUS.producer, keys.GOTO_STATUS.name): self._status,
+            (keys.CONTACT.producer, keys.CONTACT.name): self._contact,
+        }
+        self._log_static()
+
+    # ------------------------------------------------------------------ public
+    def _handler_for(self, key: str) -> Callable[[Any], bool] | None:
+        try:
+            return self._route[key]
+        except KeyError:
+            pass
+        try:
+            p = keys.parse(key)
+            handler = self._handlers.get((p.producer, p.name)) if p.robot == self.robot else None
+        except keys.KeyExprError:
+            handler = None
+        self._route[key] = handler
+        return handler
+
+    def handles(self, key: str) -> bool:
+        """Whether `key` (a concrete footpath key) is one the mapper draws."""
+        return self._handler_for(key) is not None
+
+    def log(self, key: str, msg: Message) -> bool:
+        """Log `msg` received on `key`; returns False if nothing was logged (ignored/unchanged)."""
+        self.stats.bump(self.stats.seen, key)
+        handler = self._handler_for(key)
+        if handler is None:
+            self.stats.ignored += 1
+            return False
+        header = getattr(msg, "header", None)
+        self._stamp_ns = int(header.stamp_ns) if header is not None else 0
+        self.rec.set_time(SIM_TIME, duration=np.timedelta64(self._stamp_ns, "ns"))
+        self.rec.set_time(STEP, sequence=self._step)
+        done = handler(msg)
+        self._step += 1
+        if done:
+            self.stats.bump(self.stats.logged, key)
+        return done
+
+    def flush(self) -> None:
+        """Send every buffered series row (batch mode); a no-op when logging row by row."""
+        for entity in list(self._batches):
+            self._send_batch(entity)
+
+    # ------------------------------------------------------------------ series rows
+    def _row(self, entity: str, kind: str, values: tuple[float, ...]) -> None:
+        """One row of a high-rate series: `kind` scalar (v,), pose (u, v, du, dv), center (u, v)."""
+        if self.batch_rows <= 0:
+            self.rec.log(entity, *_row_archetypes(kind, values))
+            return
+        rows = self._batches.get(entity)
+        if rows is None:
+            rows = self._batches[entity] = _Rows(kind)
+        rows.stamps_ns.append(self._stamp_ns)
+        rows.steps.append(self._step)
+        rows.values.append(values)
+        if len(rows.values) >= self.batch_rows:
+            self._send_batch(entity)
+
+    def _send_batch(self, entity: str) -> None:
+        rows = self._batches.pop(entity, None)
+        if rows is None or not rows.values:
+            return
+        self.rec.send_columns(
+            entity,
+            indexes=[
+                rr.TimeColumn(SIM_TIME, duration=np.asarray(rows.stamps_ns, "timedelta64[ns]")),
+                rr.TimeColumn(STEP, sequence=np.asarray(rows.steps, np.int64)),
+            ],
+            columns=_row_columns(rows.kind, np.asarray(rows.values, np.float64)),
+        )
+
+    # ------------------------------------------------------------------ static
+    def _log_static(self) -> None:
+        # Styles that never change are logged once as static components; the per-sample rows
+        # then carry only positions/values, which more than halves the cost of a 100 Hz pose.
+        p, rec = self.paths, self.rec
+        rec.log(p.map, cost_classes(), static=True)
+        r = self.footprint_radius_m
+        styles: list[tuple[str, list[Any]]] = [
+            (p.circles, [rr.Points2D.from_fields(colors=RED)]),
+            (p.circles_margin, [rr.Ellipses2D.from_fields(colors=PURPLE, line_radii=0.01)]),
+            (p.path, [rr.LineStrips2D.from_fields(colors=PATH_GREEN, radii=0.03)]),
+            (p.waypoints, [rr.Points2D.from_fields(colors=PATH_GREEN, radii=0.05)]),
+            (
+                p.goal,
+                [
+                    rr.Points2D.from_fields(colors=GOAL_ORANGE, radii=0.08),
+                    rr.Ellipses2D.from_fields(colors=GOAL_ORANGE, line_radii=0.01),
+                ],
+            ),
+            (
+                p.pose,
+                [
+                    rr.Points2D.from_fields(colors=ROBOT_BLUE, radii=0.05),
+                    rr.Arrows2D.from_fields(colors=ROBOT_BLUE, radii=0.02),
+                ],
+            ),
+            (
+                p.footprint,
+                [
+                    rr.Ellipses2D.from_fields(
+                        half_sizes=[[r, r]], colors=ROBOT_BLUE, line_radii=0.01
+                    )
+                ],
+            ),
+            (p.trajectory, [rr.LineStrips2D.from_fields(colors=ROBOT_BLUE, radii=0.015)]),
+            (p.contacts, [rr.Points2D.from_fields(colors=RED, radii=0.08)]),
+            (
+                p.lidar,
+                [rr.Points2D.from_fields(colors=LIDAR_MAGENTA, radii=self.lidar_point_radius_m)],
+            ),
+        ]
+        for entity, archetypes in styles:
+            rec.log(entity, *archetypes, static=True)
+        for axis in VELOCITY_AXES:
+            unit = _VELOCITY_UNITS[axis]
+            rec.log(
+                p.velocity(axis, "commanded"),
+                rr.SeriesLines(names=f"{axis} commanded [{unit}]", colors=COMMANDED, widths=1.5),
+                static=True,
+            )
+            rec.log(
+                p.velocity(axis, "measured"),
+                rr.SeriesLines(names=f"{axis} measured [{unit}]", colors=MEASURED, widths=1.5),
+                static=True,
+            )
+        for name in ERROR_SERIES:
+            rec.log(p.error(name), rr.SeriesLines(names=name, widths=1.5), static=True)
+
+    def _event(self, text: str, level: Any = rr.TextLogLevel.INFO) -> None:
+        self.rec.log(self.paths.events, rr.TextLog(text, level=level))
+
+    def _unchanged(self, entity: str, sig: tuple[Any, ...]) -> bool:
+        if self._grid_sig.get(entity) == sig:
+            self.stats.unchanged_skipped += 1
+            return True
+        self._grid_sig[entity] = sig
+        return False
+
+    # ------------------------------------------------------------------ handlers
+    def _occupancy(self, msg: OccupancyGrid) -> bool:
+        data = msg.data.to_numpy((None, None))
+        entity = self.paths.occupancy
+        if self._unchanged(entity, _grid_signature(msg.origin, msg.resolution_m, msg.data)):
+            return False
+        place = grid_placement(msg.origin, msg.resolution_m, data.shape[0])
+        self.rec.log(
+            entity,
+            rr.Image(
+                occupancy_image(data.astype(np.int8, copy=False)), draw_order=_ORDER_OCCUPANCY
+            ),
+            place.transform(),
+        )
+        return True
+
+    def _costmap(self, msg: CostGrid) -> bool:
+        data = msg.data.to_numpy((None, None))
+        entity = self.paths.costmap
+        if self._unchanged(
+            entity, _grid_signature(msg.origin, msg.resolution_m, msg.data, msg.method)
+        ):
+            return False
+        place = grid_placement(msg.origin, msg.resolution_m, data.shape[0])
+        self.rec.log(
+            entity,
+            rr.SegmentationImage(
+                np.ascontiguousarray(np.flipud(data.astype(np.uint8, copy=False))),
+                opacity=0.6,
+                draw_order=_ORDER_COSTMAP,
+            ),
+            place.transform(),
+        )
+        return True
+
+    def _circles(self, msg: CircleSet) -> bool:
+        centers = msg.centers.to_numpy((None, 2)).astype(np.float64)
+        radii = msg.radii.to_numpy((centers.shape[0],)).astype(np.float64)
+        sig = (msg.centers.data, msg.radii.data, msg.margin_m)
+        if self._unchanged(self.paths.circles, sig):
+            return False
+        uv = to_view(centers)
+        self.rec.log(self.paths.circles, rr.Points2D(uv, radii=radii))
+        grown = radii + msg.margin_m
+        self.rec.log(
+            self.paths.circles_margin,
+            rr.Ellipses2D(centers=uv, half_sizes=np.repeat(grown[:, None], 2, axis=1)),
+        )
+        return True
+
+    def _path(self, msg: Path) -> bool:
+        p = self.paths
+        if msg.status != "ok":
+            self.rec.log(p.plan, rr.Clear(recursive=True))
+            self._event(
+                f"plan for goal {msg.goal_id!r} failed: {msg.status} {msg.message}".strip(),
+                rr.TextLogLevel.WARN,
+            )
+            return True
+        wp = msg.waypoints.to_numpy((None, 2)).astype(np.float64)
+        uv = to_view(wp)
+        self.rec.log(p.path, rr.LineStrips2D([uv]))
+        self.rec.log(p.waypoints, rr.Points2D(uv))
+        self._event(
+            f"path for goal {msg.goal_id!r} by {msg.planner}: {msg.length_m:.2f} m, "
+            f"{wp.shape[0]} waypoints, {msg.planning_time_ms:.1f} ms, "
+            f"clearance {msg.min_clearance_m:.2f} m"
+        )
+        return True
+
+    def _goal(self, msg: PositionGoal) -> bool:
+        uv = to_view([[msg.x, msg.y]])
+        tol = msg.position_tolerance_m
+        self.rec.log(
+            self.paths.goal,
+            rr.Points2D(uv, labels=[msg.goal_id or "goal"]),
+            rr.Ellipses2D(centers=uv, half_sizes=[[tol, tol]]),
+        )
+        self._event(f"goal {msg.goal_id!r} at ({msg.x:.2f}, {msg.y:.2f}) via {msg.planner}")
+        return True
+
+    def _pose(self, msg: Odometry) -> bool:
+        p, rec = self.paths, self.rec
+        uv = to_view([[msg.x, msg.y]])
+        heading = [[math.cos(msg.yaw) * 0.4, -math.sin(msg.yaw) * 0.4]]
+        u, v = float(uv[0, 0]), float(uv[0, 1])
+        self._row(p.pose, "pose", (u, v, heading[0][0], heading[0][1]))
+        self._row(p.footprint, "center", (u, v))
+        last = self._last_traj_xy
+        if last is None or math.hypot(msg.x - last[0], msg.y - last[1]) >= self.trajectory_step_m:
+            start = last if last is not None else (msg.x, msg.y)
+            rec.log(p.trajectory, rr.LineStrips2D([to_view([start, (msg.x, msg.y)])]))
+            self._last_traj_xy = (msg.x, msg.y)
+        self._row(p.velocity("vx", "measured"), "scalar", (msg.vx,))
+        self._row(p.velocity("vy", "measured"), "scalar", (msg.vy,))
+        self._row(p.velocity("wz", "measured"), "scalar", (msg.wz,))
+        return True
+
+    def _scan(self, msg: LaserScan) -> bool:
+        pts = scan_points(msg)
+        self.rec.log(self.paths.lidar, rr.Points2D(to_view(pts)))
+        return True
+
+    def _cmd_vel(self, msg: VelocityCommand) -> bool:
+        p = self.paths
+        self._row(p.velocity("vx", "commanded"), "scalar", (msg.vx,))
+        self._row(p.velocity("vy", "commanded"), "scalar", (msg.vy,))
+        self._row(p.velocity("wz", "commanded"), "scalar", (msg.wz,))
+        return True
+
+    def _status(self, msg: ControllerStatus) -> bool:
+        p = self.paths
+        self._row(p.error("cross_track_m"), "scalar", (msg.cross_track_m,))
+        self._row(p.error("heading_error_rad"), "scalar", (msg.heading_error_rad,))
+        self._row(p.error("distance_to_goal_m"), "scalar", (msg.distance_to_goal_m,))
+        who = msg.controller or "controller"
+        if self._controller_state.get(who) != msg.state:
+            self._controller_state[who] = msg.state
+            level = (
+                rr.TextLogLevel.WARN
+                if msg.state in ("blocked", "stopped_by_gate")
+                else rr.TextLogLevel.INFO
+            )
+            text = f"{who}: {msg.state}" + (f" ({msg.message})" if msg.message else "")
+            self._event(text, level)
+        return True
+
+    def _contact(self, msg: ContactEvent) -> bool:
+        self.rec.log(
+            self.paths.contacts,
+            rr.Points2D(to_view([[msg.x, msg.y]]), labels=[msg.other]),
+        )
+        self._event(f"contact with {msg.other!r}, depth {msg.depth_m:.3f} m", rr.TextLogLevel.ERROR)
+        return True
