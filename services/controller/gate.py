@@ -1,0 +1,212 @@
+"""The safety gate every command passes before it reaches the motors, as a pure core.
+
+In order:
+1. Staleness: a pose or path older than its limit (stack time) gives an immediate zero.
+2. Speed limits per axis. The translation is scaled as a whole so that every axis is within
+   its limit, which keeps the direction of travel (clipping one axis would bend the path).
+3. Acceleration limits per axis against the previous command, dt from the stack clock; the
+   change is again scaled as a whole.
+4. Collision look-ahead: the command is held for `horizon_s` from the current pose (the exact
+   arc of a constant body twist) and sampled against the cost grid. Scaling a twist keeps its
+   arc and only slows the walk along it, so if the arc enters stop cost after t_hit seconds the
+   whole twist is scaled by (t_hit - margin) / horizon: the robot slows as it nears the
+   obstacle and stops before the cell. When the robot already stands in stop cost, only a
+   command whose arc leaves it within the horizon (without the cost rising first) may move:
+   the robot can walk out, never deeper or along inside it.
+   Safety wins over smoothness: this step may brake harder than the acceleration limit.
+
+Costs are Nav2 uint8 values on a grid with row 0 at the bottom and `origin` the map pose of
+cell (0, 0)'s corner. The default stop cost is 253 (inscribed): for a point robot (the CoM),
+an inscribed cell means the body already touches the obstacle, and lethal (254) is the
+obstacle itself; set `stop_cost = 254` to stop only at lethal cells.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import msgspec
+import numpy as np
+import numpy.typing as npt
+
+from proto.messages import INSCRIBED_INFLATED_OBSTACLE, NO_INFORMATION
+from services.controller.geometry import ZERO, Pose, Twist, integrate_twist
+
+
+class GridError(ValueError):
+    """A cost grid is unusable (wrong dtype or shape, bad resolution)."""
+
+
+class GateConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Limits of the safety gate."""
+
+    pose_timeout_s: float = 0.5  # a pose older than this (stack time) stops the robot
+    path_timeout_s: float = 0.0  # a path older than this stops the robot; 0 = paths never expire
+    max_vx_mps: float = 0.8  # forward
+    max_vx_reverse_mps: float = 0.3  # backward
+    max_vy_mps: float = 0.5  # sideways, either way
+    max_wz_radps: float = 1.0
+    max_ax_mps2: float = 1.0
+    max_ay_mps2: float = 1.0
+    max_aw_radps2: float = 2.0
+    horizon_s: float = 1.0  # forward simulation of each command
+    stop_cost: int = INSCRIBED_INFLATED_OBSTACLE  # costs from here to 254 are never entered
+    unknown_is_obstacle: bool = False  # treat 255 (and off-grid) like stop cost
+    stop_margin_m: float = 0.05  # stop this far before the first stop-cost sample
+    min_scale: float = 0.05  # a look-ahead scale below this is a full stop
+
+    def __post_init__(self) -> None:
+        for name in (
+            "pose_timeout_s",
+            "max_vx_mps",
+            "max_vx_reverse_mps",
+            "max_vy_mps",
+            "max_wz_radps",
+            "max_ax_mps2",
+            "max_ay_mps2",
+            "max_aw_radps2",
+            "horizon_s",
+        ):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"gate.{name} must be positive, got {getattr(self, name)}")
+        if self.path_timeout_s < 0.0 or self.stop_margin_m < 0.0:
+            raise ValueError("gate.path_timeout_s and gate.stop_margin_m must not be negative")
+        if not 1 <= self.stop_cost <= 254:
+            raise ValueError(f"gate.stop_cost must be in 1..254, got {self.stop_cost}")
+
+
+class CostLookup:
+    """Nav2 costs by map position: uint8 (height, width), row 0 at the bottom."""
+
+    def __init__(
+        self,
+        data: npt.ArrayLike,
+        resolution_m: float,
+        origin_x: float = 0.0,
+        origin_y: float = 0.0,
+        origin_yaw: float = 0.0,
+    ) -> None:
+        grid = np.asarray(data)
+        if grid.ndim != 2 or grid.dtype != np.uint8:
+            raise GridError(
+                f"cost grid must be uint8 (height, width), got {grid.dtype} {grid.shape}"
+            )
+        if not resolution_m > 0.0:
+            raise GridError(f"cost grid resolution must be positive, got {resolution_m}")
+        self.data = grid
+        self.resolution_m = resolution_m
+        self.origin = (origin_x, origin_y, origin_yaw)
+        self._c, self._s = math.cos(origin_yaw), math.sin(origin_yaw)
+
+    def cost_at(self, x: npt.ArrayLike, y: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+        """Costs at map points; off the grid is NO_INFORMATION (255)."""
+        dx = np.asarray(x, dtype=np.float64) - self.origin[0]
+        dy = np.asarray(y, dtype=np.float64) - self.origin[1]
+        gx = self._c * dx + self._s * dy  # into the grid's own axes
+        gy = -self._s * dx + self._c * dy
+        col = np.floor(gx / self.resolution_m).astype(np.int64)
+        row = np.floor(gy / self.resolution_m).astype(np.int64)
+        h, w = self.data.shape
+        inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        out = np.full(np.shape(col), NO_INFORMATION, dtype=np.uint8)
+        out[inside] = self.data[row[inside], col[inside]]
+        return out
+
+    def cost_at_point(self, x: float, y: float) -> int:
+        return int(self.cost_at(np.array([x]), np.array([y]))[0])
+
+
+class GateResult(NamedTuple):
+    twist: Twist
+    stopped: bool  # the gate (not the tracker) brought the command to zero
+    scale: float  # look-ahead scale applied (1 = untouched)
+    reason: str  # "" when untouched
+
+
+def limit_speed(t: Twist, cfg: GateConfig) -> Twist:
+    """Per-axis speed limits; translation scaled as a whole to keep its direction."""
+    k = 1.0
+    vx_cap = cfg.max_vx_mps if t.vx >= 0.0 else cfg.max_vx_reverse_mps
+    if abs(t.vx) > vx_cap:
+        k = min(k, vx_cap / abs(t.vx))
+    if abs(t.vy) > cfg.max_vy_mps:
+        k = min(k, cfg.max_vy_mps / abs(t.vy))
+    wz = max(-cfg.max_wz_radps, min(cfg.max_wz_radps, t.wz))
+    return Twist(t.vx * k, t.vy * k, wz)
+
+
+def limit_accel(t: Twist, last: Twist, dt_s: float, cfg: GateConfig) -> Twist:
+    """Per-axis acceleration limits against `last`; the translational change keeps direction."""
+    if dt_s <= 0.0:
+        return last
+    dvx, dvy = t.vx - last.vx, t.vy - last.vy
+    k = 1.0
+    if abs(dvx) > cfg.max_ax_mps2 * dt_s:
+        k = min(k, cfg.max_ax_mps2 * dt_s / abs(dvx))
+    if abs(dvy) > cfg.max_ay_mps2 * dt_s:
+        k = min(k, cfg.max_ay_mps2 * dt_s / abs(dvy))
+    dw_max = cfg.max_aw_radps2 * dt_s
+    dw = max(-dw_max, min(dw_max, t.wz - last.wz))
+    return Twist(last.vx + k * dvx, last.vy + k * dvy, last.wz + dw)
+
+
+def lookahead_scale(pose: Pose, t: Twist, costs: CostLookup, cfg: GateConfig) -> float:
+    """Largest factor in [0, 1] for `t` whose `horizon_s` arc stops short of stop cost."""
+    speed = math.hypot(t.vx, t.vy)
+    if speed < 1e-9:
+        return 1.0  # turning in place sweeps no new cells for a point robot
+    travel_m = speed * cfg.horizon_s
+    n = max(2, math.ceil(travel_m / (0.5 * costs.resolution_m)) + 1)
+    times = np.linspace(0.0, cfg.horizon_s, n)
+    arc = integrate_twist(pose, t, times)
+    c = costs.cost_at(arc[:, 0], arc[:, 1]).astype(np.int16)
+    blocked = (c >= cfg.stop_cost) & (c <= 254)
+    if cfg.unknown_is_obstacle:
+        blocked |= c == NO_INFORMATION
+    if not blocked.any():
+        return 1.0
+    if blocked[0]:
+        # Already inside: only a way out is allowed, one that leaves the stop cost within the
+        # horizon without the cost rising first; re-entering later is checked as usual.
+        free = np.flatnonzero(~blocked)
+        rising = np.flatnonzero(np.diff(np.where(blocked, c, 0)) > 0)
+        if free.size == 0 or (rising.size and rising[0] + 1 < free[0]):
+            return 0.0
+        rest = blocked[free[0] :]
+        if not rest.any():
+            return 1.0
+        t_hit = float(times[free[0] + int(np.argmax(rest))])
+    else:
+        t_hit = float(times[int(np.argmax(blocked))])
+    # Stop `stop_margin_m` before the first blocked sample (its cell may start a sample early).
+    t_ok = t_hit - (cfg.stop_margin_m + 0.5 * costs.resolution_m) / speed
+    return max(0.0, min(1.0, t_ok / cfg.horizon_s))
+
+
+def gate(
+    t: Twist,
+    last: Twist,
+    dt_s: float,
+    pose: Pose,
+    costs: CostLookup | None,
+    cfg: GateConfig,
+    pose_age_s: float,
+    path_age_s: float = 0.0,
+) -> GateResult:
+    """The full gate for one command; `last` is the previous gated command."""
+    if pose_age_s > cfg.pose_timeout_s:
+        return GateResult(ZERO, True, 0.0, f"pose is {pose_age_s:.2f} s old")
+    if cfg.path_timeout_s > 0.0 and path_age_s > cfg.path_timeout_s:
+        return GateResult(ZERO, True, 0.0, f"path is {path_age_s:.1f} s old")
+    out = limit_accel(limit_speed(t, cfg), last, dt_s, cfg)
+    if costs is None:
+        return GateResult(out, False, 1.0, "")
+    k = lookahead_scale(pose, out, costs, cfg)
+    if k >= 1.0:
+        return GateResult(out, False, 1.0, "")
+    if k < cfg.min_scale:
+        moving = math.hypot(t.vx, t.vy) > 1e-9
+        # Keep turning in place: it sweeps no cells and lets the tracker face a way out.
+        return GateResult(Twist(0.0, 0.0, out.wz), moving, 0.0, "stop cost ahead")
+    return GateResult(out.scaled(k), False, k, "slowing for cost ahead")

@@ -1,0 +1,208 @@
+"""The controller process: follows planned paths and publishes gated velocity commands.
+
+    python -m services.controller [--config STACK.toml] [--set controller=heading_pd] ...
+
+Subscribes the planner's path (only status "ok" paths are followed; a new path replaces the
+old, any other status stops the robot), the simulator's pose, the mapper's cost grid and the
+navigation goals (for the final heading and tolerances of the goal a path belongs to).
+Publishes a body-frame `VelocityCommand` on every tick of `rate_hz` on the stack clock, even
+when idle (zero), stamped with the stack clock, and a `ControllerStatus` with it.
+
+Lockstep: the simulator publishes Clock and Pose for each control period and waits for a
+command stamped at or after that clock reading. When a tick fires before the pose of the
+same period has arrived, the tick is held until that pose arrives (or `max_defer_s` of wall
+time passes), so the command answers the current pose instead of one period ago.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Sequence
+
+import msgspec
+
+from proto import keys
+from proto.messages import (
+    ControllerStatus,
+    CostGrid,
+    Header,
+    Odometry,
+    Path,
+    PositionGoal,
+    VelocityCommand,
+)
+from services.controller.follower import ControllerName, Decision, Follower, FollowerConfig
+from services.controller.gate import CostLookup, GateConfig
+from services.controller.geometry import PathError, Pose
+from services.controller.goal import GoalConfig
+from services.controller.heading_pd import HeadingPDConfig
+from services.controller.pursuit import PursuitConfig
+from services.runtime.node import Node
+from services.runtime.service import service_main
+
+log = logging.getLogger("footpath.controller")
+
+
+class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """`[controller]` table of the stack config."""
+
+    controller: ControllerName = "pursuit"  # or "heading_pd" (the thesis controller)
+    rate_hz: float = 20.0  # command rate on the stack clock
+    max_defer_s: float = 0.02  # wall time a tick may wait for the pose of its own period
+    heading_pd: HeadingPDConfig = msgspec.field(default_factory=HeadingPDConfig)
+    pursuit: PursuitConfig = msgspec.field(default_factory=PursuitConfig)
+    goal: GoalConfig = msgspec.field(default_factory=GoalConfig)
+    gate: GateConfig = msgspec.field(default_factory=GateConfig)
+
+    def __post_init__(self) -> None:
+        if not self.rate_hz > 0.0:
+            raise ValueError(f"controller.rate_hz must be positive, got {self.rate_hz}")
+
+    def follower(self) -> FollowerConfig:
+        return FollowerConfig(
+            controller=self.controller,
+            heading_pd=self.heading_pd,
+            pursuit=self.pursuit,
+            goal=self.goal,
+            gate=self.gate,
+        )
+
+
+class ControllerNode:
+    """Wires a `Follower` to the bus."""
+
+    def __init__(self, node: Node, cfg: ControllerConfig) -> None:
+        self.node = node
+        self.cfg = cfg
+        self.follower = Follower(cfg.follower())
+        self.pose: Odometry | None = None
+        self.goals: dict[str, PositionGoal] = {}
+        self._path_id: tuple[int, int, str] | None = None
+        self._pending_ns: int | None = None  # tick waiting for the pose of its period
+        self._pending_wall = 0.0
+        self.cmd_pub = node.publisher(keys.CMD_VEL, express=True)
+        self.status_pub = node.publisher(keys.CONTROLLER_STATUS)
+        node.subscribe(keys.POSE, self.on_pose, mode="latest")
+        node.subscribe(keys.PATH, self.on_path, mode="queue", depth=16, fetch_latest=True)
+        node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
+        node.subscribe(keys.GOAL, self.on_goal, mode="queue", depth=16)
+        node.every(1.0 / cfg.rate_hz, self.on_tick)
+        node.every(0.005, self.on_wall, wall=True)
+        node.values["controller_pd"] = 1.0 if cfg.controller == "heading_pd" else 0.0
+
+    # ------------------------------------------------------------------ inputs
+    def on_pose(self, msg: Odometry, key: str) -> None:
+        self.pose = msg
+        if self._pending_ns is not None and msg.header.stamp_ns >= self._pending_ns:
+            self._control()
+
+    def on_goal(self, msg: PositionGoal, key: str) -> None:
+        self.goals[msg.goal_id] = msg
+        while len(self.goals) > 64:
+            self.goals.pop(next(iter(self.goals)))
+        if msg.goal_id == self.follower.goal_id and self.follower.path is not None:
+            self.follower.set_goal_heading(msg.yaw, msg.position_tolerance_m, msg.yaw_tolerance_rad)
+
+    def on_path(self, msg: Path, key: str) -> None:
+        ident = (msg.header.stamp_ns, msg.header.seq, msg.goal_id)
+        if ident == self._path_id:
+            return  # the same path again (a latched re-delivery)
+        self._path_id = ident
+        if msg.status != "ok":
+            self.follower.clear_path(f"planner: {msg.status}: {msg.message}".rstrip(": "))
+            return
+        try:
+            pts = msg.waypoints.to_numpy((None, 2))
+            if len(pts) == 0:
+                raise PathError("path has no waypoints")
+            goal = self.goals.get(msg.goal_id)
+            self.follower.set_path(
+                pts,
+                msg.header.stamp_ns,
+                msg.goal_id,
+                goal.yaw if goal is not None else None,
+                goal.position_tolerance_m if goal is not None else None,
+                goal.yaw_tolerance_rad if goal is not None else None,
+            )
+        except (PathError, ValueError) as exc:
+            log.warning("ignoring path %s: %s", msg.goal_id or "(no goal id)", exc)
+            self.follower.clear_path(f"bad path: {exc}")
+            return
+        log.info("following path %r: %d waypoints, %.2f m", msg.goal_id, len(pts), msg.length_m)
+
+    def on_costmap(self, msg: CostGrid, key: str) -> None:
+        try:
+            grid = msg.data.to_numpy((None, None))
+            self.follower.set_costs(
+                CostLookup(grid, msg.resolution_m, msg.origin.x, msg.origin.y, msg.origin.yaw)
+            )
+        except ValueError as exc:
+            log.warning("ignoring cost grid: %s", exc)
+
+    # ------------------------------------------------------------------ ticks
+    def on_tick(self, now_ns: int) -> None:
+        pose = self.pose
+        if (
+            self.node.clock.is_sim
+            and pose is not None
+            and pose.header.stamp_ns < now_ns
+            and self.cfg.max_defer_s > 0.0
+        ):
+            self._pending_ns, self._pending_wall = now_ns, time.monotonic()
+            return
+        self._control()
+
+    def on_wall(self, now_ns: int) -> None:
+        if (
+            self._pending_ns is not None
+            and time.monotonic() - self._pending_wall >= self.cfg.max_defer_s
+        ):
+            self._control()
+
+    def _control(self) -> None:
+        self._pending_ns = None
+        now = self.node.clock.now_ns()
+        pose = self.pose
+        if pose is None:
+            d = self.follower.step(None, 0, now)
+        else:
+            d = self.follower.step(Pose(pose.x, pose.y, pose.yaw), pose.header.stamp_ns, now)
+        self.publish(d, now)
+
+    def publish(self, d: Decision, now_ns: int) -> None:
+        self.cmd_pub.put(
+            VelocityCommand(
+                header=Header(stamp_ns=now_ns, frame_id="base"),
+                vx=d.twist.vx,
+                vy=d.twist.vy,
+                wz=d.twist.wz,
+            )
+        )
+        self.status_pub.put(
+            ControllerStatus(
+                header=Header(stamp_ns=now_ns),
+                state=d.state,
+                goal_id=self.follower.goal_id,
+                controller=self.follower.controller_name,
+                message=d.message,
+                waypoint_index=d.waypoint_index,
+                cross_track_m=d.cross_track_m,
+                heading_error_rad=d.heading_error_rad,
+                distance_to_goal_m=d.distance_to_goal_m,
+            )
+        )
+        v = self.node.values
+        v["cross_track_m"] = d.cross_track_m
+        v["heading_error_rad"] = d.heading_error_rad
+        v["distance_to_goal_m"] = d.distance_to_goal_m
+        v["cmd_vx_mps"], v["cmd_vy_mps"], v["cmd_wz_radps"] = d.twist
+        self.node.status_message = f"{d.state}: {d.message}" if d.message else d.state
+
+
+def setup(node: Node, cfg: ControllerConfig) -> None:
+    ControllerNode(node, cfg)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return service_main("controller", ControllerConfig, setup, argv, description=__doc__)

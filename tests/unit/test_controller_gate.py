@@ -1,0 +1,151 @@
+"""The safety gate: staleness, speed/acceleration limits, and the look-ahead against costs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from proto.messages import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE
+from services.controller.follower import Follower, FollowerConfig
+from services.controller.gate import (
+    CostLookup,
+    GateConfig,
+    GridError,
+    gate,
+    limit_accel,
+    limit_speed,
+    lookahead_scale,
+)
+from services.controller.geometry import ZERO, Pose, Twist, integrate_twist
+
+RES = 0.05
+
+
+def wall_grid(x_wall_m: float = 3.0, cost: int = LETHAL_OBSTACLE) -> CostLookup:
+    """A 6 m x 5 m free grid with a wall of `cost` from x = x_wall_m on."""
+    data = np.zeros((100, 120), dtype=np.uint8)
+    data[:, round(x_wall_m / RES) :] = cost
+    return CostLookup(data, RES)
+
+
+def test_cost_lookup_rows_start_at_the_bottom_and_origin_is_a_corner() -> None:
+    data = np.zeros((4, 6), dtype=np.uint8)
+    data[0, 5] = 200  # bottom row, last column
+    data[3, 0] = 100  # top row, first column
+    g = CostLookup(data, 0.5, origin_x=-1.0, origin_y=2.0)
+    assert g.cost_at_point(-1.0 + 2.75, 2.0 + 0.25) == 200
+    assert g.cost_at_point(-1.0 + 0.25, 2.0 + 1.75) == 100
+    assert g.cost_at_point(-1.01, 2.1) == 255  # off the grid: unknown
+    with pytest.raises(GridError, match="uint8"):
+        CostLookup(np.zeros((3, 3), dtype=np.int8), 0.05)
+
+
+def test_command_into_lethal_cost_is_stopped() -> None:
+    cfg = GateConfig()
+    costs = wall_grid()
+    r = gate(
+        Twist(0.5, 0.0, 0.0), Twist(0.5, 0.0, 0.0), 0.05, Pose(2.95, 2.5, 0.0), costs, cfg, 0.0
+    )
+    assert r.stopped
+    assert (r.twist.vx, r.twist.vy) == (0.0, 0.0)
+
+
+def test_command_towards_lethal_cost_is_slowed_in_proportion() -> None:
+    cfg = GateConfig()
+    costs = wall_grid()
+    # 0.5 m/s from x = 2.6: the arc reaches the wall at x = 3.0 after 0.8 s.
+    k = lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(0.5, 0.0, 0.0), costs, cfg)
+    expected = 0.8 - (cfg.stop_margin_m + 0.5 * RES) / 0.5
+    assert k == pytest.approx(expected, abs=0.03)
+    # Walking along the wall, or away from it, is untouched.
+    assert lookahead_scale(Pose(2.6, 2.5, math.pi / 2), Twist(0.5, 0.0, 0.0), costs, cfg) == 1.0
+    assert lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(-0.3, 0.2, 0.0), costs, cfg) == 1.0
+
+
+def test_curving_arc_into_the_wall_is_caught() -> None:
+    # Facing north beside the wall while turning right: the arc bends into the wall.
+    costs = wall_grid()
+    k = lookahead_scale(Pose(2.7, 1.0, math.pi / 2), Twist(0.6, 0.0, -1.5), costs, GateConfig())
+    assert k < 1.0
+    assert (
+        lookahead_scale(Pose(2.7, 1.0, math.pi / 2), Twist(0.6, 0.0, 1.5), costs, GateConfig())
+        == 1.0
+    )
+
+
+def test_closed_loop_driving_at_a_wall_stops_before_it() -> None:
+    cfg = GateConfig()
+    costs = wall_grid()
+    pose, last = Pose(1.0, 2.5, 0.0), ZERO
+    for _ in range(400):  # 20 s of asking for full speed straight at the wall
+        r = gate(Twist(0.8, 0.0, 0.0), last, 0.05, pose, costs, cfg, 0.0)
+        last = r.twist
+        pose = Pose(*integrate_twist(pose, r.twist, 0.05)[0])
+        assert costs.cost_at_point(pose.x, pose.y) < INSCRIBED_INFLATED_OBSTACLE
+    assert 2.8 < pose.x < 3.0  # close to the wall, never in it
+    assert last.vx < 0.02
+
+
+def test_inscribed_is_avoided_by_default_and_lethal_only_on_request() -> None:
+    costs = wall_grid(cost=INSCRIBED_INFLATED_OBSTACLE)
+    pose, t = Pose(2.9, 2.5, 0.0), Twist(0.5, 0.0, 0.0)
+    assert lookahead_scale(pose, t, costs, GateConfig()) < 0.05
+    assert lookahead_scale(pose, t, costs, GateConfig(stop_cost=LETHAL_OBSTACLE)) == 1.0
+
+
+def test_robot_inside_stop_cost_may_walk_out_but_not_deeper() -> None:
+    data = np.zeros((100, 120), dtype=np.uint8)
+    data[:, 60:] = INSCRIBED_INFLATED_OBSTACLE
+    data[:, 66:] = LETHAL_OBSTACLE
+    costs = CostLookup(data, RES)
+    inside = Pose(3.1, 2.5, 0.0)
+    assert lookahead_scale(inside, Twist(-0.4, 0.0, 0.0), costs, GateConfig()) == 1.0
+    assert lookahead_scale(inside, Twist(0.4, 0.0, 0.0), costs, GateConfig()) == 0.0
+    # Along the wall inside the inscribed band never leaves it within the horizon: stop.
+    along = Pose(3.1, 2.5, math.pi / 2)
+    assert lookahead_scale(along, Twist(0.4, 0.0, 0.0), costs, GateConfig()) == 0.0
+
+
+def test_stale_pose_and_stale_path_give_zero() -> None:
+    cfg = GateConfig(pose_timeout_s=0.3, path_timeout_s=5.0)
+    t = Twist(0.4, 0.1, 0.2)
+    stale = gate(t, t, 0.05, Pose(0, 0, 0), None, cfg, pose_age_s=0.31)
+    assert stale.stopped and stale.twist == ZERO and "pose" in stale.reason
+    old_path = gate(t, t, 0.05, Pose(0, 0, 0), None, cfg, pose_age_s=0.0, path_age_s=6.0)
+    assert old_path.stopped and old_path.twist == ZERO and "path" in old_path.reason
+    fresh = gate(t, t, 0.05, Pose(0, 0, 0), None, cfg, pose_age_s=0.1, path_age_s=1.0)
+    assert fresh.twist == t and not fresh.stopped
+
+
+def test_follower_gives_zero_at_once_on_a_stale_pose() -> None:
+    f = Follower(FollowerConfig(gate=GateConfig(pose_timeout_s=0.5)))
+    f.set_path([(0.0, 0.0), (5.0, 0.0)], 0)
+    for k in range(20):  # get walking
+        now = k * 50_000_000
+        d = f.step(Pose(0.02 * k, 0.0, 0.0), now, now)
+    assert d.state == "following" and d.twist.vx > 0.3
+    now = 20 * 50_000_000
+    d = f.step(Pose(0.4, 0.0, 0.0), now - 600_000_000, now)  # pose stamped 0.6 s ago
+    assert d.twist == ZERO and d.state == "stopped_by_gate"
+
+
+def test_speed_limits_keep_the_direction_of_travel() -> None:
+    cfg = GateConfig(max_vx_mps=0.8, max_vy_mps=0.2, max_wz_radps=0.5)
+    out = limit_speed(Twist(0.4, 0.4, 2.0), cfg)
+    assert out.vy == pytest.approx(0.2)
+    assert out.vx == pytest.approx(0.2)  # scaled with vy, not clipped alone
+    assert out.wz == pytest.approx(0.5)
+    back = limit_speed(Twist(-1.0, 0.0, -3.0), cfg)
+    assert back.vx == pytest.approx(-cfg.max_vx_reverse_mps)
+    assert back.wz == pytest.approx(-0.5)
+
+
+def test_acceleration_limits_per_axis() -> None:
+    cfg = GateConfig(max_ax_mps2=1.0, max_ay_mps2=0.5, max_aw_radps2=2.0)
+    out = limit_accel(Twist(0.8, 0.0, 1.0), ZERO, 0.1, cfg)
+    assert out.vx == pytest.approx(0.1) and out.wz == pytest.approx(0.2)
+    side = limit_accel(Twist(0.0, 0.5, 0.0), ZERO, 0.1, cfg)
+    assert side.vy == pytest.approx(0.05)
+    assert limit_accel(Twist(1.0, 1.0, 1.0), Twist(0.2, 0.0, 0.0), 0.0, cfg) == Twist(0.2, 0.0, 0.0)
