@@ -14,6 +14,7 @@ calls `mcap_to_rrd`.
 from __future__ import annotations
 
 import argparse
+import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -23,7 +24,7 @@ from pathlib import Path
 import rerun as rr
 import rerun.blueprint as rrb
 from mcap.exceptions import McapError
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, SeekingReader, make_reader
 from tqdm import tqdm
 
 from proto import codec, keys
@@ -33,6 +34,7 @@ from services.viz.mapping import RerunMapper, blueprint
 APPLICATION_ID = "footpath"
 QUARANTINE_PREFIX = f"{keys.ROOT}/_quarantine"
 BATCH_ROWS = 4096  # series rows per send_columns call
+_READ_ERRORS = (McapError, ValueError, EOFError, struct.error)
 
 
 class ConvertError(RuntimeError):
@@ -95,11 +97,23 @@ def mcap_to_rrd(
     stats = ConvertStats(mcap_path=str(src), rrd_path=str(dst))
     t0 = time.perf_counter()
     with src.open("rb") as fh:
+        reader: SeekingReader | NonSeekingReader
         try:
             reader = make_reader(fh)
             summary = reader.get_summary()
-        except (McapError, ValueError, EOFError) as exc:
-            raise ConvertError(f"{src}: not a readable MCAP file: {exc}") from None
+        except _READ_ERRORS as exc:
+            # No readable summary: a recorder killed mid-write. Read it front to back.
+            fh.seek(0)
+            reader = NonSeekingReader(fh)
+            summary = None
+            try:
+                next(iter(reader.iter_messages(log_time_order=False)))
+            except StopIteration:
+                pass
+            except _READ_ERRORS:
+                raise ConvertError(f"{src}: not a readable MCAP file: {exc}") from None
+            fh.seek(0)
+            reader = NonSeekingReader(fh)
         total: int | None = None
         topics: list[str] = []
         if summary is not None:
@@ -121,16 +135,21 @@ def mcap_to_rrd(
             m = mappers.get(r)
             if m is None:
                 m = mappers[r] = RerunMapper(rec, r, batch_rows=BATCH_ROWS)
+                if not robots:  # robots found while reading (no summary): lay out the first
+                    robots.append(r)
+                    rec.send_blueprint(blueprint(r))
             return m
 
-        for r in robots:
-            mapper_for(r)
-        routes: dict[str, tuple[type[Message] | None, RerunMapper | None]] = {}
         if robots:
             rec.send_blueprint(blueprint(robots[0]) if len(robots) == 1 else _tabs(robots))
+        for r in list(robots):
+            mapper_for(r)
+        routes: dict[str, tuple[type[Message] | None, RerunMapper | None]] = {}
         bar = tqdm(total=total, unit="msg", desc=f"{src.name} -> {dst.name}", disable=not progress)
         try:
-            for _schema, channel, message in reader.iter_messages(log_time_order=True):
+            # A summary-less file is read in file order, which is the recorder's receive order.
+            in_order = summary is not None
+            for _schema, channel, message in reader.iter_messages(log_time_order=in_order):
                 stats.messages += 1
                 bar.update(1)
                 if stats.first_log_time_ns is None:
@@ -162,7 +181,7 @@ def mcap_to_rrd(
                     stats.decode_errors += 1
                     continue
                 stats.logged += int(done)
-        except McapError as exc:
+        except _READ_ERRORS as exc:
             # A recorder killed mid-write leaves a truncated tail; keep what was converted.
             bar.write(f"{src}: stopped at a damaged record after {stats.messages} messages: {exc}")
         finally:

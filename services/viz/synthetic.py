@@ -66,6 +66,7 @@ class MissionSpec:
     circles_hz: float = 1.0
     circles: int = 40
     speed_mps: float = 0.5
+    chunk_size_bytes: int = 64 * 1024  # small chunks, like a recorder flushing every second
 
 
 @dataclass
@@ -240,7 +241,7 @@ def write_mission(out: str | Path, spec: MissionSpec | None = None) -> Mission:
 
     samples.sort(key=lambda s: (s[0], s[1]))
     with Path(out).open("wb") as fh:
-        writer = Writer(fh, compression=CompressionType.ZSTD)
+        writer = Writer(fh, chunk_size=spec.chunk_size_bytes, compression=CompressionType.ZSTD)
         writer.start(profile="", library="footpath synthetic mission")
         channels: dict[str, int] = {}
         for stamp, key, msg in samples:
