@@ -45,8 +45,8 @@ class GateConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     path_timeout_s: float = 0.0  # a path older than this stops the robot; 0 = paths never expire
     max_vx_mps: float = 0.8  # forward
     max_vx_reverse_mps: float = 0.3  # backward
-    max_vy_mps: float = 0.5  # sideways, either way
-    max_wz_radps: float = 1.0
+    max_vy_mps: float = 0.3  # sideways, either way (Digit-like side-stepping)
+    max_wz_radps: float = 0.8
     max_ax_mps2: float = 1.0
     max_ay_mps2: float = 1.0
     max_aw_radps2: float = 2.0

@@ -24,6 +24,7 @@ import msgspec
 
 from proto import keys
 from proto.messages import (
+    Clock,
     ControllerStatus,
     CostGrid,
     Header,
@@ -87,6 +88,8 @@ class ControllerNode:
         node.subscribe(keys.PATH, self.on_path, mode="queue", depth=16, fetch_latest=True)
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.GOAL, self.on_goal, mode="queue", depth=16)
+        node.subscribe(keys.CLOCK, self.on_clock, mode="latest")
+        self._sim_started = False
         node.every(1.0 / cfg.rate_hz, self.on_tick)
         node.every(0.005, self.on_wall, wall=True)
         node.values["controller_pd"] = 1.0 if cfg.controller == "heading_pd" else 0.0
@@ -96,6 +99,16 @@ class ControllerNode:
         self.pose = msg
         if self._pending_ns is not None and msg.header.stamp_ns >= self._pending_ns:
             self._control()
+
+    def on_clock(self, msg: Clock, key: str) -> None:
+        # The first simulator reading re-phases the node's timers, which then first fire one
+        # period later; answer this reading at once so a lockstep simulator never waits.
+        if not self._sim_started and self.node.clock.is_sim:
+            self._sim_started = True
+            self._pending_ns, self._pending_wall = msg.header.stamp_ns, time.monotonic()
+            pose = self.pose
+            if pose is not None and pose.header.stamp_ns >= msg.header.stamp_ns:
+                self._control()
 
     def on_goal(self, msg: PositionGoal, key: str) -> None:
         self.goals[msg.goal_id] = msg
@@ -174,9 +187,9 @@ class ControllerNode:
         self.cmd_pub.put(
             VelocityCommand(
                 header=Header(stamp_ns=now_ns, frame_id="base"),
-                vx=d.twist.vx,
-                vy=d.twist.vy,
-                wz=d.twist.wz,
+                vx=float(d.twist.vx),  # plain floats: numpy scalars do not encode
+                vy=float(d.twist.vy),
+                wz=float(d.twist.wz),
             )
         )
         self.status_pub.put(
@@ -187,16 +200,16 @@ class ControllerNode:
                 controller=self.follower.controller_name,
                 message=d.message,
                 waypoint_index=d.waypoint_index,
-                cross_track_m=d.cross_track_m,
-                heading_error_rad=d.heading_error_rad,
-                distance_to_goal_m=d.distance_to_goal_m,
+                cross_track_m=float(d.cross_track_m),
+                heading_error_rad=float(d.heading_error_rad),
+                distance_to_goal_m=float(d.distance_to_goal_m),
             )
         )
         v = self.node.values
         v["cross_track_m"] = d.cross_track_m
         v["heading_error_rad"] = d.heading_error_rad
         v["distance_to_goal_m"] = d.distance_to_goal_m
-        v["cmd_vx_mps"], v["cmd_vy_mps"], v["cmd_wz_radps"] = d.twist
+        v["cmd_vx_mps"], v["cmd_vy_mps"], v["cmd_wz_radps"] = (float(a) for a in d.twist)
         self.node.status_message = f"{d.state}: {d.message}" if d.message else d.state
 
 

@@ -55,7 +55,7 @@ class PursuitConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     max_lateral_mps: float = 0.25  # cap on the lateral correction speed, m/s
     k_yaw: float = 2.0  # heading gain, 1/s
     yaw_lead_m: float = 0.3  # the body faces the path direction this far ahead, m
-    max_wz_radps: float = 1.0  # cap on the requested yaw rate, rad/s
+    max_wz_radps: float = 0.8  # cap on the requested yaw rate, rad/s
     face_path: bool = True  # turn the body to face the walking direction
     approach_m: float = 0.15  # final approach: steer straight at the last waypoint inside this
     k_goal: float = 1.5  # final approach speed per metre of distance, 1/s

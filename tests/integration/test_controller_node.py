@@ -1,0 +1,208 @@
+"""The controller process on a real router, driven in lockstep by a kinematic stand-in simulator.
+
+The test plays the simulator's part of the lockstep contract: publish Clock and Pose for a
+50 ms period, wait for a VelocityCommand stamped at or after that clock reading, integrate the
+command for the period, repeat. It checks that the controller answers every period (also when
+idle), follows an "ok" path to "reached", ignores and reports failed plans, stops on a stale
+pose, and that its gate stops the robot before lethal cost.
+"""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from proto import keys
+from proto.arrays import Array
+from proto.messages import (
+    LETHAL_OBSTACLE,
+    Clock,
+    ControllerStatus,
+    CostGrid,
+    Header,
+    Odometry,
+    Path,
+    Pose2D,
+    VelocityCommand,
+)
+from services.controller.geometry import Pose, Twist, integrate_twist
+from services.runtime.config import RuntimeConfig
+from services.runtime.node import Node
+from tests import support
+from tests.support import python_process, stop_process
+
+PERIOD_NS = 50_000_000
+T0_NS = 1_000_000_000_000  # sim time 1000 s: far below wall-clock stamps, so they cannot match
+
+
+@pytest.fixture(scope="module")
+def controller(router_endpoint: str) -> Iterator[subprocess.Popen[bytes]]:
+    """One controller process for the module, ready once it publishes (on wall time)."""
+    proc = python_process(["-m", "services.controller", "--connect", router_endpoint])
+    try:
+        with Node("ctlwait", support.runtime_for(router_endpoint)) as node:
+            wait_alive(node, proc)
+        yield proc
+    finally:
+        assert stop_process(proc) == 0
+
+
+class Lockstep:
+    """A kinematic holonomic robot answering to the controller in lockstep."""
+
+    def __init__(self, node: Node, pose: Pose) -> None:
+        self.node = node
+        self.pose = pose
+        self.t_ns = T0_NS
+        self.cmds: list[VelocityCommand] = []
+        self.status: ControllerStatus | None = None
+        self.clock_pub = node.publisher(keys.CLOCK)
+        self.pose_pub = node.publisher(keys.POSE)
+        self.path_pub = node.publisher(keys.PATH, latched=True)
+        self.cost_pub = node.publisher(keys.COSTMAP, latched=True)
+        node.subscribe(keys.CMD_VEL, lambda m, k: self.cmds.append(m), mode="queue")
+        node.subscribe(keys.CONTROLLER_STATUS, self._on_status, mode="latest")
+        self.pose_stamp_ns = self.t_ns
+
+    def _on_status(self, msg: ControllerStatus, key: str) -> None:
+        self.status = msg
+
+    def state(self) -> str:
+        return self.status.state if self.status is not None else "(no status yet)"
+
+    def answer(self, t_ns: int) -> VelocityCommand | None:
+        for c in self.cmds:
+            if t_ns <= c.header.stamp_ns < t_ns + PERIOD_NS:
+                return c
+        return None
+
+    def step(self, publish_pose: bool = True) -> VelocityCommand:
+        """One lockstep period; returns the command that answered it."""
+        t = self.t_ns
+        self.cmds = [c for c in self.cmds if c.header.stamp_ns >= t]
+        self.clock_pub.put(Clock(header=Header(stamp_ns=t), mode="lockstep"))
+        if publish_pose:
+            self.pose_stamp_ns = t
+            p = self.pose
+            self.pose_pub.put(Odometry(header=Header(stamp_ns=t), x=p.x, y=p.y, yaw=p.yaw))
+        assert self.node.spin(until=lambda: self.answer(t) is not None, timeout_s=3.0), (
+            f"no command answered sim time {t}"
+        )
+        cmd = self.answer(t)
+        assert cmd is not None
+        nxt = integrate_twist(self.pose, Twist(cmd.vx, cmd.vy, cmd.wz), 0.05)[0]
+        self.pose = Pose(float(nxt[0]), float(nxt[1]), float(nxt[2]))
+        self.t_ns += PERIOD_NS
+        return cmd
+
+    def put_path(
+        self, waypoints: list[tuple[float, float]], goal_id: str, status: str = "ok"
+    ) -> None:
+        """Publish a path and step until the controller's status shows it."""
+        msg = Path(
+            header=Header(stamp_ns=self.t_ns),
+            goal_id=goal_id,
+            status=status,  # type: ignore[arg-type]
+            message="" if status == "ok" else "test says no",
+            waypoints=Array.from_numpy(np.array(waypoints, dtype=np.float64).reshape(-1, 2), "<f8"),
+        )
+        self.path_pub.put(msg)
+        for _ in range(100):
+            self.step()
+            s = self.status
+            if s is not None and s.goal_id == goal_id and status == "ok":
+                return
+            if s is not None and status != "ok" and s.state == "idle" and "no_path" in s.message:
+                return
+        raise AssertionError(f"controller never took path {goal_id!r}: last status {self.status}")
+
+
+def wait_alive(node: Node, proc: subprocess.Popen[bytes]) -> None:
+    seen: list[VelocityCommand] = []
+    sub = node.subscribe(keys.CMD_VEL, lambda m, k: seen.append(m), mode="latest")
+    deadline = time.monotonic() + 15.0
+    while not seen and time.monotonic() < deadline:
+        assert proc.poll() is None, "controller exited early"
+        node.spin_once(0.05)
+    sub.undeclare()
+    assert seen, "controller published no command within 15 s"
+
+
+def test_lockstep_idle_then_follow_to_reached_then_failed_plan(
+    controller: subprocess.Popen[bytes], runtime: RuntimeConfig
+) -> None:
+    with Node("ctltest", runtime) as node:
+        sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
+        for _ in range(5):  # idle: every period is answered, with zero
+            cmd = sim.step()
+            assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
+        assert sim.state() == "idle"
+        sim.put_path([(0.0, 0.0), (1.5, 0.0), (1.5, 1.0)], "g1")
+        states = set()
+        for _ in range(400):
+            sim.step()
+            states.add(sim.state())
+            if sim.state() == "reached":
+                break
+        assert sim.state() == "reached", sim.status
+        assert "following" in states
+        assert sim.status is not None
+        assert sim.status.controller == "pursuit" and sim.status.goal_id == "g1"
+        assert math.hypot(sim.pose.x - 1.5, sim.pose.y - 1.0) <= 0.25
+        for _ in range(3):  # at the goal: still answered, at rest
+            cmd = sim.step()
+        assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
+        sim.put_path([], "g2", status="no_path")
+        assert sim.state() == "idle"
+        assert sim.status is not None and "test says no" in sim.status.message
+
+
+def test_stale_pose_stops_the_robot(
+    controller: subprocess.Popen[bytes], runtime: RuntimeConfig
+) -> None:
+    with Node("ctltest2", runtime) as node:
+        sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
+        sim.t_ns = T0_NS + 3_600 * 10**9  # later than the previous test's clock
+        sim.put_path([(0.0, 0.0), (5.0, 0.0)], "g3")
+        for _ in range(30):
+            cmd = sim.step()
+        assert cmd.vx > 0.2
+        for _ in range(14):  # 0.7 s of clock without a pose: the 0.5 s limit passes
+            cmd = sim.step(publish_pose=False)
+        assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
+        assert sim.status is not None and sim.status.state == "stopped_by_gate"
+        assert "pose" in sim.status.message
+
+
+def test_gate_stops_before_a_lethal_wall(
+    controller: subprocess.Popen[bytes], runtime: RuntimeConfig
+) -> None:
+    with Node("ctltest3", runtime) as node:
+        sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
+        sim.t_ns = T0_NS + 7_200 * 10**9
+        res = 0.05
+        data = np.zeros((80, 120), dtype=np.uint8)  # x -1..5 m, y -2..2 m
+        data[:, round((2.0 + 1.0) / res) :] = LETHAL_OBSTACLE  # a wall from x = 2 m on
+        sim.cost_pub.put(
+            CostGrid(
+                header=Header(stamp_ns=sim.t_ns),
+                resolution_m=res,
+                origin=Pose2D(x=-1.0, y=-2.0),
+                data=Array.from_numpy(data, "|u1"),
+            )
+        )
+        sim.put_path([(0.0, 0.0), (4.0, 0.0)], "g4")  # straight through the wall
+        seen_stop = False
+        for _ in range(300):
+            sim.step()
+            assert sim.pose.x < 2.0, "the robot entered lethal cost"
+            if sim.status is not None and sim.status.state == "stopped_by_gate":
+                seen_stop = True
+                break
+        assert seen_stop, sim.status
+        assert sim.pose.x > 1.6  # it walked up to the wall before stopping
