@@ -1,0 +1,1 @@
+"""Recorder: every sample under `footpath/**` into MCAP files (`python -m services.recorder`)."""

@@ -1,0 +1,346 @@
+"""The recorder's file side: raw footpath samples in, MCAP files out (no Zenoh here).
+
+`RunWriter.write(key, payload, log_time_ns)` decodes a sample strictly under its key's
+registered type and stores it as JSON on the key's own channel; a sample that does not decode
+(garbage, wrong type, NaN, a key with no registered type) is stored raw on the quarantine
+channel instead, so nothing that reached the recorder is ever dropped.
+
+File layout (the contract the reader, replay, viz and the mission runner code against):
+
+- one channel per concrete key, channel topic = the key (`footpath/digit/sim/pose`);
+- schema name `footpath.<TypeName>`, schema encoding `jsonschema`, data
+  `proto.codec.json_schema_bytes(type)`; message encoding `json`, data `proto.codec.to_json(msg)`;
+- log time = receive wall time (ns), publish time = `header.stamp_ns` (the log time for
+  messages without a header), sequence = `header.seq` (mod 2**32);
+- quarantine: topic `footpath/_quarantine`, JSON `{key, reason, payload_base64}` with a small
+  JSON schema, log time = receive time.
+
+Chunks are zstd-compressed and closed at least every `flush_period_s` (`tick`), and the file
+object is flushed with them, so a killed recorder loses at most that much. `close()` writes the
+summary and index. Rotation by size or duration starts a new, self-contained file.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Final, Literal
+
+import msgspec
+from mcap.well_known import MessageEncoding, SchemaEncoding
+from mcap.writer import CompressionType, Writer
+
+from proto import codec, keys
+from proto.messages import Message
+
+QUARANTINE_TOPIC: Final = f"{keys.ROOT}/_quarantine"
+QUARANTINE_SCHEMA_NAME: Final = "footpath.QuarantinedSample"
+LIBRARY: Final = "footpath-recorder"
+_U32: Final = 0xFFFF_FFFF
+
+Compression = Literal["zstd", "lz4", "none"]
+_COMPRESSION: Final[dict[str, CompressionType]] = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
+
+
+class QuarantinedSample(msgspec.Struct, frozen=True, kw_only=True):
+    """A sample that did not decode under its key's type, kept as received."""
+
+    key: str  # the key it arrived on
+    reason: str  # why it did not decode
+    payload_base64: str  # the raw payload, base64
+
+
+def quarantine_schema_bytes() -> bytes:
+    """JSON schema of the quarantine channel's messages."""
+    schema = {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": QUARANTINE_SCHEMA_NAME,
+        "type": "object",
+        "properties": {
+            "key": {"type": "string"},
+            "reason": {"type": "string"},
+            "payload_base64": {"type": "string", "contentEncoding": "base64"},
+        },
+        "required": ["key", "reason", "payload_base64"],
+    }
+    return json.dumps(schema, sort_keys=True).encode()
+
+
+class RecorderFileError(RuntimeError):
+    """An output file cannot be created or written."""
+
+
+@dataclass
+class ChannelStats:
+    """What one file holds for one channel."""
+
+    type_name: str
+    messages: int = 0
+    payload_bytes: int = 0  # JSON bytes stored
+    first_log_ns: int = 0
+    last_log_ns: int = 0
+
+
+@dataclass
+class FileStats:
+    """What one finished (or current) output file holds."""
+
+    path: Path
+    channels: dict[str, ChannelStats] = field(default_factory=dict)
+    quarantined: int = 0
+    chunks_forced: int = 0  # chunk boundaries forced by time (flush period)
+    file_bytes: int = 0
+    first_log_ns: int = 0
+    last_log_ns: int = 0
+
+    @property
+    def messages(self) -> int:
+        return sum(c.messages for c in self.channels.values())
+
+    @property
+    def duration_s(self) -> float:
+        return max(0, self.last_log_ns - self.first_log_ns) / 1e9
+
+
+def unique_path(path: Path) -> Path:
+    """`path` itself if free, else `stem-1.mcap`, `stem-2.mcap`, ... (never overwrite a run)."""
+    if not path.exists():
+        return path
+    n = 1
+    while True:
+        candidate = path.with_name(f"{path.stem}-{n}{path.suffix}")
+        if not candidate.exists():
+            return candidate
+        n += 1
+
+
+def default_path(directory: str | Path, now_s: float | None = None) -> Path:
+    """`<directory>/<UTC timestamp>.mcap`, e.g. `runs/20261214T171200Z.mcap`, made unique."""
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime(time.time() if now_s is None else now_s))
+    return unique_path(Path(directory) / f"{stamp}.mcap")
+
+
+class _File:
+    """One open MCAP file with its channels (ids are per file)."""
+
+    def __init__(
+        self, path: Path, compression: Compression, chunk_size: int, metadata: dict[str, str]
+    ) -> None:
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            # Exclusive create: two recorders never write into the same file.
+            self.stream: io.BufferedWriter = open(path, "xb")  # noqa: SIM115 (closed in close())
+        except OSError as exc:
+            raise RecorderFileError(f"cannot create recording {path}: {exc}") from None
+        self.path = path
+        self.writer = Writer(
+            self.stream, chunk_size=chunk_size, compression=_COMPRESSION[compression]
+        )
+        self.writer.start(profile="", library=LIBRARY)
+        if metadata:
+            self.writer.add_metadata("footpath", metadata)
+        self.stream.flush()  # a recorder killed at once still leaves a readable file
+        self.schemas: dict[str, int] = {}  # schema name -> id
+        self.channels: dict[str, int] = {}  # topic -> channel id
+        self.stats = FileStats(path)
+        self.opened_mono = time.monotonic()
+        self.dirty = False  # messages added since the last flush
+        self.dirty_since_mono = 0.0  # when the first of them was added
+
+    def channel(self, topic: str, schema_name: str, schema: Callable[[], bytes]) -> int:
+        ch = self.channels.get(topic)
+        if ch is None:
+            sid = self.schemas.get(schema_name)
+            if sid is None:
+                sid = self.writer.register_schema(
+                    name=schema_name, encoding=SchemaEncoding.JSONSchema, data=schema()
+                )
+                self.schemas[schema_name] = sid
+            ch = self.writer.register_channel(
+                topic=topic, message_encoding=MessageEncoding.JSON, schema_id=sid
+            )
+            self.channels[topic] = ch
+        return ch
+
+    def add(self, ch: int, topic: str, type_name: str, log_ns: int, pub_ns: int, seq: int,
+            data: bytes) -> None:  # fmt: skip
+        self.writer.add_message(ch, log_time=log_ns, data=data, publish_time=pub_ns, sequence=seq)
+        if not self.dirty:
+            self.dirty = True
+            self.dirty_since_mono = time.monotonic()
+        st = self.stats
+        cs = st.channels.get(topic)
+        if cs is None:
+            cs = st.channels[topic] = ChannelStats(type_name, first_log_ns=log_ns)
+        cs.messages += 1
+        cs.payload_bytes += len(data)
+        cs.last_log_ns = log_ns
+        if st.first_log_ns == 0:
+            st.first_log_ns = log_ns
+        st.last_log_ns = max(st.last_log_ns, log_ns)
+
+    def flush(self) -> None:
+        """Close the chunk in progress and push everything to the OS."""
+        self.writer.flush()
+        self.stream.flush()
+        self.dirty = False
+
+    def size(self) -> int:
+        return self.stream.tell()
+
+    def close(self) -> FileStats:
+        self.writer.finish()
+        self.stream.flush()
+        os.fsync(self.stream.fileno())
+        self.stats.file_bytes = self.stream.tell()
+        self.stream.close()
+        return self.stats
+
+
+class RunWriter:
+    """Writes one recording run: one MCAP file, or several with rotation."""
+
+    def __init__(
+        self,
+        path: Path,
+        *,
+        compression: Compression = "zstd",
+        chunk_size_bytes: int = 1 << 20,
+        flush_period_s: float = 1.0,
+        rotate_size_bytes: int = 0,
+        rotate_duration_s: float = 0.0,
+        metadata: dict[str, str] | None = None,
+    ) -> None:
+        if not flush_period_s > 0:
+            raise ValueError(f"flush_period_s must be positive, got {flush_period_s}")
+        self._base = path
+        self._compression: Compression = compression
+        self._chunk_size = chunk_size_bytes
+        self._flush_period_s = flush_period_s
+        self._rotate_size = rotate_size_bytes
+        self._rotate_duration_s = rotate_duration_s
+        self._metadata = dict(metadata or {})
+        # key -> (type, schema name) for keys that have a registered type; None = no type.
+        self._types: dict[str, tuple[type[Message], str] | None] = {}
+        self.finished: list[FileStats] = []
+        self._part = 0
+        self._file: _File | None = self._open(unique_path(path))
+
+    # ------------------------------------------------------------------ files
+    def _open(self, path: Path) -> _File:
+        meta = dict(self._metadata, part=str(self._part))
+        return _File(path, self._compression, self._chunk_size, meta)
+
+    @property
+    def path(self) -> Path:
+        """The file being written now."""
+        if self._file is None:
+            raise RecorderFileError("the run is closed")
+        return self._file.path
+
+    @property
+    def current(self) -> FileStats:
+        if self._file is None:
+            raise RecorderFileError("the run is closed")
+        return self._file.stats
+
+    @property
+    def bytes_written(self) -> int:
+        """Bytes in the current file so far (the open chunk not included)."""
+        return self._file.size() if self._file is not None else 0
+
+    def _rotate(self) -> None:
+        assert self._file is not None
+        self.finished.append(self._file.close())
+        self._part += 1
+        b = self._base
+        self._file = self._open(unique_path(b.with_name(f"{b.stem}-{self._part:03d}{b.suffix}")))
+
+    # ------------------------------------------------------------------ samples
+    def _type_of(self, key: str) -> tuple[type[Message], str] | None:
+        try:
+            return self._types[key]
+        except KeyError:
+            try:
+                tp = keys.type_for_key(key)
+                entry: tuple[type[Message], str] | None = (tp, f"footpath.{tp.__name__}")
+            except keys.KeyExprError:
+                entry = None
+            self._types[key] = entry
+            return entry
+
+    def write(self, key: str, payload: bytes, log_time_ns: int) -> bool:
+        """Record one sample; returns False if it went to quarantine."""
+        f = self._file
+        if f is None:
+            raise RecorderFileError("the run is closed")
+        entry = self._type_of(key)
+        if entry is None:
+            self._quarantine(key, payload, log_time_ns, "no message type is registered for key")
+            return False
+        tp, schema_name = entry
+        try:
+            msg = codec.decode_as(tp, payload, key)
+        except codec.ProtoDecodeError as exc:
+            self._quarantine(key, payload, log_time_ns, exc.reason)
+            return False
+        header = getattr(msg, "header", None)
+        pub_ns, seq = (
+            (header.stamp_ns, header.seq & _U32) if header is not None else (log_time_ns, 0)
+        )
+        ch = f.channels.get(key)
+        if ch is None:
+            ch = f.channel(key, schema_name, lambda: codec.json_schema_bytes(tp))
+        f.add(ch, key, tp.__name__, log_time_ns, pub_ns, seq, codec.to_json(msg))
+        return True
+
+    def quarantine(self, key: str, payload: bytes, log_time_ns: int, reason: str) -> None:
+        """Store a sample the recorder refuses to decode (e.g. a delete sample) raw."""
+        self._quarantine(key, payload, log_time_ns, reason)
+
+    def _quarantine(self, key: str, payload: bytes, log_time_ns: int, reason: str) -> None:
+        f = self._file
+        assert f is not None
+        ch = f.channel(QUARANTINE_TOPIC, QUARANTINE_SCHEMA_NAME, quarantine_schema_bytes)
+        rec = QuarantinedSample(
+            key=key, reason=reason, payload_base64=base64.b64encode(payload).decode()
+        )
+        data = msgspec.json.encode(rec)
+        f.add(ch, QUARANTINE_TOPIC, "QuarantinedSample", log_time_ns, log_time_ns, 0, data)
+        f.stats.quarantined += 1
+
+    # ------------------------------------------------------------------ time
+    def tick(self, now_mono: float | None = None) -> None:
+        """Force a chunk boundary once the flush period has passed; rotate when due.
+
+        Call it often (the node calls it after every batch and from a timer).
+        """
+        f = self._file
+        if f is None:
+            return
+        now = time.monotonic() if now_mono is None else now_mono
+        # The period counts from the oldest message not yet on disk.
+        if f.dirty and now - f.dirty_since_mono >= self._flush_period_s:
+            f.flush()
+            f.stats.chunks_forced += 1
+        if (self._rotate_size and f.size() >= self._rotate_size) or (
+            self._rotate_duration_s and now - f.opened_mono >= self._rotate_duration_s
+        ):
+            self._rotate()
+
+    def close(self) -> list[FileStats]:
+        """Finish the current file (summary and index); returns every file of the run."""
+        if self._file is not None:
+            self.finished.append(self._file.close())
+            self._file = None
+        return list(self.finished)

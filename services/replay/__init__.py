@@ -1,0 +1,1 @@
+"""Replay: recordings back onto the bus with their original timing, or to Rerun `.rrd`."""
