@@ -1,0 +1,216 @@
+"""footpath over three hosts made with network namespaces, one Zenoh router each, joined by TCP.
+
+`deploy/multihost/netns.sh` makes the hosts sim / nav / rec and starts their routers; the echo
+service (stand-in for the planner) runs on nav through `run_stack.sh`; probes on sim and rec
+publish goals and print what crosses, stamped with the machine-wide monotonic clock. The tests
+show goals and paths crossing the hosts, and that unplugging sim's cable stops delivery at once,
+lets sim notice the far service is gone within about the routers' 0.5 s lease, and that
+replugging it resumes delivery. Needs root and `ip netns`; skips with the reason otherwise.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import json
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+
+from services.runtime import netns
+from tests.support import ROOT, wait_for
+
+pytestmark = pytest.mark.slow
+
+RUN_STACK = ROOT / "deploy" / "multihost" / "run_stack.sh"
+GOALS_HZ = 20.0
+
+
+@dataclass
+class Probe:
+    """A `netns probe` process and the JSON events it printed so far."""
+
+    proc: subprocess.Popen[str]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    other: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if line.startswith("{"):
+                self.events.append(json.loads(line))
+            else:
+                self.other.append(line.rstrip())
+
+    def times(self, event: str, after: float = 0.0) -> list[float]:
+        return [e["t"] for e in list(self.events) if e["event"] == event and e["t"] > after]
+
+    def first(self, event: str, after: float) -> float | None:
+        ts = self.times(event, after)
+        return ts[0] if ts else None
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def start_probe(hosts: netns.Hosts, host: str, *extra: str) -> Probe:
+    args = ["-m", "services.runtime.netns", "probe", "--connect", netns.endpoint(host), *extra]
+    probe = Probe(hosts.python(host, args))
+    wait_for(lambda: probe.first("ready", 0.0) is not None, 15, f"probe on {host} ready")
+    return probe
+
+
+@pytest.fixture(scope="module")
+def hosts() -> Iterator[netns.Hosts]:
+    reason = netns.netns_unavailable()
+    if reason is not None:
+        pytest.skip(reason)
+    h = netns.Hosts(prefix=f"fpt{os.getpid() % 100000}")
+    try:
+        h.up()
+        yield h
+    finally:
+        h.down()
+
+
+@pytest.fixture(scope="module")
+def echo_on_nav(hosts: netns.Hosts) -> Iterator[int]:
+    """The echo service started on host nav by run_stack.sh (its pid)."""
+    done = subprocess.run(
+        [str(RUN_STACK), "--bg", "nav", "services.runtime.echo"],
+        env=hosts.env,
+        capture_output=True,
+        text=True,
+        timeout=20,
+        check=True,
+    )
+    pid = int(done.stdout.strip())
+    yield pid
+    with contextlib.suppress(ProcessLookupError):
+        os.kill(pid, signal.SIGTERM)
+
+
+@pytest.fixture(scope="module")
+def probes(hosts: netns.Hosts, echo_on_nav: int) -> Iterator[dict[str, Probe]]:
+    """A goal publisher on sim and a listener on rec, both watching the echo service's token."""
+    sim = start_probe(hosts, "sim", "--goals-hz", str(GOALS_HZ), "--watch-alive", "echo")
+    rec = start_probe(hosts, "rec", "--watch-alive", "echo")
+    try:
+        yield {"sim": sim, "rec": rec}
+    finally:
+        sim.stop()
+        rec.stop()
+
+
+def test_each_host_runs_its_own_router_on_its_address(hosts: netns.Hosts) -> None:
+    for host in netns.HOSTS:
+        ns = hosts.namespace(host)
+        out = subprocess.run(
+            ["ip", "netns", "exec", ns, "ss", "-Hltn", f"sport = :{netns.PORT}"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout
+        assert f"{netns.address(host)}:{netns.PORT}" in out, (host, out, hosts.router_log(host))
+    # The caller's own namespace gained no 10.77.0.0/24 address.
+    assert (
+        "10.77.0."
+        not in subprocess.run(
+            ["ip", "-br", "addr"], capture_output=True, text=True, check=True
+        ).stdout
+    )
+
+
+def test_goals_and_paths_cross_three_hosts(probes: dict[str, Probe]) -> None:
+    sim, rec = probes["sim"], probes["rec"]
+    # Goal on sim -> router sim -> router nav -> echo -> path back to sim and on to rec.
+    wait_for(lambda: len(sim.times("path")) >= 10, 20, "paths from nav on sim")
+    wait_for(lambda: len(rec.times("path")) >= 10, 10, "paths from nav on rec")
+    assert sim.first("alive", 0.0) is not None, "sim never saw the echo service's token"
+    assert rec.first("alive", 0.0) is not None, "rec never saw the echo service's token"
+    sent = {e["goal_id"] for e in sim.events if e["event"] == "goal"}
+    echoed = {e["goal_id"] for e in sim.events if e["event"] == "path"}
+    assert echoed <= sent and len(echoed) >= 10
+
+
+def test_cut_stops_delivery_far_side_notices_restore_resumes(
+    hosts: netns.Hosts, probes: dict[str, Probe]
+) -> None:
+    sim, rec = probes["sim"], probes["rec"]
+    wait_for(lambda: len(sim.times("path")) >= 5, 20, "paths flowing before the cut")
+
+    t_cut0 = time.monotonic()
+    hosts.cut("sim")
+    t_cut = time.monotonic()
+    wait_for(lambda: sim.first("gone", t_cut0) is not None, 5, "sim noticing echo is gone")
+    t_gone = sim.first("gone", t_cut0)
+    assert t_gone is not None
+    time.sleep(1.0)  # a quiet second: any path now would have crossed a cut cable
+    t_restore0 = time.monotonic()
+    late = sim.times("path", after=t_cut + 0.05)
+    lost_goals = len(sim.times("goal", after=t_cut))
+    # nav and rec are still joined: rec keeps seeing the echo service.
+    assert rec.first("gone", t_cut0) is None
+
+    hosts.restore("sim")
+    t_restore = time.monotonic()
+    wait_for(lambda: sim.first("alive", t_restore0) is not None, 10, "echo alive again on sim")
+    wait_for(lambda: sim.first("path", t_restore0) is not None, 10, "paths again on sim")
+    t_alive = sim.first("alive", t_restore0)
+    t_path = sim.first("path", t_restore0)
+    assert t_alive is not None and t_path is not None
+
+    detect_s = t_gone - t_cut0
+    print(
+        f"\nmultihost: cut->gone {detect_s:.3f} s (lease 0.5 s); restore->alive "
+        f"{t_alive - t_restore:.3f} s, restore->first path {t_path - t_restore:.3f} s; "
+        f"goals sent into the cut: {lost_goals}, paths delivered across it: {len(late)}"
+    )
+    assert late == [], f"{len(late)} paths crossed a cut cable"
+    assert lost_goals >= GOALS_HZ * 0.5  # the publisher kept going, so there was traffic to stop
+    assert detect_s <= 1.5, f"the far side noticed the cut after {detect_s:.2f} s"
+    assert t_alive - t_restore <= 5.0
+
+
+def test_down_stops_processes_and_removes_namespaces(hosts: netns.Hosts) -> None:
+    other = netns.Hosts(prefix=f"fpd{os.getpid() % 100000}")
+    try:
+        other.up()
+        names = [other.namespace(h) for h in (*netns.HOSTS, "hub")]
+        pids = subprocess.run(
+            ["ip", "netns", "pids", names[0]], capture_output=True, text=True, check=True
+        ).stdout.split()
+        assert pids, "no router runs on the sim host"
+    finally:
+        other.down()
+    listed = subprocess.run(
+        ["ip", "netns", "list"], check=True, capture_output=True, text=True
+    ).stdout
+    assert not any(n in listed.split() for n in names)
+    for pid in pids:
+        # Dead processes linger as zombies until init reaps them: those count as stopped.
+        wait_for(functools.partial(_stopped, pid), 2, f"router {pid} to stop after down")
+
+
+def _stopped(pid: str) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
