@@ -24,7 +24,7 @@ from pathlib import Path
 import rerun as rr
 import rerun.blueprint as rrb
 from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader, SeekingReader, make_reader
+from mcap.reader import McapReader, NonSeekingReader, make_reader
 from tqdm import tqdm
 
 from proto import codec, keys
@@ -97,7 +97,7 @@ def mcap_to_rrd(
     stats = ConvertStats(mcap_path=str(src), rrd_path=str(dst))
     t0 = time.perf_counter()
     with src.open("rb") as fh:
-        reader: SeekingReader | NonSeekingReader
+        reader: McapReader | NonSeekingReader
         try:
             reader = make_reader(fh)
             summary = reader.get_summary()

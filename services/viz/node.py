@@ -77,17 +77,32 @@ def default_rrd_path() -> Path:
     return REPO_ROOT / "runs" / time.strftime("viz_%Y%m%dT%H%M%SZ.rrd", time.gmtime())
 
 
+def check_config(cfg: VizConfig) -> None:
+    """Raise `ConfigError` naming the first bad setting of `cfg`."""
+    if cfg.serve and cfg.serve_bind not in LOOPBACK and not cfg.allow_remote:
+        raise ConfigError(
+            f"viz.serve_bind={cfg.serve_bind!r} is not loopback; set viz.allow_remote=true "
+            "to serve on other interfaces"
+        )
+    if cfg.serve and not 0 < cfg.serve_port < 65536:
+        raise ConfigError(f"viz.serve_port={cfg.serve_port} is not a TCP port")
+    if cfg.connect and not cfg.connect.startswith(("rerun://", "rerun+http://", "rerun+https://")):
+        raise ConfigError(
+            f"viz.connect={cfg.connect!r} must be a rerun:// or rerun+http(s):// URL "
+            "ending in /proxy"
+        )
+    for name in ("state_depth", "series_depth", "pose_depth"):
+        if getattr(cfg, name) < 1:
+            raise ConfigError(f"viz.{name} must be at least 1, got {getattr(cfg, name)}")
+    if not cfg.flush_period_s > 0:
+        raise ConfigError(f"viz.flush_period_s must be positive, got {cfg.flush_period_s}")
+
+
 def make_sinks(cfg: VizConfig) -> list[Any]:
     """The Rerun sinks `cfg` asks for; a `ConfigError` names a bad setting."""
+    check_config(cfg)
     sinks: list[Any] = []
     if cfg.serve:
-        if cfg.serve_bind not in LOOPBACK and not cfg.allow_remote:
-            raise ConfigError(
-                f"viz.serve_bind={cfg.serve_bind!r} is not loopback; set viz.allow_remote=true "
-                "to serve on other interfaces"
-            )
-        if not 0 < cfg.serve_port < 65536:
-            raise ConfigError(f"viz.serve_port={cfg.serve_port} is not a TCP port")
         sinks.append(
             rr.GrpcServerSink(
                 bind_ip=cfg.serve_bind,
@@ -96,11 +111,6 @@ def make_sinks(cfg: VizConfig) -> list[Any]:
             )
         )
     if cfg.connect:
-        if not cfg.connect.startswith(("rerun://", "rerun+http://", "rerun+https://")):
-            raise ConfigError(
-                f"viz.connect={cfg.connect!r} must be a rerun:// or rerun+http(s):// URL "
-                "ending in /proxy"
-            )
         sinks.append(rr.GrpcSink(cfg.connect))
     rrd = cfg.rrd_path
     if rrd or not sinks:
@@ -114,9 +124,7 @@ class Bridge:
     """Wires a Node's subscriptions to a `RerunMapper`; a context manager owning the stream."""
 
     def __init__(self, node: Node, cfg: VizConfig, sinks: Sequence[Any] | None = None) -> None:
-        for name in ("state_depth", "series_depth", "pose_depth"):
-            if getattr(cfg, name) < 1:
-                raise ConfigError(f"viz.{name} must be at least 1, got {getattr(cfg, name)}")
+        check_config(cfg)
         self.node = node
         self.cfg = cfg
         self.rec = rr.RecordingStream(cfg.application_id)
@@ -189,6 +197,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = standard_parser("viz", __doc__ or "").parse_args(argv)
     try:
         cfg, rt = load_all("viz", VizConfig, args)
+        check_config(cfg)  # before opening a session, so a typo fails at once
         with Node("viz", rt) as node, setup(node, cfg):
             node.spin()
     except ConfigError as exc:
