@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test lint bench clean
+.PHONY: setup test lint bench clean view
 
 setup: $(STAMP)
 
@@ -25,6 +25,18 @@ lint: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) -m tests.bench $(ROOMS)
+
+# Open the newest .rrd under runs/ in Rerun (headless: print how to serve it on loopback).
+view:
+	@f=$$(ls -t runs/*.rrd runs/*/*.rrd 2>/dev/null | head -n 1); \
+	if [ -z "$$f" ]; then \
+		echo "no .rrd under runs/: record one with 'python -m services.viz' or convert a run with 'python -m services.viz.convert RUN.mcap'"; exit 1; \
+	elif [ -n "$$DISPLAY$$WAYLAND_DISPLAY" ]; then \
+		echo "opening $$f"; $(VENV)/bin/rerun "$$f"; \
+	else \
+		echo "no display here; serve $$f to a browser with:"; \
+		echo "  $(VENV)/bin/rerun --serve-web --bind 127.0.0.1 $$f"; \
+	fi
 
 clean:
 	rm -rf $(VENV) build *.egg-info
