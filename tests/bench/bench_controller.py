@@ -1,0 +1,196 @@
+"""Controller benchmark: both trackers walking the simulator (in-process) along planned routes.
+
+For each world (the `office` world's default route is the one the issue's targets are about)
+the route is planned with the planner core's A* on a cost grid inflated by the 0.35 m safety
+margin, its collinear cells merged into waypoints. The simulator core (MuJoCo walker with
+acceleration ramps, servo lag and a 3 cm gait sway) is then driven in lockstep by
+`Follower` -- the same decision code the controller node runs -- once with the thesis's PD
+heading controller and once with the pursuit tracker, the gate checking a cost grid whose
+inscribed band is the body radius (0.25 m). Reported: cross-track error against the planned
+path (mean, 95th percentile, max), time to goal, contact events, least clearance from the
+body's centre to an obstacle, and the controller's compute time per tick.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from services.controller.follower import ControllerName, Follower, FollowerConfig
+from services.controller.gate import CostLookup
+from services.controller.geometry import Polyline, Pose
+from services.mapper.costs import cell_edge_allowance, inflation_costs
+from services.planner.astar import AStarGrid
+from sim.core import SimConfig, Simulator
+from sim.world import World, load_world
+from tests.bench.harness import Report
+
+RESOLUTION_M = 0.05
+MARGIN_M = 0.35  # planning safety margin (DESIGN.md)
+BODY_RADIUS_M = 0.25  # the simulated body; the gate's inscribed band
+TIME_LIMIT_S = 240.0
+TARGET_MEAN_M, TARGET_MAX_M = 0.05, 0.15  # for the pursuit tracker on the office route
+WORLDS = ("office", "corridor", "maze")
+
+
+@dataclass(frozen=True)
+class Route:
+    world: World
+    waypoints: npt.NDArray[np.float64]  # (N, 2), m
+    length_m: float
+    gate_costs: CostLookup
+
+
+@dataclass(frozen=True)
+class Result:
+    controller: str
+    state: str
+    time_to_goal_s: float
+    mean_ct_m: float
+    p95_ct_m: float
+    max_ct_m: float
+    contact_steps: int
+    min_clearance_m: float
+    final_error_m: float
+    tick_us: float  # median controller compute per tick
+
+
+def plan_route(name: str) -> Route:
+    world = load_world(name)
+    if world.goal is None:
+        raise ValueError(f"world {name} has no default goal")
+    grid = world.to_grid(RESOLUTION_M)
+    occupied = grid.occupancy == 100
+    allowance = cell_edge_allowance(RESOLUTION_M)
+    plan_costs = inflation_costs(occupied, RESOLUTION_M, MARGIN_M + allowance, 1.0, 4.0)
+    gate_costs = inflation_costs(occupied, RESOLUTION_M, BODY_RADIUS_M + allowance, 1.0, 4.0)
+    ox, oy = grid.origin_x, grid.origin_y
+
+    def cell(x: float, y: float) -> tuple[int, int]:
+        return int((x - ox) / RESOLUTION_M), int((y - oy) / RESOLUTION_M)
+
+    found = AStarGrid(plan_costs).plan(cell(*world.start[:2]), cell(*world.goal))
+    centres = (found.cells + 0.5) * RESOLUTION_M + np.array([ox, oy])
+    step = np.diff(found.cells, axis=0)
+    turns = [i for i in range(1, len(step)) if (step[i] != step[i - 1]).any()]
+    waypoints = centres[[0, *turns, len(centres) - 1]]
+    return Route(
+        world,
+        waypoints,
+        float(found.length * RESOLUTION_M),
+        CostLookup(gate_costs, RESOLUTION_M, ox, oy),
+    )
+
+
+def drive(route: Route, controller: ControllerName) -> Result:
+    sim = Simulator(route.world, SimConfig())
+    follower = Follower(FollowerConfig(controller=controller))
+    follower.set_costs(route.gate_costs)
+    follower.set_path(route.waypoints, sim.time_ns, route.world.name)
+    path = Polyline(route.waypoints)
+    errors: list[float] = []
+    ticks: list[float] = []
+    contact_steps = 0
+    min_clear = math.inf
+    state = "following"
+    for _ in range(int(TIME_LIMIT_S / sim.config.control_period_s)):
+        p = sim.pose()
+        t0 = time.perf_counter()
+        d = follower.step(Pose(p.x, p.y, p.yaw), sim.time_ns, sim.time_ns)
+        ticks.append(time.perf_counter() - t0)
+        state = d.state
+        if state in ("reached", "blocked"):
+            break
+        sim.step(*d.twist)
+        q = sim.pose()
+        errors.append(abs(path.project(q.x, q.y).cross_track_m))
+        contact_steps += bool(sim.contacts())
+        min_clear = min(min_clear, sim.clearance())
+    e = np.asarray(errors)
+    q = sim.pose()
+    gx, gy = path.end
+    return Result(
+        controller,
+        state,
+        sim.time_ns / 1e9,
+        float(e.mean()),
+        float(np.percentile(e, 95)),
+        float(e.max()),
+        contact_steps,
+        min_clear,
+        math.hypot(q.x - gx, q.y - gy),
+        float(np.median(ticks) * 1e6),
+    )
+
+
+def run(report: Report) -> None:
+    report.heading("Path tracking in the simulator: thesis PD heading controller vs pursuit")
+    report.note(
+        f"Simulator core in-process (`sim.core.Simulator`, default `SimConfig`: 50 ms lockstep "
+        f"period, 1 m/s² setpoint ramps, 0.05 s servo lag, 3 cm gait sway at 1.5 Hz). Routes: "
+        f"each world's default start → goal, planned with `services.planner.astar` on a "
+        f"{RESOLUTION_M} m grid inflated by the {MARGIN_M} m margin, collinear cells merged. "
+        f"The controller runs `services.controller.follower.Follower` with default settings "
+        f"(the node's code path) and its gate checks a cost grid inscribed at the "
+        f"{BODY_RADIUS_M} m body radius. Cross-track = distance from the body centre to the "
+        f"planned polyline after every period. Targets (issue 7, office route, pursuit): "
+        f"mean ≤ {TARGET_MEAN_M * 100:.0f} cm, max ≤ {TARGET_MAX_M * 100:.0f} cm, no contacts."
+    )
+    rows = []
+    for name in WORLDS:
+        route = plan_route(name)
+        for controller in ("heading_pd", "pursuit"):
+            r = drive(route, controller)
+            target = ""
+            if name == "office" and controller == "pursuit":
+                ok = (
+                    r.mean_ct_m <= TARGET_MEAN_M
+                    and r.max_ct_m <= TARGET_MAX_M
+                    and r.contact_steps == 0
+                    and r.state == "reached"
+                )
+                target = "met" if ok else "NOT met"
+            rows.append(
+                [
+                    name,
+                    f"{route.length_m:.1f} m / {len(route.waypoints)} wp",
+                    controller,
+                    r.state,
+                    f"{r.time_to_goal_s:.1f}",
+                    f"{r.mean_ct_m * 100:.1f}",
+                    f"{r.p95_ct_m * 100:.1f}",
+                    f"{r.max_ct_m * 100:.1f}",
+                    r.contact_steps,
+                    f"{r.min_clearance_m:.3f}",
+                    f"{r.final_error_m * 100:.1f}",
+                    f"{r.tick_us:.0f}",
+                    target,
+                ]
+            )
+    report.table(
+        [
+            "world",
+            "route",
+            "controller",
+            "end state",
+            "time to goal (s)",
+            "mean ct (cm)",
+            "p95 ct (cm)",
+            "max ct (cm)",
+            "contact periods",
+            "min clearance (m)",
+            "final error (cm)",
+            "tick (µs)",
+            "target",
+        ],
+        rows,
+    )
+    report.note(
+        "Min clearance is from the body centre to the nearest obstacle surface (the body "
+        f"itself is {BODY_RADIUS_M} m in radius). Time to goal is simulated time until the "
+        "goal checker reports reached (0.25 m tolerance, tracker settled)."
+    )
