@@ -6,13 +6,13 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pyarrow as pa
+import pyarrow as pa  # type: ignore[import-untyped]
 import pytest
 import rerun.chunk as rrc
 
 from proto import keys
 from services.viz import convert, mapping
-from services.viz.synthetic import QUARANTINE_TOPIC, MissionSpec, write_mission
+from services.viz.synthetic import QUARANTINE_TOPIC, Mission, MissionSpec, write_mission
 from tests.support import ROOT
 from tests.unit.test_viz_mapping import read_rrd
 
@@ -20,7 +20,7 @@ SPEC = MissionSpec(duration_s=3.0, grid_cells=60, circles=10)
 
 
 @pytest.fixture(scope="module")
-def mission(tmp_path_factory: pytest.TempPathFactory):  # type: ignore[no-untyped-def]
+def mission(tmp_path_factory: pytest.TempPathFactory) -> Mission:
     return write_mission(tmp_path_factory.mktemp("mission") / "run.mcap", SPEC)
 
 
@@ -126,3 +126,28 @@ def test_command_line_prints_a_summary(mission, tmp_path: Path) -> None:
     assert f"wrote {out}" in proc.stdout
     assert "msg" in proc.stderr  # the tqdm progress bar
     assert out.stat().st_size > 0
+
+
+def test_a_recording_written_by_the_recorder_converts(tmp_path: Path) -> None:
+    # The recorder's own writer defines the file layout; convert what it writes, quarantine too.
+    from proto import codec
+    from proto.messages import Header, Odometry, PositionGoal
+    from services.recorder.writer import RunWriter
+
+    run = RunWriter(tmp_path / "rec.mcap")
+    pose_key = keys.POSE.key()
+    for k in range(20):
+        msg = Odometry(header=Header(stamp_ns=k * 10_000_000, seq=k), x=0.1 * k, vx=0.2)
+        assert run.write(pose_key, codec.encode(msg), log_time_ns=1_000 + k * 10_000_000)
+    goal = PositionGoal(header=Header(stamp_ns=5), goal_id="g", x=3.0, y=4.0)
+    run.write(keys.GOAL.key(), codec.encode(goal), log_time_ns=2_000)
+    run.write(pose_key, b"\xc1 not msgpack", log_time_ns=3_000)  # quarantined by the recorder
+    (stats_file,) = run.close()
+    stats = convert.mcap_to_rrd(stats_file.path, tmp_path / "rec.rrd", progress=False)
+    assert stats.quarantined == 1
+    assert stats.decode_errors == 0
+    got = read_rrd(tmp_path / "rec.rrd")
+    p = mapping.EntityPaths(keys.DEFAULT_ROBOT)
+    assert got[p.pose]["Points2D:positions"] == 20
+    assert got[p.velocity("vx", "measured")]["Scalars:scalars"] == 20
+    assert got[p.goal]["Points2D:positions"] == 1
