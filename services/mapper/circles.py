@@ -1,0 +1,450 @@
+"""Occupancy grid -> circle C-space: the thesis's Algorithm 1 and a tighter cover of our own.
+
+Coordinates: cell (ix, iy) (column, row from the bottom) is the square
+`[ix, ix+1] x [iy, iy+1]` in cell units; the map-frame point of cell units `(u, v)` is
+`origin + R(yaw)·(u, v)·resolution`. Circles come out in metres in the map frame.
+
+**Algorithm 1 (`thesis_circles`)**, faithful to section 3.1: 8-connected components
+(OpenCV `connectedComponentsWithStats`); every component becomes a circle at its centroid
+(the mean of its cell centres) with radius `r_max + max(δx, δy)/(δx + δy)` in cells, where
+`r_max` is the largest centre-to-centroid distance and `δx, δy` the bounding-box extents plus
+one; radii below `r_th` become `r0`. The largest component (the walls) is not one circle: the
+points on its traced boundaries (OpenCV `findContours`, outer and hole borders, no chain
+approximation — the Moore-neighbour trace the thesis used) become circles of their own.
+Two fixes make the result safe (`safe=True`, the default), since the faithful radii can leave
+the corners of a component's outer cells outside its circle:
+  1. every radius is at least the distance from the centre to the farthest *corner* of the
+     circle's cells, so each cell square lies entirely inside its own circle;
+  2. the cells of the largest component that are not on a traced boundary (thick walls) form
+     8-connected interior components, each with its own circle like any other component.
+
+**Cover (`cover_circles`)**: greedy, deepest cells first. Each not-yet-covered occupied cell
+becomes the centre of a circle whose radius is its distance to the nearest non-occupied cell
+edge plus `slack_m` (at least half a cell diagonal, so the cell's own square is inside); every
+occupied cell whose whole square lies inside that circle is marked covered. Deep circles cover
+the inside of thick obstacles, the thin borders get small circles that bulge into free space by
+at most ~0.2 cell; every square is inside at least one circle by construction. `max_circles`
+bounds the count: if the cover has more circles, `slack_m` doubles (bigger circles, more free
+space swallowed) until it fits.
+
+`circle_metrics` reports, for any circle set: the count, the fraction of occupied cells whose
+whole square lies inside one circle (a sufficient test for coverage), and the fraction of the
+known-free area swallowed (each free cell sampled at 4x4 points).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import cv2
+import numba
+import numpy as np
+import numpy.typing as npt
+
+BoolGrid = npt.NDArray[np.bool_]
+FloatArray = npt.NDArray[np.float64]
+
+# Radii grow by this many cells so that a square exactly inscribed in a circle still tests
+# as inside after the metre conversion's rounding.
+_RADIUS_EPS_CELLS = 1e-6
+_HALF_DIAGONAL = math.sqrt(0.5)
+
+
+class CircleParameterError(ValueError):
+    """A circle-method parameter is out of range (the message names it)."""
+
+
+@dataclass(frozen=True)
+class CircleMetrics:
+    """How well a circle set represents an occupancy grid."""
+
+    circles: int
+    coverage: float  # fraction of occupied cells whose whole square is inside one circle
+    free_space_lost: float  # fraction of known-free area inside some circle
+    occupied_cells: int
+    free_cells: int
+    uncovered_cells: int
+
+
+# --------------------------------------------------------------------------------------------
+# numba kernels (cell units)
+
+
+@numba.njit(cache=True, nogil=True)
+def _component_extents(
+    labels: np.ndarray, n: int, cx: np.ndarray, cy: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per label: max squared centre distance and max squared farthest-corner distance."""
+    r2 = np.zeros(n, np.float64)
+    c2 = np.zeros(n, np.float64)
+    h, w = labels.shape
+    for iy in range(h):
+        for ix in range(w):
+            lab = labels[iy, ix]
+            if lab <= 0:
+                continue
+            dx = abs(ix - cx[lab])
+            dy = abs(iy - cy[lab])
+            d = dx * dx + dy * dy
+            r2[lab] = max(r2[lab], d)
+            e = (dx + 0.5) * (dx + 0.5) + (dy + 0.5) * (dy + 0.5)
+            c2[lab] = max(c2[lab], e)
+    return r2, c2
+
+
+@numba.njit(cache=True, nogil=True)
+def _greedy_cover(
+    occ: np.ndarray, depth: np.ndarray, slack: float, max_out: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Greedy cover in cell units; returns (ix, iy, radius) of the circles placed."""
+    h, w = occ.shape
+    # Bucket cells by floor(depth) so the deepest are visited first without a full sort.
+    dmax = 0
+    n_occ = 0
+    for iy in range(h):
+        for ix in range(w):
+            if occ[iy, ix]:
+                n_occ += 1
+                k = int(depth[iy, ix])
+                dmax = max(dmax, k)
+    counts = np.zeros(dmax + 2, np.int64)
+    for iy in range(h):
+        for ix in range(w):
+            if occ[iy, ix]:
+                counts[dmax - int(depth[iy, ix])] += 1
+    starts = np.zeros(dmax + 2, np.int64)
+    for k in range(1, dmax + 2):
+        starts[k] = starts[k - 1] + counts[k - 1]
+    order = np.empty(n_occ, np.int64)
+    fill = starts.copy()
+    for iy in range(h):
+        for ix in range(w):
+            if occ[iy, ix]:
+                k = dmax - int(depth[iy, ix])
+                order[fill[k]] = iy * w + ix
+                fill[k] += 1
+    covered = np.zeros((h, w), np.bool_)
+    out_x = np.empty(max_out, np.int64)
+    out_y = np.empty(max_out, np.int64)
+    out_r = np.empty(max_out, np.float64)
+    n = 0
+    rmin = math.sqrt(0.5)
+    for t in range(n_occ):
+        idx = order[t]
+        iy = idx // w
+        ix = idx - iy * w
+        if covered[iy, ix]:
+            continue
+        r = depth[iy, ix] - 0.5 + slack
+        r = max(r, rmin)
+        r += 1e-6
+        r2 = r * r
+        reach = math.floor(r - 0.5)
+        y0 = max(iy - reach, 0)
+        y1 = min(iy + reach, h - 1)
+        x0 = max(ix - reach, 0)
+        x1 = min(ix + reach, w - 1)
+        for jy in range(y0, y1 + 1):
+            ey = abs(jy - iy) + 0.5
+            ey2 = ey * ey
+            if ey2 > r2:
+                continue
+            for jx in range(x0, x1 + 1):
+                if occ[jy, jx] and not covered[jy, jx]:
+                    ex = abs(jx - ix) + 0.5
+                    if ex * ex + ey2 <= r2:
+                        covered[jy, jx] = True
+        if n == max_out:
+            return out_x[:0], out_y[:0], out_r[:0]  # over budget: caller retries
+        out_x[n] = ix
+        out_y[n] = iy
+        out_r[n] = r
+        n += 1
+    return out_x[:n], out_y[:n], out_r[:n]
+
+
+@numba.njit(cache=True, nogil=True)
+def _metrics_kernel(
+    occ: np.ndarray, free: np.ndarray, u: np.ndarray, v: np.ndarray, r: np.ndarray
+) -> tuple[int, int]:
+    """(occupied cells fully inside one circle, free sample points inside any circle)."""
+    h, w = occ.shape
+    covered = np.zeros((h, w), np.bool_)
+    lost = np.zeros((h, w), np.uint16)
+    for k in range(u.shape[0]):
+        cu = u[k]
+        cv = v[k]
+        rr = r[k]
+        r2 = rr * rr
+        x0 = max(math.floor(cu - rr), 0)
+        x1 = min(math.floor(cu + rr), w - 1)
+        y0 = max(math.floor(cv - rr), 0)
+        y1 = min(math.floor(cv + rr), h - 1)
+        for jy in range(y0, y1 + 1):
+            for jx in range(x0, x1 + 1):
+                if occ[jy, jx]:
+                    if not covered[jy, jx]:
+                        ex = max(abs(jx - cu), abs(jx + 1.0 - cu))
+                        ey = max(abs(jy - cv), abs(jy + 1.0 - cv))
+                        if ex * ex + ey * ey <= r2:
+                            covered[jy, jx] = True
+                elif free[jy, jx] and lost[jy, jx] != 0xFFFF:
+                    bits = lost[jy, jx]
+                    for sy in range(4):
+                        py = jy + 0.125 + 0.25 * sy - cv
+                        for sx in range(4):
+                            px = jx + 0.125 + 0.25 * sx - cu
+                            if px * px + py * py <= r2:
+                                bits |= np.uint16(1 << (sy * 4 + sx))
+                    lost[jy, jx] = bits
+    n_cov = 0
+    n_lost = 0
+    for jy in range(h):
+        for jx in range(w):
+            if covered[jy, jx]:
+                n_cov += 1
+            b = lost[jy, jx]
+            while b:
+                n_lost += b & 1
+                b >>= 1
+    return n_cov, n_lost
+
+
+# --------------------------------------------------------------------------------------------
+# helpers
+
+
+def _mask(occupied: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    a = np.asarray(occupied)
+    if a.ndim != 2:
+        raise CircleParameterError(f"occupied must be a 2-D grid, got shape {a.shape}")
+    return np.ascontiguousarray(a.astype(bool), dtype=np.uint8)
+
+
+def _to_map(
+    u: FloatArray,
+    v: FloatArray,
+    r_cells: FloatArray,
+    resolution_m: float,
+    origin_xy: tuple[float, float],
+    origin_yaw: float,
+) -> tuple[FloatArray, FloatArray]:
+    """Cell-unit circle centres/radii -> map-frame metres."""
+    x, y = u * resolution_m, v * resolution_m
+    if origin_yaw != 0.0:
+        c, s = math.cos(origin_yaw), math.sin(origin_yaw)
+        x, y = c * x - s * y, s * x + c * y
+    centers = np.column_stack([x + origin_xy[0], y + origin_xy[1]]).astype(np.float64)
+    return centers.reshape(-1, 2), np.asarray(r_cells * resolution_m, dtype=np.float64)
+
+
+def _check_common(resolution_m: float) -> None:
+    if not (math.isfinite(resolution_m) and resolution_m > 0):
+        raise CircleParameterError(f"resolution_m must be positive, got {resolution_m}")
+
+
+# --------------------------------------------------------------------------------------------
+# Algorithm 1
+
+
+def thesis_circles(
+    occupied: npt.ArrayLike,
+    resolution_m: float,
+    origin_xy: tuple[float, float] = (0.0, 0.0),
+    r_th_m: float | None = None,
+    r0_m: float | None = None,
+    safe: bool = True,
+    origin_yaw: float = 0.0,
+) -> tuple[FloatArray, FloatArray]:
+    """Algorithm 1 on `occupied` (bool (H, W), row 0 at the bottom).
+
+    `r_th_m` (threshold radius) and `r0_m` (default radius) default to one cell, the thesis's
+    "resolution of the grid used to define the radius". Returns (centers (N, 2) m, radii (N,) m).
+    """
+    _check_common(resolution_m)
+    r_th = resolution_m if r_th_m is None else float(r_th_m)
+    r0 = resolution_m if r0_m is None else float(r0_m)
+    if r_th < 0 or r0 <= 0:
+        raise CircleParameterError(f"need r_th_m >= 0 and r0_m > 0, got {r_th}, {r0}")
+    mask = _mask(occupied)
+    empty = np.zeros((0, 2)), np.zeros(0)
+    if not mask.any():
+        return empty
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(
+        mask, connectivity=8, ltype=cv2.CV_32S
+    )
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    largest = int(np.argmax(areas)) + 1
+
+    # Boundary points of the largest component: outer and hole borders, every traced pixel.
+    big = (labels == largest).astype(np.uint8)
+    contours, _ = cv2.findContours(big, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    pts = np.concatenate([c.reshape(-1, 2) for c in contours]) if contours else np.zeros((0, 2))
+    pts = np.unique(pts.astype(np.int64), axis=0)
+
+    comp_u, comp_v, comp_r = _component_circles(labels, n, stats, cents, skip=largest, safe=safe)
+    if safe:
+        inner = big.copy()
+        inner[pts[:, 1], pts[:, 0]] = 0
+        if inner.any():
+            n2, lab2, st2, ce2 = cv2.connectedComponentsWithStats(
+                inner, connectivity=8, ltype=cv2.CV_32S
+            )
+            iu, iv, ir = _component_circles(lab2, n2, st2, ce2, skip=-1, safe=True)
+            comp_u = np.concatenate([comp_u, iu])
+            comp_v = np.concatenate([comp_v, iv])
+            comp_r = np.concatenate([comp_r, ir])
+    # A single boundary point: r_max = 0, δx = δy = 1, so its radius is 1/2 cell (then r0).
+    pt_r = np.full(len(pts), 0.5)
+    if safe:
+        pt_r = np.maximum(pt_r, _HALF_DIAGONAL)
+    u = np.concatenate([comp_u, pts[:, 0] + 0.5])
+    v = np.concatenate([comp_v, pts[:, 1] + 0.5])
+    r = np.concatenate([comp_r, pt_r])
+    small = r * resolution_m < r_th
+    r_final = np.where(small, r0 / resolution_m, r)
+    if safe:
+        # r0 may be smaller than the corner bound already in `r` (fix 1): never shrink below it.
+        r_final = np.maximum(r_final, r)
+    r_final = r_final + _RADIUS_EPS_CELLS
+    return _to_map(u, v, r_final, resolution_m, origin_xy, origin_yaw)
+
+
+def _component_circles(
+    labels: np.ndarray, n: int, stats: np.ndarray, cents: np.ndarray, skip: int, safe: bool
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Centroid circles (cell units) of labels 1..n-1 except `skip`."""
+    cx = np.ascontiguousarray(cents[:, 0], dtype=np.float64)
+    cy = np.ascontiguousarray(cents[:, 1], dtype=np.float64)
+    r2, c2 = _component_extents(labels, n, cx, cy)
+    dx = stats[:, cv2.CC_STAT_WIDTH].astype(np.float64)  # max - min + 1
+    dy = stats[:, cv2.CC_STAT_HEIGHT].astype(np.float64)
+    r = np.sqrt(r2) + np.maximum(dx, dy) / (dx + dy)
+    if safe:
+        r = np.maximum(r, np.sqrt(c2))
+    keep = np.ones(n, bool)
+    keep[0] = False
+    if skip > 0:
+        keep[skip] = False
+    return cx[keep] + 0.5, cy[keep] + 0.5, r[keep]
+
+
+# --------------------------------------------------------------------------------------------
+# Our cover
+
+
+def cover_circles(
+    occupied: npt.ArrayLike,
+    resolution_m: float,
+    origin_xy: tuple[float, float] = (0.0, 0.0),
+    slack_m: float = 0.0,
+    max_circles: int | None = None,
+    origin_yaw: float = 0.0,
+    avoid: npt.ArrayLike | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Cover every occupied cell square with circles that swallow little free space.
+
+    Returns (centers (N, 2) m, radii (N,) m). `slack_m` lets circles reach that far past the
+    obstacle edge; `max_circles` (if given) doubles the slack until the count fits. `avoid`
+    (bool (H, W)) are the cells circles keep out of; default every non-occupied cell. Passing
+    the known-free cells lets circles grow into unknown space (fewer circles on SLAM maps
+    whose unknown outside is not plannable anyway).
+    """
+    _check_common(resolution_m)
+    if slack_m < 0:
+        raise CircleParameterError(f"slack_m must be >= 0, got {slack_m}")
+    if max_circles is not None and max_circles < 1:
+        raise CircleParameterError(f"max_circles must be >= 1, got {max_circles}")
+    mask = _mask(occupied)
+    n_occ = int(np.count_nonzero(mask))
+    if n_occ == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    # Distance from each occupied cell centre to the nearest avoided cell centre, cells.
+    if avoid is None:
+        keep_out = mask
+    else:
+        av = _mask(avoid)
+        if av.shape != mask.shape:
+            raise CircleParameterError(f"avoid has shape {av.shape}, expected {mask.shape}")
+        keep_out = np.where(av > 0, 0, 1).astype(np.uint8) | mask
+    padded = cv2.copyMakeBorder(keep_out, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    depth = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    depth = np.ascontiguousarray(depth, dtype=np.float32)
+    occ = mask.astype(np.bool_)
+    depth[~occ] = 0.0
+    slack = slack_m / resolution_m
+    budget = n_occ if max_circles is None else min(max_circles, n_occ)
+    for _ in range(24):
+        ix, iy, r = _greedy_cover(occ, depth, slack, budget)
+        if len(r):
+            return _to_map(ix + 0.5, iy + 0.5, r, resolution_m, origin_xy, origin_yaw)
+        slack = max(2.0 * slack, 0.25)
+    raise CircleParameterError(f"no cover with at most {max_circles} circles")
+
+
+# --------------------------------------------------------------------------------------------
+# Metrics
+
+
+def circle_metrics(
+    occupied: npt.ArrayLike,
+    free: npt.ArrayLike,
+    resolution_m: float,
+    origin_xy: tuple[float, float],
+    centers: npt.ArrayLike,
+    radii: npt.ArrayLike,
+    origin_yaw: float = 0.0,
+) -> CircleMetrics:
+    """Count, coverage of occupied squares and free area swallowed (see the module docstring)."""
+    _check_common(resolution_m)
+    occ = _mask(occupied).astype(np.bool_)
+    fr = _mask(free).astype(np.bool_) & ~occ
+    c = np.asarray(centers, dtype=np.float64).reshape(-1, 2)
+    r = np.asarray(radii, dtype=np.float64).reshape(-1)
+    if len(c) != len(r):
+        raise CircleParameterError(f"{len(c)} centres but {len(r)} radii")
+    dx, dy = c[:, 0] - origin_xy[0], c[:, 1] - origin_xy[1]
+    if origin_yaw != 0.0:
+        cs, sn = math.cos(origin_yaw), math.sin(origin_yaw)
+        dx, dy = cs * dx + sn * dy, -sn * dx + cs * dy
+    u = np.ascontiguousarray(dx / resolution_m)
+    v = np.ascontiguousarray(dy / resolution_m)
+    rc = np.ascontiguousarray(r / resolution_m)
+    n_cov, n_lost = _metrics_kernel(occ, fr, u, v, rc)
+    n_occ, n_free = int(occ.sum()), int(fr.sum())
+    return CircleMetrics(
+        circles=len(r),
+        coverage=n_cov / n_occ if n_occ else 1.0,
+        free_space_lost=n_lost / (16.0 * n_free) if n_free else 0.0,
+        occupied_cells=n_occ,
+        free_cells=n_free,
+        uncovered_cells=n_occ - n_cov,
+    )
+
+
+@dataclass(frozen=True)
+class TimedCircles:
+    centers: FloatArray
+    radii: FloatArray
+    time_ms: float
+
+
+def run_method(
+    method: str,
+    occupied: npt.ArrayLike,
+    resolution_m: float,
+    origin_xy: tuple[float, float] = (0.0, 0.0),
+    origin_yaw: float = 0.0,
+    **kw: float,
+) -> TimedCircles:
+    """Run "thesis" or "cover" and time it (wall ms)."""
+    t0 = time.perf_counter()
+    if method == "thesis":
+        c, r = thesis_circles(occupied, resolution_m, origin_xy, origin_yaw=origin_yaw, **kw)  # type: ignore[arg-type]
+    elif method == "cover":
+        c, r = cover_circles(occupied, resolution_m, origin_xy, origin_yaw=origin_yaw, **kw)  # type: ignore[arg-type]
+    else:
+        raise CircleParameterError(f"unknown circle method {method!r} (thesis or cover)")
+    return TimedCircles(c, r, (time.perf_counter() - t0) * 1e3)

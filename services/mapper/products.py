@@ -1,0 +1,153 @@
+"""From an occupancy grid to what the mapper publishes: cost grid and circle set (pure core).
+
+`SafetySettings` holds the knobs shared by the node and `footpath map`; `build_costs` and
+`build_circles` turn a `GridMap` into numpy results, `cost_message` / `circle_message` into the
+`CostGrid` / `CircleSet` messages.
+
+Strict margin: the cost grid marks every cell whose centre lies within `margin_m` of an
+obstacle cell as at least 253 (inscribed), so an A* path over cells below 253 keeps the margin.
+With `margin_to_cell_edge` (default) the distance is taken to the obstacle cell's nearest edge
+point rather than its centre (half a cell diagonal is added, a conservative bound), so the
+margin holds against the whole occupied square. Discrete layers: when `layer_costs` is empty,
+`ceil(reach / resolution)` strict layers (254) cover the same reach, then `lenient_layers`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from proto.arrays import Array
+from proto.messages import (
+    LETHAL_OBSTACLE,
+    NO_INFORMATION,
+    CircleSet,
+    CostGrid,
+    Header,
+    Pose2D,
+)
+from services.mapper.circles import cover_circles, thesis_circles
+from services.mapper.costs import cell_edge_allowance, inflation_costs, layer_costs
+from services.mapper.maps import GridMap
+
+CostMethod = Literal["inflation", "layers"]
+CircleMethod = Literal["cover", "thesis"]
+
+
+@dataclass(frozen=True)
+class SafetySettings:
+    """Safety-layer and circle settings (metres, Nav2 cost values)."""
+
+    occupied_threshold: int = 50  # occupancy >= this is an obstacle
+    margin_m: float = 0.35  # strict safety margin (DESIGN: Table 4.1's 0.35 m)
+    margin_to_cell_edge: bool = True  # measure the margin to obstacle squares, not centres
+    inscribed_radius_m: float = 0.25  # robot body radius; the 253 zone is max(this, margin)
+    inflation_radius_m: float = 0.8  # graded costs out to here
+    cost_scaling_factor: float = 5.0  # Nav2 k in 252·exp(-k·(d - r_inscribed)), 1/m
+    cost_method: CostMethod = "inflation"
+    layer_costs: tuple[int, ...] = ()  # explicit thesis layers; () = strict reach + lenient
+    lenient_layers: tuple[int, ...] = (128, 64)
+    unknown_cost: int = NO_INFORMATION  # cost of unknown cells (0 = plan through them)
+    circle_method: CircleMethod = "cover"
+    r_th_m: float | None = None  # Algorithm 1 threshold radius (None = one cell)
+    r0_m: float | None = None  # Algorithm 1 default radius (None = one cell)
+    cover_slack_m: float = 0.0
+    max_circles: int = 0  # 0 = no bound beyond one circle per occupied cell
+    circles_into_unknown: bool = False  # let cover circles grow into unknown space
+
+    def strict_reach_m(self, resolution_m: float) -> float:
+        """Distance (centre to centre, m) inside which cells must be at least 253."""
+        reach = max(self.inscribed_radius_m, self.margin_m)
+        if self.margin_to_cell_edge:
+            reach += cell_edge_allowance(resolution_m)
+        return reach
+
+
+def build_costs(grid: GridMap, s: SafetySettings) -> npt.NDArray[np.uint8]:
+    """The cost grid (uint8 (H, W), Nav2 values) of `grid` under settings `s`."""
+    occ = grid.occupied(s.occupied_threshold)
+    unknown = grid.unknown()
+    res = grid.resolution_m
+    if s.cost_method == "inflation":
+        reach = s.strict_reach_m(res)
+        return inflation_costs(
+            occ,
+            res,
+            reach,
+            max(s.inflation_radius_m, reach),
+            s.cost_scaling_factor,
+            unknown=unknown,
+            unknown_cost=s.unknown_cost,
+        )
+    layers = s.layer_costs
+    if not layers:
+        strict = math.ceil(s.strict_reach_m(res) / res - 1e-9)
+        layers = (LETHAL_OBSTACLE,) * strict + tuple(s.lenient_layers)
+    return layer_costs(occ, layers, unknown=unknown, unknown_cost=s.unknown_cost)
+
+
+def build_circles(
+    grid: GridMap, s: SafetySettings, method: CircleMethod | None = None
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Circle centres (N, 2) m and radii (N,) m of `grid`'s obstacles."""
+    occ = grid.occupied(s.occupied_threshold)
+    origin = (grid.origin_x, grid.origin_y)
+    m = method or s.circle_method
+    if m == "thesis":
+        return thesis_circles(
+            occ, grid.resolution_m, origin, s.r_th_m, s.r0_m, origin_yaw=grid.origin_yaw
+        )
+    return cover_circles(
+        occ,
+        grid.resolution_m,
+        origin,
+        slack_m=s.cover_slack_m,
+        max_circles=s.max_circles or None,
+        origin_yaw=grid.origin_yaw,
+        avoid=grid.free(s.occupied_threshold) if s.circles_into_unknown else None,
+    )
+
+
+def _origin(grid: GridMap) -> Pose2D:
+    return Pose2D(x=grid.origin_x, y=grid.origin_y, yaw=grid.origin_yaw)
+
+
+def cost_message(
+    grid: GridMap,
+    costs: npt.NDArray[np.uint8],
+    method: str,
+    header: Header | None = None,
+    source_stamp_ns: int = 0,
+) -> CostGrid:
+    return CostGrid(
+        header=header or Header(),
+        resolution_m=grid.resolution_m,
+        origin=_origin(grid),
+        data=Array.from_numpy(costs, dtype="|u1"),
+        source_stamp_ns=source_stamp_ns,
+        method=method,
+    )
+
+
+def circle_message(
+    grid: GridMap,
+    centers: npt.NDArray[np.float64],
+    radii: npt.NDArray[np.float64],
+    method: str,
+    margin_m: float,
+    header: Header | None = None,
+    source_stamp_ns: int = 0,
+) -> CircleSet:
+    return CircleSet(
+        header=header or Header(),
+        centers=Array.from_numpy(np.asarray(centers, np.float64).reshape(-1, 2), dtype="<f8"),
+        radii=Array.from_numpy(np.asarray(radii, np.float64).reshape(-1), dtype="<f8"),
+        margin_m=margin_m,
+        source_stamp_ns=source_stamp_ns,
+        method=method,
+        bounds=grid.bounds(),
+    )
