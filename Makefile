@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test lint bench clean view
+.PHONY: setup test lint bench clean view certs
 
 setup: $(STAMP)
 
@@ -37,6 +37,11 @@ view:
 		echo "no display here; serve $$f to a browser with:"; \
 		echo "  $(VENV)/bin/rerun --serve-web --bind 127.0.0.1 $$f"; \
 	fi
+
+# Certificates of the security profile (deploy/secure): a CA and one certificate per role, in
+# deploy/secure/certs/ (git-ignored). FORCE=1 remakes them.
+certs:
+	deploy/secure/make_certs.sh deploy/secure/certs
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -13,9 +13,10 @@ with one host's endpoints, lease and retry settings from `deploy/multihost/route
 paths are made absolute, so the result works from any directory.
 
 `probe` is a footpath client that shows what crosses the network: it publishes `PositionGoal`s
-at a rate, and prints one JSON line per event (`ready`, `goal`, `path` with its goal id,
-`alive`/`gone` for liveliness tokens, `cmd_vel`) stamped with `time.monotonic()`, which is the
-same clock in every namespace of the machine, so a test can time events across hosts.
+and `VelocityCommand`s at given rates, and prints one JSON line per event (`ready`, `goal`,
+`path` with its goal id, `alive`/`gone` for liveliness tokens, `cmd_vel` with its vx) stamped
+with `time.monotonic()`, which is the same clock in every namespace of the machine, so a test
+can time events across hosts.
 """
 
 from __future__ import annotations
@@ -232,12 +233,14 @@ def probe(
     *,
     goals_hz: float = 0.0,
     cmd_vel_hz: float = 0.0,
+    cmd_vx: float = 0.1,
     watch_alive: Sequence[str] = (),
     duration_s: float | None = None,
+    service: str = "probe",
 ) -> None:
     """Publish goals/commands at the given rates and print what arrives, until stopped."""
     emit = _Printer()
-    with Node("probe", rt) as node:
+    with Node(service, rt) as node:
         sent = {"goal": 0, "cmd": 0}
 
         def on_path(msg: PathMsg, key: str) -> None:
@@ -259,7 +262,7 @@ def probe(
 
         def send_cmd(now_ns: int) -> None:
             sent["cmd"] += 1
-            cmd_pub.put(VelocityCommand(vx=0.1))
+            cmd_pub.put(VelocityCommand(vx=cmd_vx))
 
         if goals_hz > 0:
             node.every(1.0 / goals_hz, send_goal, wall=True)
@@ -301,8 +304,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     prb.add_argument("--zenoh-config", default=None, help="session json5 (default: plain tcp)")
     prb.add_argument("--goals-hz", type=float, default=0.0)
     prb.add_argument("--cmd-vel-hz", type=float, default=0.0)
+    prb.add_argument("--cmd-vx", type=float, default=0.1, help="m/s; tells senders apart")
     prb.add_argument("--watch-alive", action="append", default=[], metavar="SERVICE")
     prb.add_argument("--duration-s", type=float, default=None)
+    prb.add_argument("--service", default="probe", help="name of its liveliness token")
     args = parser.parse_args(argv)
     try:
         if args.cmd == "secure-router-config":
@@ -319,8 +324,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                 rt,
                 goals_hz=args.goals_hz,
                 cmd_vel_hz=args.cmd_vel_hz,
+                cmd_vx=args.cmd_vx,
                 watch_alive=args.watch_alive,
                 duration_s=args.duration_s,
+                service=args.service,
             )
     except (RouterConfigError, NetnsError) as exc:
         print(f"netns: error: {exc}", file=sys.stderr)
