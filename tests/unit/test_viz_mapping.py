@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyarrow as pa
+import pyarrow as pa  # type: ignore[import-untyped]
 import pytest
 import rerun as rr
 import rerun.chunk as rrc
@@ -272,10 +272,28 @@ def test_blueprint_has_a_map_view_beside_time_series(tmp_path: Path) -> None:
     rec.disconnect()
     reader = rrc.RrdReader(out)
     (bp,) = reader.blueprints()
-    classes = set()
+    classes: set[str] = set()
     for chunk in reader.stream(store=bp):
         batch = chunk.to_record_batch()
         for name in batch.schema.names:
             if name.endswith("ViewBlueprint:class_identifier"):
                 classes.update(v[0] for v in batch.column(name).to_pylist() if v)
     assert {"2D", "TimeSeries", "TextLog"} <= classes
+
+
+def test_costmap_image_is_row_flipped_with_cost_values_as_class_ids(tmp_path: Path) -> None:
+    out = tmp_path / "cost.rrd"
+    rec = new_stream(out)
+    m = RerunMapper(rec, "digit")
+    cost = np.zeros((3, 4), np.uint8)
+    cost[0, :] = 254  # bottom row lethal
+    cost[2, 1] = 253  # top row, one inscribed cell
+    msg = CostGrid(header=Header(stamp_ns=1), resolution_m=0.5, data=Array.from_numpy(cost))
+    assert m.log(keys.COSTMAP.key(), msg)
+    rec.flush()
+    rec.disconnect()
+    (buf,) = chunk_column(out, "/digit/map/costmap", "SegmentationImage:buffer")
+    img = np.asarray(buf[0], np.uint8).reshape(3, 4)
+    np.testing.assert_array_equal(img, np.flipud(cost))
+    (fmt,) = chunk_column(out, "/digit/map/costmap", "SegmentationImage:format")
+    assert (fmt[0]["width"], fmt[0]["height"]) == (4, 3)
