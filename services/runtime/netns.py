@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -92,6 +93,41 @@ def address(host: str) -> str:
 def endpoint(host: str, proto: str = "tcp") -> str:
     """The router endpoint of `host`, e.g. tcp/10.77.0.1:7447."""
     return f"{proto}/{address(host)}:{PORT}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def reap_stale(tag: str) -> list[str]:
+    """Take down hosts `<tag><pid>-*` whose creating process is gone; returns their prefixes.
+
+    A test run killed before its cleanup leaves its namespaces behind; the next run removes them
+    (only those of dead processes, so concurrent runs keep theirs).
+    """
+    listed = subprocess.run(
+        ["ip", "netns", "list"], check=False, capture_output=True, text=True
+    ).stdout
+    pattern = re.compile(rf"^{re.escape(tag)}(\d+)-(sim|nav|rec|hub)$")
+    pids = {
+        int(m.group(1)) for line in listed.splitlines() if (m := pattern.match(line.split()[0]))
+    }
+    stale = [f"{tag}{pid}" for pid in sorted(pids) if not _alive(pid)]
+    for prefix in stale:
+        Hosts(prefix).down()
+    return stale
+
+
+def own_prefix(tag: str) -> str:
+    """A namespace prefix of this process (`<tag><pid>`), after reaping dead runs' hosts."""
+    reap_stale(tag)
+    return f"{tag}{os.getpid()}"
 
 
 class Hosts:

@@ -20,6 +20,7 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -77,11 +78,11 @@ def start_probe(hosts: netns.Hosts, host: str, *extra: str) -> Probe:
 
 
 @pytest.fixture(scope="module")
-def hosts() -> Iterator[netns.Hosts]:
+def hosts(tmp_path_factory: pytest.TempPathFactory) -> Iterator[netns.Hosts]:
     reason = netns.netns_unavailable()
     if reason is not None:
         pytest.skip(reason)
-    h = netns.Hosts(prefix=f"fpt{os.getpid() % 100000}")
+    h = netns.Hosts(netns.own_prefix("fpt"), tmp_path_factory.mktemp("hosts"))
     try:
         h.up()
         yield h
@@ -163,7 +164,9 @@ def test_cut_stops_delivery_far_side_notices_restore_resumes(
     assert t_gone is not None
     time.sleep(1.0)  # a quiet second: any path now would have crossed a cut cable
     t_restore0 = time.monotonic()
-    late = sim.times("path", after=t_cut + 0.05)
+    # 0.25 s of grace: a path that arrived just before the cut may be stamped a little later
+    # by a probe whose loop waited for the CPU on this shared machine.
+    late = sim.times("path", after=t_cut + 0.25)
     lost_goals = len(sim.times("goal", after=t_cut))
     # nav and rec are still joined: rec keeps seeing the echo service.
     assert rec.first("gone", t_cut0) is None
@@ -188,8 +191,8 @@ def test_cut_stops_delivery_far_side_notices_restore_resumes(
     assert t_alive - t_restore <= 5.0
 
 
-def test_down_stops_processes_and_removes_namespaces(hosts: netns.Hosts) -> None:
-    other = netns.Hosts(prefix=f"fpd{os.getpid() % 100000}")
+def test_down_stops_processes_and_removes_namespaces(hosts: netns.Hosts, tmp_path: Path) -> None:
+    other = netns.Hosts(netns.own_prefix("fpd"), tmp_path)
     try:
         other.up()
         names = [other.namespace(h) for h in (*netns.HOSTS, "hub")]

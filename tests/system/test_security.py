@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import socket
 import subprocess
 import threading
@@ -46,6 +47,8 @@ ROLE_CVX = {"controller": 0.5, "rogue": -1.0}  # who sent a command, told apart 
 @pytest.fixture(scope="module", autouse=True)
 def certs() -> Path:
     """The profile's certificates, made by the same script as `make certs` when absent."""
+    if shutil.which("openssl") is None:
+        pytest.skip("openssl is not installed: the profile's certificates cannot be made")
     subprocess.run([str(SECURE / "make_certs.sh"), str(CERTS)], check=True, capture_output=True)
     return CERTS
 
@@ -281,12 +284,12 @@ def _probe(hosts: netns.Hosts, host: str, role: str, *extra: str) -> subprocess.
     )
 
 
-def test_profile_across_three_hosts() -> None:
+def test_profile_across_three_hosts(tmp_path: Path) -> None:
     """netns.sh up --secure: TLS routers on sim/nav/rec; rogue commands on rec never reach sim."""
     reason = netns.netns_unavailable()
     if reason is not None:
         pytest.skip(reason)
-    hosts = netns.Hosts(prefix=f"fps{os.getpid() % 100000}")
+    hosts = netns.Hosts(netns.own_prefix("fps"), tmp_path)
     procs: list[subprocess.Popen[str]] = []
     try:
         hosts.up(secure=True)
