@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import socket
 import subprocess
 import time
@@ -204,3 +205,55 @@ def test_non_loopback_serve_is_refused_before_connecting() -> None:
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode == 2
     assert b"serve_bind" in out and b"allow_remote" in out
+
+
+def rerun_binary() -> Path:
+    import rerun_cli  # type: ignore[import-untyped]  # the binary shipped with rerun-sdk
+
+    return Path(rerun_cli.__file__).parent / "rerun"
+
+
+def test_connect_sink_streams_to_a_running_rerun_server(
+    runtime: RuntimeConfig, tmp_path: Path
+) -> None:
+    port = support.free_port()
+    saved = tmp_path / "saved.rrd"
+    before = set((support.ROOT / "runs").glob("viz_*.rrd"))
+    server = subprocess.Popen(
+        [str(rerun_binary()), "--bind", "127.0.0.1", "--port", str(port), "--save", str(saved)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+
+        def up() -> bool:
+            with socket.socket() as s:
+                return s.connect_ex(("127.0.0.1", port)) == 0
+
+        support.wait_for(up, 20, "rerun --save server")
+        viz = viz_process(runtime.connect[0], f'connect="rerun+http://127.0.0.1:{port}/proxy"')
+        try:
+            with Node("tester", runtime) as node:
+                poses = node.publisher(keys.POSE)
+                p = mapping.EntityPaths(runtime.robot)
+
+                def drawn() -> bool:
+                    poses.put(Odometry(header=Header(stamp_ns=7), x=1.0))
+                    node.spin_once(0.05)
+                    try:
+                        return read_rrd(saved)[p.pose]["Points2D:positions"] > 0
+                    except Exception:  # the file is still being written
+                        return False
+
+                support.wait_for(drawn, 30, "a pose streamed through the server to its file")
+        finally:
+            assert support.stop_process(viz) == 0
+    finally:
+        server.send_signal(signal.SIGINT)
+        try:
+            server.wait(5)
+        except subprocess.TimeoutExpired:
+            server.kill()
+            server.wait()
+    # a connect sink alone writes no local file (the default one goes to runs/viz_*.rrd)
+    assert set((support.ROOT / "runs").glob("viz_*.rrd")) == before

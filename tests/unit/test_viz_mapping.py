@@ -7,6 +7,7 @@ Rerun 0.41 replaced `rerun.dataframe`): entities, archetypes and row counts are 
 from __future__ import annotations
 
 import math
+import warnings
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -40,7 +41,11 @@ from services.viz.mapping import RerunMapper, grid_placement, occupancy_image, t
 def read_rrd(path: Path) -> dict[str, dict[str, int]]:
     """entity -> {component column ("Archetype:field") -> temporal rows}; static as `static:`."""
     out: dict[str, dict[str, int]] = defaultdict(lambda: defaultdict(int))
-    for chunk in rrc.RrdReader(path).stream():
+    with warnings.catch_warnings():
+        # a file still being streamed by a server has no footer yet; reading it is fine
+        warnings.filterwarnings("ignore", message="RRD file has no footer")
+        reader = rrc.RrdReader(path)
+    for chunk in reader.stream():
         batch = chunk.to_record_batch()
         for name in batch.schema.names:
             if ":" not in name:
