@@ -11,7 +11,10 @@ when idle (zero), stamped with the stack clock, and a `ControllerStatus` with it
 Lockstep: the simulator publishes Clock and Pose for each control period and waits for a
 command stamped at or after that clock reading. When a tick fires before the pose of the
 same period has arrived, the tick is held until that pose arrives (or `max_defer_s` of wall
-time passes), so the command answers the current pose instead of one period ago.
+time passes), so the command answers the current pose instead of one period ago. While the
+simulator's clock stands still (it is waiting), the last command is resent every
+`resend_after_s` of wall time, so an answer lost while the simulator's subscription was still
+propagating through the router cannot stall lockstep.
 """
 
 from __future__ import annotations
@@ -51,6 +54,7 @@ class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     controller: ControllerName = "pursuit"  # or "heading_pd" (the thesis controller)
     rate_hz: float = 20.0  # command rate on the stack clock
     max_defer_s: float = 0.02  # wall time a tick may wait for the pose of its own period
+    resend_after_s: float = 0.25  # wall time after which a stalled clock's answer is resent
     heading_pd: HeadingPDConfig = msgspec.field(default_factory=HeadingPDConfig)
     pursuit: PursuitConfig = msgspec.field(default_factory=PursuitConfig)
     goal: GoalConfig = msgspec.field(default_factory=GoalConfig)
@@ -82,6 +86,8 @@ class ControllerNode:
         self._path_id: tuple[int, int, str] | None = None
         self._pending_ns: int | None = None  # tick waiting for the pose of its period
         self._pending_wall = 0.0
+        self._last_cmd: VelocityCommand | None = None
+        self._last_cmd_wall = 0.0
         self.cmd_pub = node.publisher(keys.CMD_VEL, express=True)
         self.status_pub = node.publisher(keys.CONTROLLER_STATUS)
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
@@ -167,11 +173,20 @@ class ControllerNode:
         self._control()
 
     def on_wall(self, now_ns: int) -> None:
+        wall = time.monotonic()
+        if self._pending_ns is not None:
+            if wall - self._pending_wall >= self.cfg.max_defer_s:
+                self._control()
+            return
+        last = self._last_cmd
         if (
-            self._pending_ns is not None
-            and time.monotonic() - self._pending_wall >= self.cfg.max_defer_s
+            last is not None
+            and self.node.clock.is_sim
+            and last.header.stamp_ns >= self.node.clock.now_ns()
+            and wall - self._last_cmd_wall >= self.cfg.resend_after_s
         ):
-            self._control()
+            self._last_cmd_wall = wall
+            self.cmd_pub.put(last)
 
     def _control(self) -> None:
         self._pending_ns = None
@@ -184,7 +199,7 @@ class ControllerNode:
         self.publish(d, now)
 
     def publish(self, d: Decision, now_ns: int) -> None:
-        self.cmd_pub.put(
+        self._last_cmd = self.cmd_pub.put(
             VelocityCommand(
                 header=Header(stamp_ns=now_ns, frame_id="base"),
                 vx=float(d.twist.vx),  # plain floats: numpy scalars do not encode
@@ -192,6 +207,7 @@ class ControllerNode:
                 wz=float(d.twist.wz),
             )
         )
+        self._last_cmd_wall = time.monotonic()
         self.status_pub.put(
             ControllerStatus(
                 header=Header(stamp_ns=now_ns),

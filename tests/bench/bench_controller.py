@@ -1,8 +1,9 @@
 """Controller benchmark: both trackers walking the simulator (in-process) along planned routes.
 
 For each world (the `office` world's default route is the one the issue's targets are about)
-the route is planned with the planner core's A* on a cost grid inflated by the 0.35 m safety
-margin, its collinear cells merged into waypoints. The simulator core (MuJoCo walker with
+the route is planned with the planner core's A* on a cost grid built from the world's exact
+obstacle distances, inscribed at the 0.35 m safety margin, its collinear cells merged into
+waypoints. The simulator core (MuJoCo walker with
 acceleration ramps, servo lag and a 3 cm gait sway) is then driven in lockstep by
 `Follower` -- the same decision code the controller node runs -- once with the thesis's PD
 heading controller and once with the pursuit tracker, the gate checking a cost grid whose
@@ -20,11 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from proto.messages import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, MAX_GRADED_COST
 from services.controller.follower import ControllerName, Follower, FollowerConfig
 from services.controller.gate import CostLookup
 from services.controller.geometry import Polyline, Pose
-from services.mapper.costs import cell_edge_allowance, inflation_costs
-from services.planner.astar import AStarGrid
 from sim.core import SimConfig, Simulator
 from sim.world import World, load_world
 from tests.bench.harness import Report
@@ -59,16 +59,27 @@ class Result:
     tick_us: float  # median controller compute per tick
 
 
+def costs_from_distance(
+    distance_m: npt.NDArray[np.float64], inscribed_m: float, inflation_m: float = 1.0
+) -> npt.NDArray[np.uint8]:
+    """Nav2-style costs from exact centre-to-surface distances: 254 inside an obstacle, 253
+    within `inscribed_m`, then 252·exp(-4 (d - inscribed)) out to `inflation_m`."""
+    graded = MAX_GRADED_COST * np.exp(-4.0 * (distance_m - inscribed_m))
+    costs = np.where(distance_m <= inflation_m, np.clip(graded, 0, MAX_GRADED_COST), 0)
+    costs = np.where(distance_m <= inscribed_m, INSCRIBED_INFLATED_OBSTACLE, costs)
+    return np.where(distance_m <= 0.0, LETHAL_OBSTACLE, costs).astype(np.uint8)
+
+
 def plan_route(name: str) -> Route:
+    """The world's default route, planned with the planner core's A* on exact-distance costs."""
+    from services.planner.astar import AStarGrid  # the planner core (another room's module)
+
     world = load_world(name)
     if world.goal is None:
         raise ValueError(f"world {name} has no default goal")
-    grid = world.to_grid(RESOLUTION_M)
-    occupied = grid.occupancy == 100
-    allowance = cell_edge_allowance(RESOLUTION_M)
-    plan_costs = inflation_costs(occupied, RESOLUTION_M, MARGIN_M + allowance, 1.0, 4.0)
-    gate_costs = inflation_costs(occupied, RESOLUTION_M, BODY_RADIUS_M + allowance, 1.0, 4.0)
-    ox, oy = grid.origin_x, grid.origin_y
+    distance, (ox, oy) = world.distance_field(RESOLUTION_M, max_distance_m=1.5)
+    plan_costs = costs_from_distance(distance, MARGIN_M)
+    gate_costs = costs_from_distance(distance, BODY_RADIUS_M)
 
     def cell(x: float, y: float) -> tuple[int, int]:
         return int((x - ox) / RESOLUTION_M), int((y - oy) / RESOLUTION_M)
@@ -133,7 +144,8 @@ def run(report: Report) -> None:
         f"Simulator core in-process (`sim.core.Simulator`, default `SimConfig`: 50 ms lockstep "
         f"period, 1 m/s² setpoint ramps, 0.05 s servo lag, 3 cm gait sway at 1.5 Hz). Routes: "
         f"each world's default start → goal, planned with `services.planner.astar` on a "
-        f"{RESOLUTION_M} m grid inflated by the {MARGIN_M} m margin, collinear cells merged. "
+        f"{RESOLUTION_M} m grid of exact obstacle distances (`World.distance_field`) with "
+        f"the {MARGIN_M} m margin as its inscribed band, collinear cells merged. "
         f"The controller runs `services.controller.follower.Follower` with default settings "
         f"(the node's code path) and its gate checks a cost grid inscribed at the "
         f"{BODY_RADIUS_M} m body radius. Cross-track = distance from the body centre to the "

@@ -206,3 +206,20 @@ def test_gate_stops_before_a_lethal_wall(
                 break
         assert seen_stop, sim.status
         assert sim.pose.x > 1.6  # it walked up to the wall before stopping
+
+
+def test_answer_is_resent_while_the_clock_stands_still(
+    controller: subprocess.Popen[bytes], runtime: RuntimeConfig
+) -> None:
+    # A simulator whose subscription was not yet known when the controller answered would
+    # otherwise wait for ever: the controller repeats its answer while the clock is stopped.
+    with Node("ctltest4", runtime) as node:
+        sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
+        sim.t_ns = T0_NS + 10_800 * 10**9
+        sim.step()
+        t = sim.t_ns
+        sim.step()  # answered for t; the clock now stands at t
+        sim.cmds.clear()  # as if that answer had been lost
+        assert node.spin(until=lambda: sim.answer(t) is not None, timeout_s=2.0), (
+            "the answer was not resent"
+        )
