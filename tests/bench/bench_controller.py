@@ -34,7 +34,7 @@ MARGIN_M = 0.35  # planning safety margin (DESIGN.md)
 BODY_RADIUS_M = 0.25  # the simulated body; the gate's inscribed band
 TIME_LIMIT_S = 240.0
 TARGET_MEAN_M, TARGET_MAX_M = 0.05, 0.15  # for the pursuit tracker on the office route
-WORLDS = ("office", "corridor", "maze")
+ROUTES = (("office", True), ("office", False), ("corridor", True), ("maze", True))
 
 
 @dataclass(frozen=True)
@@ -70,8 +70,9 @@ def costs_from_distance(
     return np.where(distance_m <= 0.0, LETHAL_OBSTACLE, costs).astype(np.uint8)
 
 
-def plan_route(name: str) -> Route:
-    """The world's default route, planned with the planner core's A* on exact-distance costs."""
+def plan_route(name: str, merge: bool = True) -> Route:
+    """The world's default route, planned with the planner core's A* on exact-distance costs;
+    `merge` keeps only the cells where the direction changes (else every cell centre)."""
     from services.planner.astar import AStarGrid  # the planner core (another room's module)
 
     world = load_world(name)
@@ -88,7 +89,7 @@ def plan_route(name: str) -> Route:
     centres = (found.cells + 0.5) * RESOLUTION_M + np.array([ox, oy])
     step = np.diff(found.cells, axis=0)
     turns = [i for i in range(1, len(step)) if (step[i] != step[i - 1]).any()]
-    waypoints = centres[[0, *turns, len(centres) - 1]]
+    waypoints = centres[[0, *turns, len(centres) - 1]] if merge else centres
     return Route(
         world,
         waypoints,
@@ -145,7 +146,8 @@ def run(report: Report) -> None:
         f"period, 1 m/s² setpoint ramps, 0.05 s servo lag, 3 cm gait sway at 1.5 Hz). Routes: "
         f"each world's default start → goal, planned with `services.planner.astar` on a "
         f"{RESOLUTION_M} m grid of exact obstacle distances (`World.distance_field`) with "
-        f"the {MARGIN_M} m margin as its inscribed band, collinear cells merged. "
+        f"the {MARGIN_M} m margin as its inscribed band; waypoints are the turn points "
+        f"(collinear cells merged) or, in one office row, every cell centre. "
         f"The controller runs `services.controller.follower.Follower` with default settings "
         f"(the node's code path) and its gate checks a cost grid inscribed at the "
         f"{BODY_RADIUS_M} m body radius. Cross-track = distance from the body centre to the "
@@ -153,12 +155,12 @@ def run(report: Report) -> None:
         f"mean ≤ {TARGET_MEAN_M * 100:.0f} cm, max ≤ {TARGET_MAX_M * 100:.0f} cm, no contacts."
     )
     rows = []
-    for name in WORLDS:
-        route = plan_route(name)
+    for name, merge in ROUTES:
+        route = plan_route(name, merge)
         for controller in ("heading_pd", "pursuit"):
             r = drive(route, controller)
             target = ""
-            if name == "office" and controller == "pursuit":
+            if name == "office" and merge and controller == "pursuit":
                 ok = (
                     r.mean_ct_m <= TARGET_MEAN_M
                     and r.max_ct_m <= TARGET_MAX_M
@@ -169,7 +171,8 @@ def run(report: Report) -> None:
             rows.append(
                 [
                     name,
-                    f"{route.length_m:.1f} m / {len(route.waypoints)} wp",
+                    f"{route.length_m:.1f} m / {len(route.waypoints)} "
+                    + ("turn points" if merge else "cell centres"),
                     controller,
                     r.state,
                     f"{r.time_to_goal_s:.1f}",
