@@ -98,7 +98,6 @@ class ControllerNode:
         self._sim_started = False
         node.every(1.0 / cfg.rate_hz, self.on_tick)
         node.every(0.005, self.on_wall, wall=True)
-        node.values["controller_pd"] = 1.0 if cfg.controller == "heading_pd" else 0.0
 
     # ------------------------------------------------------------------ inputs
     def on_pose(self, msg: Odometry, key: str) -> None:
@@ -226,7 +225,8 @@ class ControllerNode:
         v["heading_error_rad"] = d.heading_error_rad
         v["distance_to_goal_m"] = d.distance_to_goal_m
         v["cmd_vx_mps"], v["cmd_vy_mps"], v["cmd_wz_radps"] = (float(a) for a in d.twist)
-        self.node.status_message = f"{d.state}: {d.message}" if d.message else d.state
+        msg = f"{d.state}: {d.message}" if d.message else d.state
+        self.node.status_message = f"{self.follower.controller_name} {msg}"
 
 
 def setup(node: Node, cfg: ControllerConfig) -> None:

@@ -106,3 +106,20 @@ def test_thesis_controller_walks_at_constant_speed_v0() -> None:
     run = drive(f, PATHS["straight"], Pose(0.0, 0.0, 0.0), tau_s=1e-6)
     # 6 m at 0.3 m/s is 20 s (less the 0.05 m stop radius and the first accelerating ticks).
     assert 19.0 <= run.time_s <= 21.5
+
+
+@pytest.mark.parametrize("controller", ["heading_pd", "pursuit"])
+def test_single_waypoint_path_walks_to_the_point(controller: str) -> None:
+    f = Follower(FollowerConfig(controller=controller))  # type: ignore[arg-type]
+    run = drive(f, [(2.0, -1.0)], Pose(0.0, 0.0, 0.5))
+    assert run.state == "reached"
+    assert math.hypot(run.pose.x - 2.0, run.pose.y + 1.0) <= 0.25
+
+
+@pytest.mark.parametrize("controller", ["heading_pd", "pursuit"])
+def test_dense_staircase_path_like_raw_grid_cells(controller: str) -> None:
+    # An 8-connected cell chain (5 cm cells) approximating a 30 degree line: many tiny steps.
+    cells = [(k * 0.05, (k // 2) * 0.05) for k in range(120)]
+    run = drive(Follower(FollowerConfig(controller=controller)), cells, Pose(0.0, 0.0, 0.0))  # type: ignore[arg-type]
+    assert run.state == "reached"
+    assert run.max_ct_m < 0.1
