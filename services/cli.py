@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "services.runtime.status",
     "services.stack.goal",
     "services.replay.cli",
+    "services.mapper.cli",
 )
 
 

@@ -448,3 +448,15 @@ def run_method(
     else:
         raise CircleParameterError(f"unknown circle method {method!r} (thesis or cover)")
     return TimedCircles(c, r, (time.perf_counter() - t0) * 1e3)
+
+
+def warm_up() -> None:
+    """Load (or compile) the numba kernels so that later calls time only the work."""
+    from services.mapper.costs import near_obstacle_edge  # noqa: PLC0415 (only to warm it)
+
+    occ = np.zeros((4, 4), bool)
+    occ[1:3, 1:3] = True
+    near_obstacle_edge(occ, 1.0, 0.5)
+    for fn in (thesis_circles, cover_circles):
+        c, r = fn(occ, 1.0)
+        circle_metrics(occ, ~occ, 1.0, (0.0, 0.0), c, r)

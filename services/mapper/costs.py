@@ -23,6 +23,7 @@ import math
 from collections.abc import Sequence
 
 import cv2
+import numba
 import numpy as np
 import numpy.typing as npt
 
@@ -36,11 +37,6 @@ class CostParameterError(ValueError):
     """A safety-layer parameter is out of range (the message names it)."""
 
 
-def cell_edge_allowance(resolution_m: float) -> float:
-    """Half a cell diagonal, m: how much closer than its centre a cell's square can be."""
-    return resolution_m * math.sqrt(0.5)
-
-
 def obstacle_distance_m(occupied: BoolGrid, resolution_m: float) -> npt.NDArray[np.float32]:
     """Exact Euclidean distance, m, from every cell centre to the nearest occupied cell centre.
 
@@ -51,6 +47,59 @@ def obstacle_distance_m(occupied: BoolGrid, resolution_m: float) -> npt.NDArray[
     free = np.where(occupied, 0, 255).astype(np.uint8)
     d = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     return np.asarray(d * np.float32(resolution_m), dtype=np.float32)
+
+
+@numba.njit(cache=True, nogil=True)
+def _edge_within(occ: np.ndarray, d_centre: np.ndarray, radius: float) -> np.ndarray:
+    """Mark cells whose centre is within `radius` (cells) of some occupied square."""
+    h, w = occ.shape
+    out = np.zeros((h, w), np.bool_)
+    r2 = radius * radius
+    win = math.ceil(radius + 0.5)
+    for iy in range(h):
+        for ix in range(w):
+            dc = d_centre[iy, ix]
+            if occ[iy, ix] or dc - 0.5 <= radius:
+                # Sure: the nearest centre's square is at most dc - 0.5 away.
+                out[iy, ix] = True
+                continue
+            if dc - math.sqrt(0.5) > radius:
+                continue  # sure: no square is nearer than dc - sqrt(1/2)
+            y0 = max(iy - win, 0)
+            y1 = min(iy + win, h - 1)
+            x0 = max(ix - win, 0)
+            x1 = min(ix + win, w - 1)
+            hit = False
+            for jy in range(y0, y1 + 1):
+                ey = max(abs(jy - iy) - 0.5, 0.0)
+                if ey * ey > r2:
+                    continue
+                for jx in range(x0, x1 + 1):
+                    if occ[jy, jx]:
+                        ex = max(abs(jx - ix) - 0.5, 0.0)
+                        if ex * ex + ey * ey <= r2:
+                            hit = True
+                            break
+                if hit:
+                    break
+            out[iy, ix] = hit
+    return out
+
+
+def near_obstacle_edge(
+    occupied: BoolGrid,
+    resolution_m: float,
+    radius_m: float,
+    centre_distance_m: npt.NDArray[np.float32] | None = None,
+) -> npt.NDArray[np.bool_]:
+    """Cells whose centre lies within `radius_m` of an occupied cell's square (exact).
+
+    `centre_distance_m` is `obstacle_distance_m(occupied, resolution_m)` if already computed.
+    """
+    occ = _check_grid("occupied", occupied)
+    d = obstacle_distance_m(occ, resolution_m) if centre_distance_m is None else centre_distance_m
+    d_cells = np.ascontiguousarray(d / np.float32(resolution_m), dtype=np.float32)
+    return np.asarray(_edge_within(occ, d_cells, radius_m / resolution_m))
 
 
 def _check_grid(name: str, grid: npt.ArrayLike) -> BoolGrid:
@@ -68,8 +117,13 @@ def inflation_costs(
     cost_scaling_factor: float,
     unknown: BoolGrid | None = None,
     unknown_cost: int = NO_INFORMATION,
+    strict_edge_radius_m: float | None = None,
 ) -> CostArray:
     """Nav2 inflation of `occupied` (bool (H, W)); returns uint8 costs (H, W).
+
+    `strict_edge_radius_m`: also make every cell whose centre lies within that distance of an
+    obstacle cell's *square* (not its centre) at least 253: a strict margin measured to the
+    obstacle's edge.
 
     Unknown cells (`unknown`, disjoint from `occupied`) get at least `unknown_cost`: 255 (Nav2's
     NO_INFORMATION) by default; 0 treats unknown space as free but keeps the inflation around
@@ -95,6 +149,10 @@ def inflation_costs(
     )
     costs[band] = np.clip(graded, 0, INSCRIBED_INFLATED_OBSTACLE - 1).astype(np.uint8)
     costs[d <= inscribed_radius_m] = INSCRIBED_INFLATED_OBSTACLE
+    if strict_edge_radius_m is not None:
+        costs[near_obstacle_edge(occ, resolution_m, strict_edge_radius_m, d)] = (
+            INSCRIBED_INFLATED_OBSTACLE
+        )
     costs[occ] = LETHAL_OBSTACLE
     return _apply_unknown(costs, unknown, unknown_cost)
 

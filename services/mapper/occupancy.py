@@ -214,6 +214,7 @@ def _integrate(
             if stamp[jy, jx] != tag:
                 stamp[jy, jx] = tag
                 prev[jy, jx] = logodds[jy, jx]
+                state[jy, jx] = 0
             if state[jy, jx] != 2:
                 state[jy, jx] = 2
                 logodds[jy, jx] = min(max(prev[jy, jx] + l_hit, l_min), l_max)

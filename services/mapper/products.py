@@ -6,10 +6,10 @@
 
 Strict margin: the cost grid marks every cell whose centre lies within `margin_m` of an
 obstacle cell as at least 253 (inscribed), so an A* path over cells below 253 keeps the margin.
-With `margin_to_cell_edge` (default) the distance is taken to the obstacle cell's nearest edge
-point rather than its centre (half a cell diagonal is added, a conservative bound), so the
-margin holds against the whole occupied square. Discrete layers: when `layer_costs` is empty,
-`ceil(reach / resolution)` strict layers (254) cover the same reach, then `lenient_layers`.
+With `margin_to_cell_edge` (default) the distance is measured exactly to the obstacle cell's
+square rather than its centre, so the margin holds against the whole occupied square.
+Discrete layers: when `layer_costs` is empty, enough strict layers (254) to keep the same
+margin (`strict_layers`), then `lenient_layers`.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from proto.messages import (
     Pose2D,
 )
 from services.mapper.circles import cover_circles, thesis_circles
-from services.mapper.costs import cell_edge_allowance, inflation_costs, layer_costs
+from services.mapper.costs import inflation_costs, layer_costs
 from services.mapper.maps import GridMap
 
 CostMethod = Literal["inflation", "layers"]
@@ -59,12 +59,20 @@ class SafetySettings:
     max_circles: int = 0  # 0 = no bound beyond one circle per occupied cell
     circles_into_unknown: bool = False  # let cover circles grow into unknown space
 
-    def strict_reach_m(self, resolution_m: float) -> float:
+    def strict_reach_m(self) -> float:
         """Distance (centre to centre, m) inside which cells must be at least 253."""
-        reach = max(self.inscribed_radius_m, self.margin_m)
+        return max(self.inscribed_radius_m, self.margin_m)
+
+    def strict_layers(self, resolution_m: float) -> int:
+        """Number of strict 8-connected layers that keep the margin.
+
+        A cell of layer L lies at least L - 1/2 cells from an obstacle square (L cells from its
+        centre); the first passable layer needs that to reach the margin.
+        """
+        m = self.strict_reach_m() / resolution_m
         if self.margin_to_cell_edge:
-            reach += cell_edge_allowance(resolution_m)
-        return reach
+            return max(math.ceil(m + 0.5 - 1e-9) - 1, 0)
+        return max(math.ceil(m - 1e-9), 0)
 
 
 def build_costs(grid: GridMap, s: SafetySettings) -> npt.NDArray[np.uint8]:
@@ -73,7 +81,7 @@ def build_costs(grid: GridMap, s: SafetySettings) -> npt.NDArray[np.uint8]:
     unknown = grid.unknown()
     res = grid.resolution_m
     if s.cost_method == "inflation":
-        reach = s.strict_reach_m(res)
+        reach = s.strict_reach_m()
         return inflation_costs(
             occ,
             res,
@@ -82,11 +90,11 @@ def build_costs(grid: GridMap, s: SafetySettings) -> npt.NDArray[np.uint8]:
             s.cost_scaling_factor,
             unknown=unknown,
             unknown_cost=s.unknown_cost,
+            strict_edge_radius_m=s.margin_m if s.margin_to_cell_edge else None,
         )
     layers = s.layer_costs
     if not layers:
-        strict = math.ceil(s.strict_reach_m(res) / res - 1e-9)
-        layers = (LETHAL_OBSTACLE,) * strict + tuple(s.lenient_layers)
+        layers = (LETHAL_OBSTACLE,) * s.strict_layers(res) + tuple(s.lenient_layers)
     return layer_costs(occ, layers, unknown=unknown, unknown_cost=s.unknown_cost)
 
 
