@@ -1,0 +1,378 @@
+"""The simulator process: `python -m sim` runs a world and publishes the clock, pose and sensors.
+
+    python -m sim [--world office|forest|maze|corridor|FILE.toml|MAP.yaml]
+                  [--mode realtime|speed|lockstep] [--speed FACTOR]
+                  [--config STACK.toml] [--set key=value ...] [--robot R] [--connect EP ...]
+
+Publishes (keys in `proto.keys`): `CLOCK` every control period, `POSE` at `pose_rate_hz`
+(Odometry, velocities in the body frame), `SCAN` at `scan_rate_hz`, `CLOUD` when enabled,
+`CONTACT` (at most once per control period while the body touches an obstacle) and
+`GOTO_STATUS`. Listens to `CMD_VEL` (body-frame velocities; the watchdog stops the robot 0.5 s
+of simulated time after the last one) and `GOTO` (a straight-line walk by the built-in walker;
+a non-zero `CMD_VEL` cancels it).
+
+Modes: `realtime` paces simulated time to the wall clock; `speed` runs `speed_factor` times
+faster (a huge factor = as fast as the machine allows); `lockstep` advances one control period
+only after a `CMD_VEL` stamped at or after the period's start has arrived. Lockstep protocol:
+at each period start T the simulator publishes Clock (stamp T) and then Pose (stamp T) and
+waits up to `lockstep_timeout_s` (wall) for a command with `header.stamp_ns >= T`; it then
+simulates [T, T + period) with that command. If none arrives in time it counts a missed
+deadline (`lockstep_missed` in diagnostics, and a log line) and simulates the period with zero
+velocity. Until the first command ever arrives, it waits up to `lockstep_start_timeout_s` per
+period, so a slow start costs wall time but not simulated time. While a `goto` walk is active
+the walker drives and lockstep does not wait.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import time
+from collections.abc import Sequence
+from typing import Annotated, Literal
+
+import msgspec
+
+from proto import keys
+from proto.arrays import Array
+from proto.messages import (
+    Clock,
+    ContactEvent,
+    ControllerStatus,
+    Header,
+    LaserScan,
+    Odometry,
+    PointCloud,
+    Pose3D,
+    PositionGoal,
+    VelocityCommand,
+)
+from services.runtime.config import ConfigError
+from services.runtime.node import Node
+from services.runtime.service import load_all, standard_parser
+from sim.core import NS_PER_S, SimConfig, SimConfigError, Simulator
+from sim.walker import GotoTarget, GotoWalker, WalkerConfig
+from sim.world import InvalidWorld, load_world
+
+log = logging.getLogger("footpath.sim")
+Pos = Annotated[float, msgspec.Meta(gt=0.0)]
+Mode = Literal["realtime", "speed", "lockstep"]
+
+
+class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The `[sim]` table: the core's settings plus world, mode and rates."""
+
+    world: str = "office"  # a shipped world name, a world .toml, or a map file
+    map_resolution_m: float | None = None  # cell size for image / .npy maps
+    start: tuple[float, float, float] | None = None  # x (m), y (m), yaw (rad) override
+    mode: Mode = "realtime"
+    speed_factor: Pos = 1.0  # simulated seconds per wall second in "speed" mode
+    pose_rate_hz: Pos = 100.0
+    scan_rate_hz: Pos = 10.0
+    cloud_enabled: bool = False
+    cloud_rate_hz: Pos = 5.0
+    lockstep_timeout_s: Pos = 1.0  # wall seconds to wait for each period's command
+    lockstep_start_timeout_s: Pos = 10.0  # the same, before the first command ever arrived
+    goto_speed_mps: Pos = 0.5
+    goto_turn_rate_radps: Pos = 0.6
+
+
+def _period_ns(rate_hz: float, name: str, base_ns: int) -> int:
+    period = round(NS_PER_S / rate_hz)
+    if period % base_ns:
+        raise SimConfigError(
+            f"{name}={rate_hz} Hz gives a period of {period} ns, not a whole number of "
+            f"{base_ns} ns steps"
+        )
+    return period
+
+
+class SimNode:
+    """Wires a `Simulator` to a `Node`: publishers, command handling, pacing and lockstep."""
+
+    def __init__(self, node: Node, cfg: SimNodeConfig) -> None:
+        self.node = node
+        self.cfg = cfg
+        world = load_world(cfg.world, cfg.map_resolution_m, cfg.start)
+        self.world = world
+        self.sim = Simulator(world, cfg, cfg.start)
+        step = self.sim.step_ns
+        self.pose_ns = _period_ns(cfg.pose_rate_hz, "pose_rate_hz", step)
+        self.period_ns = self.sim.period_ns
+        if self.period_ns % self.pose_ns:
+            raise SimConfigError(
+                f"control_period_s={cfg.control_period_s} must be a whole number of pose periods "
+                f"({self.pose_ns} ns)"
+            )
+        self.scan_ns = _period_ns(cfg.scan_rate_hz, "scan_rate_hz", self.pose_ns)
+        self.cloud_ns = _period_ns(cfg.cloud_rate_hz, "cloud_rate_hz", self.pose_ns)
+        self.walker = GotoWalker(
+            WalkerConfig(speed_mps=cfg.goto_speed_mps, turn_rate_radps=cfg.goto_turn_rate_radps)
+        )
+        self.clock_pub = node.publisher(keys.CLOCK, express=True)
+        self.pose_pub = node.publisher(keys.POSE, express=True)
+        self.scan_pub = node.publisher(keys.SCAN)
+        self.cloud_pub = node.publisher(keys.CLOUD) if cfg.cloud_enabled else None
+        self.contact_pub = node.publisher(keys.CONTACT)
+        self.goto_pub = node.publisher(keys.GOTO_STATUS, latched=True)
+        self.last_cmd: VelocityCommand | None = None
+        self.commands = 0
+        self.missed = 0
+        self.contacts = 0
+        self._contact_period = -1
+        node.subscribe(keys.CMD_VEL, self._on_cmd, mode="latest")
+        node.subscribe(keys.GOTO, self._on_goto, mode="queue")
+        node.values.update(
+            sim_time_s=0.0,
+            real_time_factor=0.0,
+            lockstep_missed=0.0,
+            contacts=0.0,
+            commands=0.0,
+            scan_ms=0.0,
+        )
+        node.status_message = f"world {world.name} ({world.obstacle_count} obstacles), {cfg.mode}"
+        log.info(
+            "world %s: %d obstacles, start (%.2f, %.2f, %.2f), mode %s",
+            world.name,
+            world.obstacle_count,
+            *self.sim.pose()[:3],
+            cfg.mode,
+        )
+
+    # ------------------------------------------------------------------ inputs
+    def _on_cmd(self, msg: VelocityCommand, key: str) -> None:
+        self.last_cmd = msg
+        self.commands += 1
+        self.node.values["commands"] = float(self.commands)
+        moving = abs(msg.vx) + abs(msg.vy) + abs(msg.wz) > 1e-6
+        if moving and self.walker.active:
+            self.walker.cancel("cancelled by a cmd_vel")
+            self._publish_goto()
+        if self.cfg.mode != "lockstep" and not self.walker.active:
+            self.sim.set_command(msg.vx, msg.vy, msg.wz)
+
+    def _on_goto(self, msg: PositionGoal, key: str) -> None:
+        self.walker.start(
+            GotoTarget(
+                goal_id=msg.goal_id,
+                x=msg.x,
+                y=msg.y,
+                yaw=msg.yaw,
+                position_tolerance_m=msg.position_tolerance_m,
+                yaw_tolerance_rad=msg.yaw_tolerance_rad,
+            )
+        )
+        log.info("goto %s: (%.2f, %.2f)", msg.goal_id or "-", msg.x, msg.y)
+        self._publish_goto()
+
+    # ------------------------------------------------------------------ outputs
+    def _header(self, frame: str = "map") -> Header:
+        return Header(stamp_ns=self.sim.time_ns, frame_id=frame)
+
+    def _publish_clock(self) -> None:
+        self.clock_pub.put(
+            Clock(
+                header=self._header(),
+                mode=self.cfg.mode,
+                speed_factor=self.cfg.speed_factor if self.cfg.mode == "speed" else 1.0,
+                step=self.sim.time_ns // self.period_ns,
+            )
+        )
+
+    def _publish_pose(self) -> None:
+        p = self.sim.pose()
+        self.pose_pub.put(
+            Odometry(header=self._header(), x=p.x, y=p.y, yaw=p.yaw, vx=p.vx, vy=p.vy, wz=p.wz)
+        )
+
+    def _publish_scan(self) -> None:
+        t0 = time.perf_counter()
+        ranges = self.sim.scan()
+        self.node.values["scan_ms"] = (time.perf_counter() - t0) * 1e3
+        x, y, z, yaw = self.sim.lidar_pose()
+        c = self.cfg
+        self.scan_pub.put(
+            LaserScan(
+                header=self._header("lidar"),
+                sensor_pose=Pose3D(x=x, y=y, z=z, yaw=yaw),
+                angle_min_rad=float(self.sim.scan_angles[0]),
+                angle_increment_rad=2 * math.pi / c.lidar_beams,
+                range_min_m=c.lidar_range_min_m,
+                range_max_m=c.lidar_range_max_m,
+                ranges=Array.from_numpy(ranges, "<f4"),
+            )
+        )
+
+    def _publish_cloud(self) -> None:
+        if self.cloud_pub is None:
+            return
+        pts = self.sim.cloud()
+        x, y, z, yaw = self.sim.cloud_pose()
+        self.cloud_pub.put(
+            PointCloud(
+                header=self._header("lidar3d"),
+                sensor_pose=Pose3D(x=x, y=y, z=z, yaw=yaw),
+                points=Array.from_numpy(pts, "<f4"),
+            )
+        )
+
+    def _check_contacts(self) -> None:
+        found = self.sim.contacts()
+        if not found:
+            return
+        period = self.sim.time_ns // self.period_ns
+        if period == self._contact_period:
+            return
+        self._contact_period = period
+        deepest = max(found, key=lambda c: c.depth_m)
+        self.contacts += 1
+        self.node.values["contacts"] = float(self.contacts)
+        self.contact_pub.put(
+            ContactEvent(
+                header=self._header(),
+                x=deepest.x,
+                y=deepest.y,
+                other=deepest.other,
+                depth_m=deepest.depth_m,
+            )
+        )
+
+    def _publish_goto(self) -> None:
+        w = self.walker
+        if w.target is None:
+            return
+        self.goto_pub.put(
+            ControllerStatus(
+                header=self._header(),
+                state=w.state,
+                goal_id=w.target.goal_id,
+                controller="sim_goto",
+                message=w.message,
+                cross_track_m=w.cross_track_m,
+                heading_error_rad=w.heading_error_rad,
+                distance_to_goal_m=w.distance_m,
+            )
+        )
+
+    # ------------------------------------------------------------------ loop
+    def _drive_walker(self) -> None:
+        was_active = self.walker.active
+        cmd = self.walker.update(self.sim.pose(), self.sim.time_ns)
+        if cmd is not None:
+            self.sim.set_command(*cmd)
+        if was_active and not self.walker.active:
+            log.info("goto %s: %s", self.walker.state, self.walker.message)
+            self._publish_goto()
+
+    def _await_command(self, period_start_ns: int) -> None:
+        """Lockstep: wait for this period's command, then apply it (or zero on timeout)."""
+        node = self.node
+        first = self.commands == 0
+        timeout = self.cfg.lockstep_start_timeout_s if first else self.cfg.lockstep_timeout_s
+        deadline = time.monotonic() + timeout
+
+        def ready() -> bool:
+            c = self.last_cmd
+            return c is not None and c.header.stamp_ns >= period_start_ns
+
+        node.spin_once(0.0)
+        while not ready() and not node.stopping:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            node.spin_once(left)
+        if node.stopping:
+            return
+        if ready():
+            c = self.last_cmd
+            assert c is not None
+            self.sim.set_command(c.vx, c.vy, c.wz)
+        elif first:
+            self.sim.set_command(0.0, 0.0, 0.0)
+            log.info("lockstep: no command yet after %.1f s, advancing one period at rest", timeout)
+        else:
+            self.missed += 1
+            node.values["lockstep_missed"] = float(self.missed)
+            self.sim.set_command(0.0, 0.0, 0.0)
+            log.warning(
+                "lockstep: missed deadline at t=%.3f s (no cmd_vel within %.2f s), "
+                "advancing with zero velocity (%d missed)",
+                period_start_ns / NS_PER_S,
+                timeout,
+                self.missed,
+            )
+
+    def run(self) -> None:
+        node, sim, cfg = self.node, self.sim, self.cfg
+        lockstep = cfg.mode == "lockstep"
+        factor = cfg.speed_factor if cfg.mode == "speed" else 1.0
+        node.clock.update(sim.time_ns)
+        self._publish_clock()
+        self._publish_pose()
+        self._publish_scan()
+        self._publish_cloud()
+        wall0, sim0 = time.monotonic(), sim.time_ns
+        rate_wall, rate_sim = wall0, sim0
+        behind_logged = False
+        while not node.stopping:
+            t = sim.time_ns
+            if t % self.period_ns == 0 and lockstep and not self.walker.active:
+                self._await_command(t)
+                if node.stopping:
+                    break
+            self._drive_walker()
+            sim.advance(self.pose_ns)
+            t = sim.time_ns
+            node.clock.update(t)
+            self._check_contacts()
+            if t % self.period_ns == 0:
+                self._publish_clock()  # before the pose: a controller stamps with this clock
+                if self.walker.active:
+                    self._publish_goto()
+            self._publish_pose()
+            if t % self.scan_ns == 0:
+                self._publish_scan()
+            if t % self.cloud_ns == 0:
+                self._publish_cloud()
+            now = time.monotonic()
+            if now - rate_wall >= 1.0:
+                node.values["sim_time_s"] = t / NS_PER_S
+                node.values["real_time_factor"] = (t - rate_sim) / NS_PER_S / (now - rate_wall)
+                rate_wall, rate_sim = now, t
+            if lockstep:
+                node.spin_once(0.0)
+                continue
+            target = wall0 + (t - sim0) / NS_PER_S / factor
+            if now - target > 0.5:  # far behind: re-anchor instead of racing to catch up
+                if not behind_logged and factor < 1e3:
+                    log.warning("cannot keep %gx real time; running as fast as possible", factor)
+                    behind_logged = True
+                wall0, sim0 = now, t
+                target = now
+            node.spin_once(0.0)
+            while (left := target - time.monotonic()) > 0 and not node.stopping:
+                node.spin_once(left)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = standard_parser("sim", __doc__ or "")
+    parser.add_argument("--world", help="world name, world .toml, or map file")
+    parser.add_argument("--mode", choices=["realtime", "speed", "lockstep"])
+    parser.add_argument("--speed", type=float, help="speed factor (implies --mode speed)")
+    args = parser.parse_args(argv)
+    if args.world:
+        args.overrides.append(f"world={msgspec.json.encode(args.world).decode()}")
+    if args.speed is not None:
+        args.overrides.append(f"speed_factor={args.speed!r}")
+        args.overrides.append('mode="speed"')
+    if args.mode:
+        args.overrides.append(f'mode="{args.mode}"')
+    try:
+        cfg, rt = load_all("sim", SimNodeConfig, args)
+        with Node("sim", rt, own_clock=True) as node:
+            SimNode(node, cfg).run()
+    except (ConfigError, InvalidWorld, SimConfigError) as exc:
+        print(f"sim: error: {exc}", file=sys.stderr)
+        return 2
+    return 0
