@@ -56,7 +56,7 @@ router_config() { # host, secure(0/1) -> path of the router config to run
     local host="$1" secure="$2"
     if [[ "$secure" == 1 ]]; then
         local out="$RUN_DIR/router-$host.secure.json5"
-        "$PY" -m services.runtime.netns secure-router-config --host "$host" --out "$out" >&2
+        "$PY" -m services.runtime.netns secure-router-config --host "$host" --out "$out" >/dev/null
         echo "$out"
     else
         echo "$HERE/router-$host.json5"

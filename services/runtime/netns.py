@@ -30,8 +30,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -193,7 +192,11 @@ class Hosts:
         )
 
     def __enter__(self) -> Hosts:
-        self.up()
+        try:
+            self.up()
+        except BaseException:
+            self.down()  # a half-made set (say, one router failed) is removed too
+            raise
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -369,17 +372,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"netns: error: {exc}", file=sys.stderr)
         return 2
     return 0
-
-
-@contextmanager
-def hosts(prefix: str = "fp") -> Iterator[Hosts]:
-    """`Hosts` up for the block, down afterwards even when the block fails."""
-    h = Hosts(prefix)
-    try:
-        h.up()
-        yield h
-    finally:
-        h.down()
 
 
 if __name__ == "__main__":

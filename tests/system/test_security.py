@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from proto import keys
+from proto import codec, keys
 from proto.arrays import Array
 from proto.messages import Path as PathMsg
 from proto.messages import PositionGoal, VelocityCommand
@@ -42,6 +42,7 @@ pytestmark = pytest.mark.slow
 SECURE = ROOT / "deploy" / "secure"
 CERTS = SECURE / "certs"
 ROLE_CVX = {"controller": 0.5, "rogue": -1.0}  # who sent a command, told apart by its vx
+WARMUP_VX = 0.25  # the controller's commands sent until the first one arrives (not counted)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -155,8 +156,8 @@ def test_only_the_controller_drives_and_only_cli_or_planner_command(
         with spinning(sim), spinning(rogue_a), spinning(rogue_b):
             # Connected through both routers: the controller's commands arrive.
             def ctl_arrived() -> bool:
-                ctl_pub.put(VelocityCommand(vx=ROLE_CVX["controller"]))
-                return ROLE_CVX["controller"] in cmds
+                ctl_pub.put(VelocityCommand(vx=WARMUP_VX))
+                return WARMUP_VX in cmds
 
             wait_for(ctl_arrived, 15, "a controller command across routers A and B", poll_s=0.05)
             # The rogues are members: their diagnostics (an open topic) do reach the simulator.
@@ -197,17 +198,28 @@ def test_only_the_controller_drives_and_only_cli_or_planner_command(
 
 def test_a_rogue_cannot_answer_a_late_joiner_for_the_path(routers: tuple[str, str]) -> None:
     a, b = routers
+    answers: list[str] = []
+    key = keys.PATH.key()
+
+    def ask(viz: Node) -> bool:
+        # Every reply, not a consolidated one: the forged and the real answer share the key.
+        for reply in viz.session.get(key, timeout=0.5, consolidation=zenoh.ConsolidationMode.NONE):
+            if reply.ok is not None:
+                answers.append(codec.decode_as(PathMsg, reply.ok.payload.to_bytes(), key).goal_id)
+        return "real" in answers
+
     with (
         Node("rogue", role_runtime("rogue", a)) as rogue,
         Node("viz", role_runtime("viz", b)) as viz,
     ):
-        forged = rogue.publisher(keys.PATH, latched=True)
-        forged.put(path_msg("forged"))
-        assert viz.fetch(keys.PATH, timeout_s=1.0) is None  # the forged answer never arrives
+        # The rogue serves a forged latest path first, the planner a real one afterwards: once
+        # the real answer crosses the routers, the earlier forged one had every chance to.
+        rogue.publisher(keys.PATH, latched=True).put(path_msg("forged"))
         with Node("planner", role_runtime("planner", a)) as planner:
             planner.publisher(keys.PATH, latched=True).put(path_msg("real"))
-            got = viz.fetch(keys.PATH, timeout_s=3.0)
-    assert got is not None and got.goal_id == "real"
+            wait_for(lambda: ask(viz), 10, "the planner's latest path", poll_s=0.05)
+            ask(viz)
+    assert "forged" not in answers
 
 
 def _open(role: str, ep: str, **tls: Any) -> zenoh.Session:
