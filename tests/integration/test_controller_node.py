@@ -28,9 +28,10 @@ from proto.messages import (
     Odometry,
     Path,
     Pose2D,
+    PositionGoal,
     VelocityCommand,
 )
-from services.controller.geometry import Pose, Twist, integrate_twist
+from services.controller.geometry import Pose, Twist, integrate_twist, wrap_angle
 from services.runtime.config import RuntimeConfig
 from services.runtime.node import Node
 from tests import support
@@ -85,14 +86,19 @@ class Lockstep:
         """One lockstep period; returns the command that answered it."""
         t = self.t_ns
         self.cmds = [c for c in self.cmds if c.header.stamp_ns >= t]
-        self.clock_pub.put(Clock(header=Header(stamp_ns=t), mode="lockstep"))
-        if publish_pose:
-            self.pose_stamp_ns = t
-            p = self.pose
-            self.pose_pub.put(Odometry(header=Header(stamp_ns=t), x=p.x, y=p.y, yaw=p.yaw))
-        assert self.node.spin(until=lambda: self.answer(t) is not None, timeout_s=3.0), (
-            f"no command answered sim time {t}"
-        )
+        # Samples put right after a publisher is declared can be lost while the router is
+        # still propagating the subscriptions, so the period's Clock/Pose are repeated (as a
+        # simulator's start-up would) until an answer comes.
+        for _ in range(6):
+            self.clock_pub.put(Clock(header=Header(stamp_ns=t), mode="lockstep"))
+            if publish_pose:
+                self.pose_stamp_ns = t
+                p = self.pose
+                self.pose_pub.put(Odometry(header=Header(stamp_ns=t), x=p.x, y=p.y, yaw=p.yaw))
+            if self.node.spin(until=lambda: self.answer(t) is not None, timeout_s=0.5):
+                break
+        else:
+            raise AssertionError(f"no command answered sim time {t} within 3 s")
         cmd = self.answer(t)
         assert cmd is not None
         nxt = integrate_twist(self.pose, Twist(cmd.vx, cmd.vy, cmd.wz), 0.05)[0]
@@ -223,3 +229,22 @@ def test_answer_is_resent_while_the_clock_stands_still(
         assert node.spin(until=lambda: sim.answer(t) is not None, timeout_s=2.0), (
             "the answer was not resent"
         )
+
+
+def test_goal_heading_from_the_nav_goal_is_reached(
+    controller: subprocess.Popen[bytes], runtime: RuntimeConfig
+) -> None:
+    with Node("ctltest5", runtime) as node:
+        sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
+        sim.t_ns = T0_NS + 14_400 * 10**9
+        goal_pub = node.publisher(keys.GOAL)
+        # The path ends walking north; the goal asks to face west.
+        goal_pub.put(PositionGoal(goal_id="g5", x=1.0, y=0.5, yaw=math.pi))
+        sim.step()
+        sim.put_path([(0.0, 0.0), (1.0, 0.0), (1.0, 0.5)], "g5")
+        for _ in range(400):
+            sim.step()
+            if sim.state() == "reached":
+                break
+        assert sim.state() == "reached", sim.status
+        assert abs(wrap_angle(sim.pose.yaw - math.pi)) <= 0.25
