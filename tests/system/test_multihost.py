@@ -178,17 +178,35 @@ def test_cut_stops_delivery_far_side_notices_restore_resumes(
     t_alive = sim.first("alive", t_restore0)
     t_path = sim.first("path", t_restore0)
     assert t_alive is not None and t_path is not None
+    # Outside the outage nothing is lost: every goal sent until shortly before the cut, and
+    # from the first path after the restore on, comes back as a path.
+    wait_for(lambda: bool(sim.times("goal", after=t_path + 1.0)), 10, "a second of goals")
+    goal_t = {e["goal_id"]: e["t"] for e in list(sim.events) if e["event"] == "goal"}
+
+    def window(t0: float, t1: float) -> set[str]:
+        return {g for g, t in goal_t.items() if t0 <= t <= t1}
+
+    after = window(t_path, t_path + 1.0)
+    wait_for(lambda: after <= echoed(sim), 10, "the paths of goals sent after the restore")
+    outside = window(0.0, t_cut0 - 0.25) | after
+    lost_outside = len(outside - echoed(sim))
 
     detect_s = t_gone - t_cut0
     print(
         f"\nmultihost: cut->gone {detect_s:.3f} s (lease 0.5 s); restore->alive "
         f"{t_alive - t_restore:.3f} s, restore->first path {t_path - t_restore:.3f} s; "
-        f"goals sent into the cut: {lost_goals}, paths delivered across it: {len(late)}"
+        f"goals sent into the cut: {lost_goals}, paths delivered across it: {len(late)}; "
+        f"goals outside the outage {len(outside)}, lost {lost_outside}"
     )
+    assert lost_outside == 0
     assert late == [], f"{len(late)} paths crossed a cut cable"
     assert lost_goals >= GOALS_HZ * 0.5  # the publisher kept going, so there was traffic to stop
     assert detect_s <= 1.5, f"the far side noticed the cut after {detect_s:.2f} s"
     assert t_alive - t_restore <= 5.0
+
+
+def echoed(probe: Probe) -> set[str]:
+    return {e["goal_id"] for e in list(probe.events) if e["event"] == "path"}
 
 
 def test_down_stops_processes_and_removes_namespaces(hosts: netns.Hosts, tmp_path: Path) -> None:
