@@ -102,6 +102,47 @@ def routers(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[str, str
         yield a, b
 
 
+def _acl() -> dict[str, Any]:
+    tree = json.loads(str(zenoh.Config.from_file(str(SECURE / "router.json5"))))
+    acl: dict[str, Any] = tree["access_control"]
+    return acl
+
+
+def _covered(rule: dict[str, Any], key: str) -> bool:
+    return any(zenoh.KeyExpr(k).includes(zenoh.KeyExpr(key)) for k in rule["key_exprs"])
+
+
+GUARDED = {keys.CMD_VEL: {"controller"}, keys.GOAL: {"cli", "planner"}}
+GUARDED |= {keys.GOTO: {"cli", "planner"}, keys.PATH: {"cli", "planner"}}
+
+
+def test_every_topic_is_either_guarded_or_open_to_members() -> None:
+    """The ACL names topics by producer: a new Topic must land in exactly one group."""
+    acl = _acl()
+    assert acl["enabled"] and acl["default_permission"] == "deny"
+    rules = {r["id"]: r for r in acl["rules"]}
+    subjects = {s["id"]: set(s.get("cert_common_names") or ()) for s in acl["subjects"]}
+    granted: dict[str, set[str]] = {}  # rule id -> common names it is granted to
+    for policy in acl["policies"]:
+        for rid in policy["rules"]:
+            for sid in policy["subjects"]:
+                granted.setdefault(rid, set()).update(subjects[sid] or {"*"})
+    open_rule = rules["publish_open_topics"]
+    assert granted["publish_open_topics"] == {"*"}
+    for topic in keys.TOPICS:
+        key = topic.key()
+        if topic in GUARDED:
+            assert not _covered(open_rule, key), f"{key} is guarded but open to every member"
+            holders = {cn for rid, r in rules.items() if _covered(r, key) for cn in granted[rid]}
+            publishers = holders - {"router", "*"}
+            assert publishers == GUARDED[topic], key
+        else:
+            assert _covered(open_rule, key), f"{key}: add its producer to publish_open_topics"
+    for service in ("sim", "mapper", "planner", "controller", "cli", "recorder", "viz", "mission"):
+        assert _covered(open_rule, keys.diagnostics(service).key())
+        assert _covered(open_rule, keys.alive_key("digit", service))
+
+
 def role_runtime(role: str, ep: str) -> RuntimeConfig:
     return RuntimeConfig(
         connect=(ep,), zenoh_config=str(SECURE / f"client-{role}.json5"), diagnostics_period_s=0.2
