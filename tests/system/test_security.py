@@ -7,7 +7,9 @@ cross both routers to a stand-in for the simulator while a rogue member's (valid
 "rogue") never arrive, that only the cli and planner roles get goals and paths through (also
 as answers to a late joiner's query), that a rogue stays a working member on open topics, and
 that a client without a certificate, with a certificate from another CA, or speaking plain TCP
-cannot join at all. A last test runs the profile over the three network-namespace hosts.
+cannot join at all. One test checks the ACL itself: every footpath Topic is either guarded for
+its roles or open to every member, so a new producer cannot slip through unnoticed; the last
+one runs the profile over the three network-namespace hosts (skipped without root/ip netns).
 """
 
 from __future__ import annotations
