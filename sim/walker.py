@@ -60,6 +60,7 @@ class GotoWalker:
         self._best_distance = math.inf
         self._best_ns = 0
         self._started = False
+        self._aligning = False
 
     @property
     def active(self) -> bool:
@@ -70,6 +71,7 @@ class GotoWalker:
         self.state = "following"
         self.message = ""
         self._started = False
+        self._aligning = False
 
     def cancel(self, reason: str) -> None:
         if self.state == "following":
@@ -97,7 +99,12 @@ class GotoWalker:
         self.cross_track_m = ((pose.x - sx) * -ly + (pose.y - sy) * lx) / length if length else 0.0
         if dist < self._best_distance - c.stall_progress_m:
             self._best_distance, self._best_ns = dist, now_ns
-        if dist <= tgt.position_tolerance_m:
+        # Once at the position, stay in the final turn unless pushed well away (the sway
+        # moves the body a few cm while it turns in place).
+        if dist <= tgt.position_tolerance_m or (
+            self._aligning and dist <= 2 * tgt.position_tolerance_m + 0.05
+        ):
+            self._aligning = True
             if tgt.yaw is None:
                 return self._finish("reached", "position reached")
             err = wrap_angle(tgt.yaw - pose.yaw)
@@ -106,6 +113,7 @@ class GotoWalker:
                 return self._finish("reached", "pose reached")
             self._best_ns = now_ns  # turning in place is progress
             return 0.0, 0.0, self._turn(err)
+        self._aligning = False
         if now_ns - self._best_ns > c.stall_s * NS_PER_S:
             return self._finish("blocked", f"no progress for {c.stall_s:g} s, {dist:.2f} m away")
         err = wrap_angle(math.atan2(dy, dx) - pose.yaw)

@@ -1,0 +1,260 @@
+"""The simulator as a real process on a real router: topics, commands, watchdog, goto, lockstep."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from proto import keys
+from proto.messages import (
+    Clock,
+    ContactEvent,
+    ControllerStatus,
+    Diagnostics,
+    Header,
+    LaserScan,
+    Odometry,
+    PositionGoal,
+    VelocityCommand,
+)
+from services.runtime.node import Node
+from tests.support import python_process, runtime_for, stop_process
+
+
+@contextmanager
+def sim_process(endpoint: str, robot: str, *args: str) -> Iterator[subprocess.Popen[bytes]]:
+    proc = python_process(["-m", "sim", "--connect", endpoint, "--robot", robot, *args])
+    try:
+        yield proc
+    finally:
+        code = stop_process(proc)
+        assert code == 0, f"sim exited with {code}"
+
+
+class Probe:
+    """A test node recording what the simulator publishes for one robot."""
+
+    def __init__(self, node: Node) -> None:
+        self.node = node
+        self.poses: list[Odometry] = []
+        self.clocks: list[Clock] = []
+        self.scans: list[LaserScan] = []
+        self.contacts: list[ContactEvent] = []
+        self.goto: list[ControllerStatus] = []
+        self.diag: list[Diagnostics] = []
+        node.subscribe(keys.POSE, lambda m, k: self.poses.append(m), mode="queue")
+        node.subscribe(keys.CLOCK, lambda m, k: self.clocks.append(m), mode="queue")
+        node.subscribe(keys.SCAN, lambda m, k: self.scans.append(m), mode="queue")
+        node.subscribe(keys.CONTACT, lambda m, k: self.contacts.append(m), mode="queue")
+        node.subscribe(keys.GOTO_STATUS, lambda m, k: self.goto.append(m), mode="queue")
+        node.subscribe(keys.diagnostics("sim"), lambda m, k: self.diag.append(m), mode="queue")
+
+    def spin_until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+        if not self.node.spin(until=pred, timeout_s=timeout_s):
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def test_realtime_sim_publishes_and_obeys_commands_and_the_watchdog(router_endpoint: str) -> None:
+    rt = runtime_for(router_endpoint, robot="rt1")
+    with Node("probe", rt) as node:
+        probe = Probe(node)
+        t0 = time.monotonic()
+        with sim_process(router_endpoint, "rt1", "--world", "corridor"):
+            probe.spin_until(lambda: bool(probe.poses and probe.scans), 20, "first pose and scan")
+            startup_s = time.monotonic() - t0
+            assert startup_s < 8.0, f"start-up took {startup_s:.1f} s"
+            # Clock, pose and scan carry simulated time; the pose is the world's start.
+            p0 = probe.poses[-1]
+            assert (p0.x, p0.y) == pytest.approx((1.0, 0.9), abs=0.01)
+            scan = probe.scans[-1]
+            ranges = scan.ranges.to_numpy((360,))
+            assert scan.sensor_pose.z == pytest.approx(0.5)
+            # Corridor inner faces at y = 0.1 and 1.7: the beams left and right see them.
+            inc, a0 = scan.angle_increment_rad, scan.angle_min_rad
+            left = ranges[round((math.pi / 2 - a0) / inc)]
+            right = ranges[round((-math.pi / 2 - a0) / inc)]
+            assert left == pytest.approx(0.8, abs=0.05) and right == pytest.approx(0.8, abs=0.05)
+            probe.spin_until(lambda: len(probe.clocks) >= 3, 10, "clock messages")
+            stamps = [c.header.stamp_ns for c in probe.clocks]
+            assert stamps == sorted(stamps) and all(s % 50_000_000 == 0 for s in stamps)
+
+            # Walk forward with a stream of commands (as a controller at 20 Hz would).
+            cmd_pub = node.publisher(keys.CMD_VEL, express=True)
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                cmd_pub.put(VelocityCommand(vx=0.5))
+                node.spin_once(0.05)
+            moved = probe.poses[-1].x - p0.x
+            assert moved > 0.4, f"moved only {moved:.2f} m"
+            # Commands stop: the watchdog halts the robot within 0.5 s of simulated time
+            # (plus the deceleration ramp).
+            stop_stamp = probe.poses[-1].header.stamp_ns
+            probe.spin_until(
+                lambda: (
+                    abs(probe.poses[-1].vx) < 0.01
+                    and probe.poses[-1].header.stamp_ns > stop_stamp + 1_000_000_000
+                ),
+                10,
+                "the watchdog stop",
+            )
+            halted = next(
+                p for p in probe.poses if p.header.stamp_ns > stop_stamp and abs(p.vx) < 0.01
+            )
+            assert halted.header.stamp_ns - stop_stamp < 1.5e9  # 0.5 s watchdog + 0.5 s ramp
+            x_rest = probe.poses[-1].x
+            node.spin(timeout_s=0.5)
+            assert abs(probe.poses[-1].x - x_rest) < 0.005
+
+            # Back into the corridor's closed end: the body stops at the wall, with contacts.
+            n_contacts = len(probe.contacts)
+            deadline = time.monotonic() + 8.0
+            while time.monotonic() < deadline and len(probe.contacts) == n_contacts:
+                cmd_pub.put(VelocityCommand(vx=-0.5))
+                node.spin_once(0.05)
+            assert len(probe.contacts) > n_contacts, "no contact event"
+            assert probe.contacts[-1].other == "wall2"
+            assert probe.poses[-1].x > 0.1 + 0.25 - 0.02  # face at x = 0.1, radius 0.25
+
+
+def test_goto_walks_to_the_target_and_reports_reached(router_endpoint: str) -> None:
+    rt = runtime_for(router_endpoint, robot="gt1")
+    with Node("probe", rt) as node:
+        probe = Probe(node)
+        with sim_process(router_endpoint, "gt1", "--world", "corridor", "--speed", "4"):
+            probe.spin_until(lambda: bool(probe.poses), 20, "first pose")
+            goto = node.publisher(keys.GOTO)
+            goal = PositionGoal(goal_id="g7", x=6.0, y=0.9, position_tolerance_m=0.15)
+            probe.spin_until(lambda: bool(goto.put(goal)) and bool(probe.goto), 10, "goto status")
+            probe.spin_until(
+                lambda: bool(probe.goto) and probe.goto[-1].state in ("reached", "blocked"),
+                30,
+                "the goto walk to end",
+            )
+            last = probe.goto[-1]
+            assert last.state == "reached", last.message
+            assert last.goal_id == "g7" and last.controller == "sim_goto"
+            p = probe.poses[-1]
+            assert math.hypot(p.x - 6.0, p.y - 0.9) < 0.2
+
+
+def _lockstep_run(
+    endpoint: str, robot: str, periods: int, delays: dict[int, float]
+) -> tuple[list[tuple[Any, ...]], list[bytes]]:
+    """Drive a lockstep sim: answer each Clock with a command that depends only on its step;
+    sleep `delays[step]` wall seconds before answering some of them (a loaded machine)."""
+    rt = runtime_for(endpoint, robot=robot)
+    with Node("probe", rt) as node:
+        probe = Probe(node)
+        cmd_pub = node.publisher(keys.CMD_VEL, express=True)
+
+        def answer(clock: Clock, key: str) -> None:
+            k = clock.step
+            if k in delays:
+                time.sleep(delays[k])
+            cmd_pub.put(
+                VelocityCommand(
+                    header=Header(stamp_ns=clock.header.stamp_ns, frame_id="base"),
+                    vx=0.8,
+                    vy=0.2 * math.sin(k / 7),
+                    wz=0.6 * math.cos(k / 11),
+                )
+            )
+
+        node.subscribe(keys.CLOCK, answer, mode="queue")
+        with sim_process(
+            endpoint,
+            robot,
+            "--world",
+            "office",
+            "--mode",
+            "lockstep",
+            "--set",
+            "lockstep_timeout_s=2.0",
+        ):
+            probe.spin_until(
+                lambda: (
+                    bool(probe.poses) and probe.poses[-1].header.stamp_ns >= periods * 50_000_000
+                ),
+                60,
+                f"{periods} lockstep periods",
+            )
+        poses = [
+            (p.header.stamp_ns, p.x, p.y, p.yaw, p.vx, p.vy, p.wz)
+            for p in probe.poses
+            if p.header.stamp_ns <= periods * 50_000_000
+        ]
+        scans = [s.ranges.data for s in probe.scans if s.header.stamp_ns < periods * 50_000_000]
+        missed = max((d.values.get("lockstep_missed", 0.0) for d in probe.diag), default=0.0)
+        assert missed == 0.0
+        return poses, scans
+
+
+def test_lockstep_runs_are_bit_for_bit_repeatable(router_endpoint: str) -> None:
+    periods = 80  # 4 s of simulated time
+    poses_a, scans_a = _lockstep_run(router_endpoint, "ls_a", periods, {})
+    poses_b, scans_b = _lockstep_run(router_endpoint, "ls_b", periods, {5: 0.3, 30: 0.5, 31: 0.2})
+    assert len(poses_a) == periods * 5 + 1  # 100 Hz poses, from t = 0
+    assert [p[0] for p in poses_a] == [k * 10_000_000 for k in range(periods * 5 + 1)]
+    assert poses_a == poses_b  # exact floats, although run b answered late several times
+    assert scans_a == scans_b
+    travelled = math.hypot(poses_a[-1][1] - poses_a[0][1], poses_a[-1][2] - poses_a[0][2])
+    assert travelled > 1.0  # the commands really moved the robot
+
+
+def test_lockstep_counts_a_missed_deadline_and_advances_at_rest(router_endpoint: str) -> None:
+    rt = runtime_for(router_endpoint, robot="ls_m")
+    with Node("probe", rt) as node:
+        probe = Probe(node)
+        cmd_pub = node.publisher(keys.CMD_VEL, express=True)
+
+        def answer(clock: Clock, key: str) -> None:
+            if clock.step < 10:  # then the "controller" dies
+                cmd_pub.put(
+                    VelocityCommand(
+                        header=Header(stamp_ns=clock.header.stamp_ns, frame_id="base"), vx=0.5
+                    )
+                )
+
+        node.subscribe(keys.CLOCK, answer, mode="queue")
+        with sim_process(
+            router_endpoint,
+            "ls_m",
+            "--world",
+            "office",
+            "--mode",
+            "lockstep",
+            "--set",
+            "lockstep_timeout_s=0.1",
+        ) as proc:
+            probe.spin_until(
+                lambda: any(d.values.get("lockstep_missed", 0.0) >= 16 for d in probe.diag),
+                30,
+                "missed deadlines in diagnostics",
+            )
+            t_sim = probe.clocks[-1].header.stamp_ns
+            assert t_sim > 10 * 50_000_000  # time goes on without the controller
+            # ... at rest: each missed period runs with a zero command (0.5 s ramp down).
+            assert abs(probe.poses[-1].vx) < 0.01
+        out = proc.stdout.read().decode() if proc.stdout else ""
+        assert "missed deadline" in out
+
+
+def test_a_bad_world_file_exits_2_naming_file_and_line(
+    router_endpoint: str, tmp_path: Path
+) -> None:
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[robot]\nx = 1.0\ny = 1.0\n[[wall]]\nstart = [0.0, 0.0]\nend = [1.0, 'x']\n")
+    proc = python_process(["-m", "sim", "--connect", router_endpoint, "--world", str(bad)])
+    try:
+        out, _ = proc.communicate(timeout=30)
+    finally:
+        stop_process(proc)
+    assert proc.returncode == 2
+    assert f"{bad}:6:" in out.decode()

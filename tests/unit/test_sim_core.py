@@ -1,0 +1,275 @@
+"""The simulator core with real MuJoCo: walking, walls, watchdog, limits, sway, lidars, repeats."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.core import SimConfig, SimConfigError, Simulator
+from sim.walker import GotoTarget, GotoWalker
+from sim.world import World, load_world, parse_world
+
+ROOM = """
+[robot]
+x = 0.0
+y = 0.0
+[[wall]]
+name = "east"
+start = [4.0, -3.0]
+end = [4.0, 3.0]
+thickness = 0.2
+[[wall]]
+name = "west"
+start = [-2.0, -3.0]
+end = [-2.0, 3.0]
+thickness = 0.2
+[[wall]]
+name = "north"
+start = [-2.0, 3.0]
+end = [4.0, 3.0]
+thickness = 0.2
+[[wall]]
+name = "south"
+start = [-2.0, -3.0]
+end = [4.0, -3.0]
+thickness = 0.2
+"""
+# Inner faces of the room: x = -1.9 .. 3.9, y = -2.9 .. 2.9.
+
+OPEN = """
+[robot]
+x = 0.0
+y = 0.0
+[[cylinder]]
+center = [100.0, 100.0]
+radius = 0.1
+"""
+
+
+def room() -> World:
+    return parse_world(ROOM, "room.toml")
+
+
+def open_field() -> World:
+    return parse_world(OPEN, "open.toml")
+
+
+def run(sim: Simulator, cmd: tuple[float, float, float], seconds: float) -> None:
+    for _ in range(round(seconds / sim.config.control_period_s)):
+        sim.step(*cmd)
+
+
+def test_straight_walk_reaches_the_expected_distance() -> None:
+    cfg = SimConfig()
+    sim = Simulator(open_field(), cfg, start=(0.0, 0.0, math.pi / 2))
+    v, T = 0.6, 10.0
+    run(sim, (v, 0.0, 0.0), T)
+    p = sim.pose()
+    # Body-frame forward at yaw 90° is +y. Ramp-up at the acceleration limit costs v²/2a.
+    expected = v * T - v**2 / (2 * cfg.accel_lin_mps2)
+    assert p.y == pytest.approx(expected, rel=0.03)
+    assert abs(p.x) < 2 * cfg.sway_amplitude_m + 0.01  # sway is lateral and zero-mean
+    assert p.vx == pytest.approx(v, abs=0.02)
+    assert sim.time_ns == round(T * 1e9)
+
+
+def test_walk_into_a_wall_stops_at_the_wall_and_reports_contacts() -> None:
+    cfg = SimConfig()
+    sim = Simulator(room(), cfg)
+    touched: set[str] = set()
+    for _ in range(160):  # 8 s at full speed toward the east wall, 3.9 m away
+        sim.step(1.0, 0.0, 0.0)
+        touched |= {c.other for c in sim.contacts()}
+    p = sim.pose()
+    face = 3.9
+    assert p.x == pytest.approx(face - cfg.radius_m, abs=0.02)  # pressed against it, not through
+    assert "east" in touched
+    assert sim.clearance() > cfg.radius_m - 0.02
+    assert abs(p.vx) < 0.05
+
+
+def test_watchdog_stops_the_robot_half_a_second_after_the_last_command() -> None:
+    cfg = SimConfig(sway_amplitude_m=0.0)
+    sim = Simulator(open_field(), cfg)
+    run(sim, (0.8, 0.0, 0.0), 2.0)
+    sim.step_period()  # no new command from here on
+    for _ in range(6):
+        sim.step_period()
+    assert not sim.watchdog_tripped  # 0.35 s since the last command: still walking
+    assert sim.pose().vx > 0.7
+    for _ in range(40):
+        sim.step_period()
+    assert sim.watchdog_tripped and sim.command == (0.0, 0.0, 0.0)
+    x_stop = sim.pose().x
+    run_idle = [sim.step_period().x for _ in range(10)]
+    assert abs(sim.pose().vx) < 1e-3
+    assert max(run_idle) - x_stop < 1e-3
+
+
+def test_commands_are_clamped_and_speed_changes_are_rate_limited() -> None:
+    cfg = SimConfig(sway_amplitude_m=0.0)
+    sim = Simulator(open_field(), cfg)
+    assert sim.set_command(5.0, -2.0, 3.0) == (cfg.vx_max, -cfg.vy_max, cfg.wz_max)
+    assert sim.clamp(-3.0, 0.0, -9.0) == (cfg.vx_min, 0.0, -cfg.wz_max)
+    p = sim.step(1.0, 0.0, 0.8)  # one 50 ms period
+    assert p.vx <= cfg.accel_lin_mps2 * 0.05 + 1e-6  # cannot reach 1 m/s at once
+    assert p.wz <= cfg.accel_yaw_radps2 * 0.05 + 1e-6  # cannot turn instantly
+    run(sim, (1.0, 0.0, 0.8), 2.0)
+    assert sim.pose().vx == pytest.approx(1.0, abs=0.02)
+    assert sim.pose().wz == pytest.approx(0.8, abs=0.02)
+    with pytest.raises(ValueError):
+        sim.set_command(float("nan"), 0.0, 0.0)
+
+
+def test_gait_sway_wobbles_a_few_centimetres_at_the_configured_frequency() -> None:
+    cfg = SimConfig(sway_amplitude_m=0.03, sway_frequency_hz=1.5)
+    sim = Simulator(open_field(), cfg)
+    run(sim, (0.5, 0.0, 0.0), 2.0)  # let the sway fade in
+    ys = []
+    for _ in range(400):  # 8 s, sampled every 20 ms
+        sim.set_command(0.5, 0.0, 0.0)
+        sim.advance(20_000_000)
+        ys.append(sim.pose().y)
+    y = np.array(ys) - np.mean(ys)
+    assert 0.04 < np.ptp(y) < 0.08  # ~2 x 3 cm peak to peak
+    spectrum = np.abs(np.fft.rfft(y))
+    freqs = np.fft.rfftfreq(len(y), d=0.02)
+    assert freqs[np.argmax(spectrum)] == pytest.approx(1.5, abs=0.15)
+    still = Simulator(open_field(), SimConfig(sway_amplitude_m=0.0))
+    run(still, (0.5, 0.0, 0.0), 4.0)
+    assert abs(still.pose().y) < 1e-6
+
+
+def _room_ranges(x: float, y: float, angles: np.ndarray) -> np.ndarray:
+    """Exact distance from (x, y) along each angle to the inner faces of ROOM."""
+    c, s = np.cos(angles), np.sin(angles)
+    with np.errstate(divide="ignore"):
+        tx = np.where(c > 0, (3.9 - x) / c, np.where(c < 0, (-1.9 - x) / c, np.inf))
+        ty = np.where(s > 0, (2.9 - y) / s, np.where(s < 0, (-2.9 - y) / s, np.inf))
+    return np.minimum(tx, ty)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.0])
+def test_scan_of_a_known_room_matches_its_geometry(yaw: float) -> None:
+    cfg = SimConfig(lidar_noise_m=0.01)
+    sim = Simulator(room(), cfg, start=(0.5, -0.4, yaw))
+    ranges = sim.scan().astype(np.float64)
+    assert ranges.shape == (360,)
+    x, y, _, lyaw = sim.lidar_pose()
+    expected = _room_ranges(x, y, sim.scan_angles + lyaw)
+    err = ranges - expected
+    assert np.abs(err).max() < 5 * cfg.lidar_noise_m
+    assert abs(err.mean()) < 0.003
+    assert 0.005 < err.std() < 0.015  # the noise is there, with the configured spread
+    # Beam 180 points straight ahead (sensor angle 0).
+    assert sim.scan_angles[180] == pytest.approx(0.0)
+
+
+def test_out_of_range_beams_are_inf() -> None:
+    sim = Simulator(open_field(), SimConfig(lidar_range_max_m=20.0))
+    assert np.isinf(sim.scan()).all()
+
+
+@pytest.mark.parametrize(
+    "pose", [(1.5, 1.5, 0.8), (15.0, 15.0, 0.3), (8.0, 22.0, -2.0), (29.5, 4.0, 3.0)]
+)
+def test_staged_ray_casting_equals_one_full_range_call(pose: tuple[float, float, float]) -> None:
+    sim = Simulator(load_world("forest"), SimConfig(), start=pose)
+    assert sim.scan_caster.stage_threshold < len(sim.scan_caster._obst)  # really staged
+    staged = sim.scan_exact(staged=True)
+    single = sim.scan_exact(staged=False)
+    assert np.array_equal(staged, single)
+    assert (staged > 0).sum() > 50  # the forest is seen
+    origin = sim._sensor_origin(sim._cloud_site)
+    dirs = sim._world_dirs(sim._cloud_dirs_body)
+    d1, g1 = sim.cloud_caster.cast(sim.data, origin, dirs, staged=True)
+    d2, g2 = sim.cloud_caster.cast(sim.data, origin, dirs, staged=False)
+    assert np.array_equal(d1, d2) and np.array_equal(g1, g2)
+
+
+BIG_ROOM = ROOM.replace("4.0", "10.0").replace("-2.0", "-10.0").replace("3.0", "10.0")
+# Inner faces: x, y = -9.9 .. 9.9 (far enough for the downward channels to reach the floor).
+
+
+def _big_room_ranges(x: float, y: float, angles: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angles), np.sin(angles)
+    with np.errstate(divide="ignore"):
+        tx = np.where(c > 0, (9.9 - x) / c, np.where(c < 0, (-9.9 - x) / c, np.inf))
+        ty = np.where(s > 0, (9.9 - y) / s, np.where(s < 0, (-9.9 - y) / s, np.inf))
+    return np.minimum(tx, ty)
+
+
+def test_cloud_has_floor_returns_that_a_height_band_removes() -> None:
+    cfg = SimConfig(cloud_noise_m=0.01)
+    sim = Simulator(parse_world(BIG_ROOM, "big.toml"), cfg, start=(1.0, -2.0, 0.3))
+    pts = sim.cloud()
+    assert pts.dtype == np.float32 and pts.shape[1] == 3
+    x, y, z, yaw = sim.cloud_pose()
+    assert z == pytest.approx(cfg.cloud_height_m)
+    z_world = pts[:, 2] + z  # the sensor is level: only a height offset
+    floor = np.abs(z_world) < 0.05
+    assert floor.sum() > 200  # the downward channels hit the floor
+    band = (z_world > 0.1) & (z_world < 2.0)
+    assert not (band & floor).any()
+    kept = pts[band]
+    assert len(kept) > 1000  # the walls stay
+    # Kept points lie on the walls: their horizontal distance matches the room geometry.
+    az = np.arctan2(kept[:, 1], kept[:, 0]) + yaw
+    horiz = np.hypot(kept[:, 0], kept[:, 1])
+    assert np.abs(horiz - _big_room_ranges(x, y, az)).max() < 0.06
+    # The floor points too: 16 channels over ±15° from 1.45 m reach the floor 5.4 m out.
+    assert np.hypot(pts[floor, 0], pts[floor, 1]).min() > 5.0
+
+
+def test_same_commands_give_bit_identical_runs() -> None:
+    def trajectory() -> tuple[np.ndarray, np.ndarray]:
+        sim = Simulator(load_world("office"), SimConfig(seed=7))
+        poses, scans = [], []
+        for k in range(120):
+            p = sim.step(0.6, 0.1 * math.sin(k / 9), 0.5 * math.cos(k / 13))
+            poses.append(p)
+            if k % 2 == 0:
+                scans.append(sim.scan())
+        return np.array(poses), np.array(scans)
+
+    (p1, s1), (p2, s2) = trajectory(), trajectory()
+    assert p1.tobytes() == p2.tobytes()
+    assert s1.tobytes() == s2.tobytes()
+
+
+def test_bad_periods_are_rejected() -> None:
+    with pytest.raises(SimConfigError, match="whole number"):
+        Simulator(open_field(), SimConfig(timestep_s=0.003, control_period_s=0.05))
+
+
+def test_goto_walker_reaches_the_target_in_a_straight_line() -> None:
+    sim = Simulator(room(), SimConfig())
+    walker = GotoWalker()
+    walker.start(GotoTarget("g1", 3.0, 2.0, math.pi, 0.1, 0.1))
+    worst_cross = 0.0
+    for _ in range(60 * 20):
+        cmd = walker.update(sim.pose(), sim.time_ns)
+        if cmd is None:
+            break
+        sim.step(*cmd)
+        worst_cross = max(worst_cross, abs(walker.cross_track_m))
+    assert walker.state == "reached", walker.message
+    p = sim.pose()
+    assert math.hypot(p.x - 3.0, p.y - 2.0) <= 0.1 + 0.05
+    assert abs(math.remainder(p.yaw - math.pi, 2 * math.pi)) <= 0.1
+    assert worst_cross < 0.15  # straight line, give or take the sway
+
+
+def test_goto_walker_reports_blocked_at_a_wall() -> None:
+    sim = Simulator(room(), SimConfig())
+    walker = GotoWalker()
+    walker.start(GotoTarget("g2", 6.0, 0.0, None, 0.2, 0.2))  # beyond the east wall
+    for _ in range(60 * 20):
+        cmd = walker.update(sim.pose(), sim.time_ns)
+        if cmd is None:
+            break
+        sim.step(*cmd)
+    assert walker.state == "blocked"
+    assert sim.pose().x < 3.9 - 0.2
