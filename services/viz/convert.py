@@ -4,7 +4,7 @@
 
 The recorder writes one MCAP channel per key (topic = the key, e.g. `footpath/digit/sim/pose`),
 messages as JSON that decode with `proto.codec.from_json(proto.keys.type_for_key(topic), data)`,
-log_time = receive time. Messages are read in log-time order and handed to
+log_time = receive time. Messages are read in file (= receive) order and handed to
 `services.viz.mapping.RerunMapper` (one per robot) as fast as they decode, with no real-time
 wait; the `footpath/_quarantine` channel (samples that did not decode when recorded) is skipped.
 Samples that do not decode now are counted, never fatal. `footpath replay RUN.mcap --rrd OUT`
@@ -56,8 +56,8 @@ class ConvertStats:
     decode_errors: int = 0
     robots: list[str] = field(default_factory=list)
     per_topic: dict[str, int] = field(default_factory=dict)
-    first_log_time_ns: int | None = None
-    last_log_time_ns: int | None = None
+    first_log_time_ns: int | None = None  # earliest log time seen
+    last_log_time_ns: int | None = None  # latest log time seen
     elapsed_s: float = 0.0  # wall time of the conversion
 
     @property
@@ -147,14 +147,16 @@ def mcap_to_rrd(
         routes: dict[str, tuple[type[Message] | None, RerunMapper | None]] = {}
         bar = tqdm(total=total, unit="msg", desc=f"{src.name} -> {dst.name}", disable=not progress)
         try:
-            # A summary-less file is read in file order, which is the recorder's receive order.
-            in_order = summary is not None
-            for _schema, channel, message in reader.iter_messages(log_time_order=in_order):
+            # File order is the recorder's receive order (what the live bridge sees); sorting by
+            # log time through mcap's heap would cost more than the whole mapping.
+            for _schema, channel, message in reader.iter_messages(log_time_order=False):
                 stats.messages += 1
                 bar.update(1)
-                if stats.first_log_time_ns is None:
-                    stats.first_log_time_ns = message.log_time
-                stats.last_log_time_ns = message.log_time
+                t = message.log_time
+                if stats.first_log_time_ns is None or t < stats.first_log_time_ns:
+                    stats.first_log_time_ns = t
+                if stats.last_log_time_ns is None or t > stats.last_log_time_ns:
+                    stats.last_log_time_ns = t
                 topic = channel.topic
                 stats.per_topic[topic] = stats.per_topic.get(topic, 0) + 1
                 if topic.startswith(QUARANTINE_PREFIX):

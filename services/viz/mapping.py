@@ -412,6 +412,11 @@ class RerunMapper:
         self.rec = rec
         self.robot = robot
         self.paths = EntityPaths(robot)
+        self._series: dict[str, str] = {  # series entity paths, built once
+            f"{axis}_{which}": self.paths.velocity(axis, which)
+            for axis in VELOCITY_AXES
+            for which in ("commanded", "measured")
+        } | {name: self.paths.error(name) for name in ERROR_SERIES}
         self.footprint_radius_m = footprint_radius_m
         self.trajectory_step_m = trajectory_step_m
         self.lidar_point_radius_m = lidar_point_radius_m
@@ -422,6 +427,7 @@ class RerunMapper:
         self.batch_rows = batch_rows
         self._batches: dict[str, _Rows] = {}
         self._stamp_ns = 0
+        self._time_set = False
         self._route: dict[str, Callable[[Any], bool] | None] = {}
         self._step = 0
         self._grid_sig: dict[str, tuple[Any, ...]] = {}
@@ -470,8 +476,7 @@ class RerunMapper:
             return False
         header = getattr(msg, "header", None)
         self._stamp_ns = int(header.stamp_ns) if header is not None else 0
-        self.rec.set_time(SIM_TIME, duration=np.timedelta64(self._stamp_ns, "ns"))
-        self.rec.set_time(STEP, sequence=self._step)
+        self._time_set = False  # timelines are set on the first row-by-row log of this message
         done = handler(msg)
         self._step += 1
         if done:
@@ -487,7 +492,7 @@ class RerunMapper:
     def _row(self, entity: str, kind: str, values: tuple[float, ...]) -> None:
         """One row of a high-rate series: `kind` scalar (v,), pose (u, v, du, dv), center (u, v)."""
         if self.batch_rows <= 0:
-            self.rec.log(entity, *_row_archetypes(kind, values))
+            self._log(entity, *_row_archetypes(kind, values))
             return
         rows = self._batches.get(entity)
         if rows is None:
@@ -569,8 +574,16 @@ class RerunMapper:
         for name in ERROR_SERIES:
             rec.log(p.error(name), rr.SeriesLines(names=name, widths=1.5), static=True)
 
+    def _log(self, entity: str, *archetypes: Any) -> None:
+        """`rec.log` on this message's timelines (set lazily: batched series rows need none)."""
+        if not self._time_set:
+            self.rec.set_time(SIM_TIME, duration=np.timedelta64(self._stamp_ns, "ns"))
+            self.rec.set_time(STEP, sequence=self._step)
+            self._time_set = True
+        self.rec.log(entity, *archetypes)
+
     def _event(self, text: str, level: Any = rr.TextLogLevel.INFO) -> None:
-        self.rec.log(self.paths.events, rr.TextLog(text, level=level))
+        self._log(self.paths.events, rr.TextLog(text, level=level))
 
     def _unchanged(self, entity: str, sig: tuple[Any, ...]) -> bool:
         if self._grid_sig.get(entity) == sig:
@@ -586,7 +599,7 @@ class RerunMapper:
         if self._unchanged(entity, _grid_signature(msg.origin, msg.resolution_m, msg.data)):
             return False
         place = grid_placement(msg.origin, msg.resolution_m, data.shape[0])
-        self.rec.log(
+        self._log(
             entity,
             rr.Image(
                 occupancy_image(data.astype(np.int8, copy=False)), draw_order=_ORDER_OCCUPANCY
@@ -606,7 +619,7 @@ class RerunMapper:
         flipped: npt.NDArray[np.uint8] = np.asarray(
             cv2.flip(np.ascontiguousarray(data, dtype=np.uint8), 0), dtype=np.uint8
         )
-        self.rec.log(
+        self._log(
             entity,
             rr.SegmentationImage(
                 flipped,
@@ -624,9 +637,9 @@ class RerunMapper:
         if self._unchanged(self.paths.circles, sig):
             return False
         uv = to_view(centers)
-        self.rec.log(self.paths.circles, rr.Points2D(uv, radii=radii))
+        self._log(self.paths.circles, rr.Points2D(uv, radii=radii))
         grown = radii + msg.margin_m
-        self.rec.log(
+        self._log(
             self.paths.circles_margin,
             rr.Ellipses2D(centers=uv, half_sizes=np.repeat(grown[:, None], 2, axis=1)),
         )
@@ -635,7 +648,7 @@ class RerunMapper:
     def _path(self, msg: Path) -> bool:
         p = self.paths
         if msg.status != "ok":
-            self.rec.log(p.plan, rr.Clear(recursive=True))
+            self._log(p.plan, rr.Clear(recursive=True))
             self._event(
                 f"plan for goal {msg.goal_id!r} failed: {msg.status} {msg.message}".strip(),
                 rr.TextLogLevel.WARN,
@@ -643,8 +656,8 @@ class RerunMapper:
             return True
         wp = msg.waypoints.to_numpy((None, 2)).astype(np.float64)
         uv = to_view(wp)
-        self.rec.log(p.path, rr.LineStrips2D([uv]))
-        self.rec.log(p.waypoints, rr.Points2D(uv))
+        self._log(p.path, rr.LineStrips2D([uv]))
+        self._log(p.waypoints, rr.Points2D(uv))
         self._event(
             f"path for goal {msg.goal_id!r} by {msg.planner}: {msg.length_m:.2f} m, "
             f"{wp.shape[0]} waypoints, {msg.planning_time_ms:.1f} ms, "
@@ -655,7 +668,7 @@ class RerunMapper:
     def _goal(self, msg: PositionGoal) -> bool:
         uv = to_view([[msg.x, msg.y]])
         tol = msg.position_tolerance_m
-        self.rec.log(
+        self._log(
             self.paths.goal,
             rr.Points2D(uv, labels=[msg.goal_id or "goal"]),
             rr.Ellipses2D(centers=uv, half_sizes=[[tol, tol]]),
@@ -664,39 +677,37 @@ class RerunMapper:
         return True
 
     def _pose(self, msg: Odometry) -> bool:
-        p, rec = self.paths, self.rec
-        uv = to_view([[msg.x, msg.y]])
-        heading = [[math.cos(msg.yaw) * 0.4, -math.sin(msg.yaw) * 0.4]]
-        u, v = float(uv[0, 0]), float(uv[0, 1])
-        self._row(p.pose, "pose", (u, v, heading[0][0], heading[0][1]))
+        p, e = self.paths, self._series
+        u, v = msg.x, -msg.y  # to_view of one point, inline: this runs at 100 Hz or more
+        self._row(p.pose, "pose", (u, v, math.cos(msg.yaw) * 0.4, -math.sin(msg.yaw) * 0.4))
         self._row(p.footprint, "center", (u, v))
         last = self._last_traj_xy
         if last is None or math.hypot(msg.x - last[0], msg.y - last[1]) >= self.trajectory_step_m:
             start = last if last is not None else (msg.x, msg.y)
-            rec.log(p.trajectory, rr.LineStrips2D([to_view([start, (msg.x, msg.y)])]))
+            self._log(p.trajectory, rr.LineStrips2D([to_view([start, (msg.x, msg.y)])]))
             self._last_traj_xy = (msg.x, msg.y)
-        self._row(p.velocity("vx", "measured"), "scalar", (msg.vx,))
-        self._row(p.velocity("vy", "measured"), "scalar", (msg.vy,))
-        self._row(p.velocity("wz", "measured"), "scalar", (msg.wz,))
+        self._row(e["vx_measured"], "scalar", (msg.vx,))
+        self._row(e["vy_measured"], "scalar", (msg.vy,))
+        self._row(e["wz_measured"], "scalar", (msg.wz,))
         return True
 
     def _scan(self, msg: LaserScan) -> bool:
         pts = scan_points(msg)
-        self.rec.log(self.paths.lidar, rr.Points2D(to_view(pts)))
+        self._log(self.paths.lidar, rr.Points2D(to_view(pts)))
         return True
 
     def _cmd_vel(self, msg: VelocityCommand) -> bool:
-        p = self.paths
-        self._row(p.velocity("vx", "commanded"), "scalar", (msg.vx,))
-        self._row(p.velocity("vy", "commanded"), "scalar", (msg.vy,))
-        self._row(p.velocity("wz", "commanded"), "scalar", (msg.wz,))
+        e = self._series
+        self._row(e["vx_commanded"], "scalar", (msg.vx,))
+        self._row(e["vy_commanded"], "scalar", (msg.vy,))
+        self._row(e["wz_commanded"], "scalar", (msg.wz,))
         return True
 
     def _status(self, msg: ControllerStatus) -> bool:
-        p = self.paths
-        self._row(p.error("cross_track_m"), "scalar", (msg.cross_track_m,))
-        self._row(p.error("heading_error_rad"), "scalar", (msg.heading_error_rad,))
-        self._row(p.error("distance_to_goal_m"), "scalar", (msg.distance_to_goal_m,))
+        e = self._series
+        self._row(e["cross_track_m"], "scalar", (msg.cross_track_m,))
+        self._row(e["heading_error_rad"], "scalar", (msg.heading_error_rad,))
+        self._row(e["distance_to_goal_m"], "scalar", (msg.distance_to_goal_m,))
         who = msg.controller or "controller"
         if self._controller_state.get(who) != msg.state:
             self._controller_state[who] = msg.state
@@ -710,7 +721,7 @@ class RerunMapper:
         return True
 
     def _contact(self, msg: ContactEvent) -> bool:
-        self.rec.log(
+        self._log(
             self.paths.contacts,
             rr.Points2D(to_view([[msg.x, msg.y]]), labels=[msg.other]),
         )
