@@ -178,8 +178,8 @@ def test_cut_stops_delivery_far_side_notices_restore_resumes(
     t_alive = sim.first("alive", t_restore0)
     t_path = sim.first("path", t_restore0)
     assert t_alive is not None and t_path is not None
-    # Outside the outage nothing is lost: every goal sent until shortly before the cut, and
-    # from the first path after the restore on, comes back as a path.
+    # Outside the outage nothing is lost: every goal sent from the first one that came back
+    # until shortly before the cut, and from the first path after the restore on, comes back.
     wait_for(lambda: bool(sim.times("goal", after=t_path + 1.0)), 10, "a second of goals")
     goal_t = {e["goal_id"]: e["t"] for e in list(sim.events) if e["event"] == "goal"}
 
@@ -188,7 +188,10 @@ def test_cut_stops_delivery_far_side_notices_restore_resumes(
 
     after = window(t_path, t_path + 1.0)
     wait_for(lambda: after <= echoed(sim), 10, "the paths of goals sent after the restore")
-    outside = window(0.0, t_cut0 - 0.25) | after
+    # Goals sent before the routers had learnt of the echo service are lost too (start-up,
+    # not the outage): count from the first goal that came back.
+    t_first = min(goal_t[g] for g in echoed(sim) if g in goal_t)
+    outside = window(t_first, t_cut0 - 0.25) | after
     lost_outside = len(outside - echoed(sim))
 
     detect_s = t_gone - t_cut0
