@@ -63,7 +63,7 @@ class VizConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     serve_bind: str = "127.0.0.1"  # its address; anything but loopback needs allow_remote
     serve_port: int = 9876
     allow_remote: bool = False  # permit serve_bind outside loopback
-    server_memory_limit: str = "1GiB"  # data the served recording keeps for late viewers
+    server_memory_limit: str = "256MiB"  # data the served recording keeps for late viewers
     application_id: str = "footpath"
     state_depth: int = 1  # ring depth of state streams (grids, pose, scan, ...)
     series_depth: int = 32  # ring depth of commands and controller status
@@ -170,7 +170,7 @@ class Bridge:
         self._closed = True
         try:
             # Bounded: a viewer that went away must not keep the bridge from exiting.
-            self.rec.flush(timeout_sec=5.0)
+            self.rec.flush(timeout_sec=2.0)
         except Exception as exc:  # rerun raises a plain RuntimeError on timeout
             log.warning("viz: flushing the Rerun sinks did not finish: %s", exc)
         self.rec.disconnect()

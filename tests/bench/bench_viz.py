@@ -24,7 +24,7 @@ from proto.arrays import Array
 from proto.messages import Diagnostics, Header, OccupancyGrid, Odometry, Pose2D
 from services.runtime.node import Node
 from services.viz import mapping
-from services.viz.convert import mcap_to_rrd
+from services.viz.convert import ConvertStats, mcap_to_rrd
 from services.viz.synthetic import MissionSpec, write_mission
 from tests import support
 from tests.bench.harness import Report, measure, ratio
@@ -44,10 +44,9 @@ def _conversion(report: Report, work: Path) -> None:
         src = work / f"mission_{spec.grid_cells}.mcap"
         mission = write_mission(src, spec)
         out = work / f"mission_{spec.grid_cells}.rrd"
-        stats_box: list[object] = []
 
-        def ours(src: Path = src, out: Path = out, box: list[object] = stats_box) -> None:
-            box.append(mcap_to_rrd(src, out, progress=False))
+        def ours(src: Path = src, out: Path = out) -> None:
+            mcap_to_rrd(src, out, progress=False)
 
         def peer(src: Path = src) -> None:
             subprocess.run(
@@ -86,6 +85,71 @@ def _conversion(report: Report, work: Path) -> None:
         "The mission is `services.viz.synthetic` (every grid differs, so none is skipped as "
         "unchanged). The peer runs as a subprocess (its ~0.05 s start-up included) and only "
         "copies messages as blobs; a ratio below 1 means ours is slower than that floor."
+    )
+    _recorded(report, work)
+
+
+def _sim_span_s(path: Path) -> float:
+    """Span of the pose stamps (simulated time) in a footpath MCAP, s."""
+    from mcap.reader import make_reader
+
+    from proto import codec
+
+    stamps: list[int] = []
+    with path.open("rb") as fh:
+        reader = make_reader(fh)
+        topic = keys.POSE.key()
+        for _s, _c, m in reader.iter_messages(topics=[topic], log_time_order=False):
+            stamps.append(codec.from_json(Odometry, m.data, topic).header.stamp_ns)
+    return (max(stamps) - min(stamps)) / 1e9 if stamps else 0.0
+
+
+def _recorded(report: Report, work: Path) -> None:
+    """$FOOTPATH_BENCH_MCAP, else the newest recording under runs/ (from a mission), if any."""
+    chosen = os.environ.get("FOOTPATH_BENCH_MCAP")
+    found = (
+        [Path(chosen)]
+        if chosen
+        else sorted(
+            (p for p in (support.ROOT / "runs").glob("**/*.mcap") if p.stat().st_size > 0),
+            key=lambda p: p.stat().st_mtime,
+        )
+    )
+    if not found:
+        report.note("No recorded mission under `runs/` in this run; only synthetic ones measured.")
+        return
+    src = found[-1]
+    box: list[ConvertStats] = []
+
+    def ours() -> None:
+        box.append(mcap_to_rrd(src, work / "recorded.rrd", progress=False))
+
+    t = measure(ours, repeat=1, warmup=0, max_seconds=120)
+    stats = box[-1]
+    wall_span = stats.duration_s
+    sim_span = _sim_span_s(src)
+    report.table(
+        [
+            "recorded mission",
+            "messages",
+            "ours s",
+            "share of simulated duration",
+            "share of recording's wall span",
+        ],
+        [
+            [
+                f"`{src.name}` ({src.stat().st_size / 1e6:.0f} MB, "
+                f"{sim_span:.0f} s simulated in {wall_span:.0f} s wall)",
+                stats.messages,
+                f"{t.median:.1f}",
+                f"{100 * t.median / sim_span:.1f}%" if sim_span else "n/a",
+                f"{100 * t.median / wall_span:.1f}%" if wall_span else "n/a",
+            ]
+        ],
+    )
+    report.note(
+        "A lockstep mission runs faster than real time, so its recording spans less wall time "
+        "than the mission it holds; at real time the two shares coincide."
     )
 
 
