@@ -39,7 +39,7 @@ import zenoh
 from proto import keys
 from proto.messages import Path as PathMsg
 from proto.messages import PositionGoal, VelocityCommand
-from services.runtime.config import REPO_ROOT, RuntimeConfig
+from services.runtime.config import DEFAULT_ZENOH_CONFIG, REPO_ROOT, ConfigError, RuntimeConfig
 from services.runtime.node import Node
 
 HOSTS: tuple[str, ...] = ("sim", "nav", "rec")
@@ -340,7 +340,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     der.add_argument("--out", required=True, type=Path)
     prb = sub.add_parser("probe", help="publish goals and print what crosses the bus")
     prb.add_argument("--connect", action="append", required=True)
-    prb.add_argument("--zenoh-config", default=None, help="session json5 (default: plain tcp)")
+    prb.add_argument(
+        "--zenoh-config",
+        default=str(DEFAULT_ZENOH_CONFIG),
+        help="session json5, e.g. deploy/secure/client-ROLE.json5 (default: plain tcp client)",
+    )
     prb.add_argument("--goals-hz", type=float, default=0.0)
     prb.add_argument("--cmd-vel-hz", type=float, default=0.0)
     prb.add_argument("--cmd-vx", type=float, default=0.1, help="m/s; tells senders apart")
@@ -356,9 +360,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 derive_router_config(args.base, args.out, listen=args.listen, connect=args.connect)
             )
         else:
-            rt = RuntimeConfig(connect=tuple(args.connect))
-            if args.zenoh_config:
-                rt = RuntimeConfig(connect=tuple(args.connect), zenoh_config=args.zenoh_config)
+            rt = RuntimeConfig(connect=tuple(args.connect), zenoh_config=args.zenoh_config)
             probe(
                 rt,
                 goals_hz=args.goals_hz,
@@ -368,7 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 duration_s=args.duration_s,
                 service=args.service,
             )
-    except (RouterConfigError, NetnsError) as exc:
+    except (RouterConfigError, NetnsError, ConfigError) as exc:
         print(f"netns: error: {exc}", file=sys.stderr)
         return 2
     return 0
