@@ -50,8 +50,16 @@ STATE_TOPICS: tuple[Topic, ...] = (
     keys.GOAL,
     keys.POSE,
     keys.SCAN,
+    keys.GOTO,
 )
-SERIES_TOPICS: tuple[Topic, ...] = (keys.CMD_VEL, keys.CONTROLLER_STATUS)
+# Series and events: commands, the followers' statuses (controller or the simulator's goto
+# walker), contacts.
+SERIES_TOPICS: tuple[Topic, ...] = (
+    keys.CMD_VEL,
+    keys.CONTROLLER_STATUS,
+    keys.GOTO_STATUS,
+    keys.CONTACT,
+)
 
 
 class VizConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

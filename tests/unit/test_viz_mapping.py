@@ -302,3 +302,19 @@ def test_costmap_image_is_row_flipped_with_cost_values_as_class_ids(tmp_path: Pa
     np.testing.assert_array_equal(img, np.flipud(cost))
     (fmt,) = chunk_column(out, "/digit/map/costmap", "SegmentationImage:format")
     assert (fmt[0]["width"], fmt[0]["height"]) == (4, 3)
+
+
+def test_contacts_are_marked_and_logged_as_errors(tmp_path: Path) -> None:
+    from proto.messages import ContactEvent
+
+    out = tmp_path / "contact.rrd"
+    rec = new_stream(out)
+    m = RerunMapper(rec, "digit")
+    hit = ContactEvent(header=Header(stamp_ns=9), x=2.0, y=3.0, other="wall_3", depth_m=0.01)
+    assert m.log(keys.CONTACT.key(), hit)
+    rec.flush()
+    rec.disconnect()
+    (pos,) = chunk_column(out, "/digit/robot/contacts", "Points2D:positions")
+    np.testing.assert_allclose(pos, [[2.0, -3.0]])
+    assert chunk_column(out, "/digit/robot/contacts", "Points2D:labels") == [["wall_3"]]
+    assert chunk_column(out, "/digit/events", "TextLog:level") == [["ERROR"]]
