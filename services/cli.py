@@ -19,6 +19,7 @@ from typing import NoReturn
 COMMAND_MODULES: tuple[str, ...] = (
     "services.runtime.status",
     "services.stack.goal",
+    "services.stack.mission",
     "services.replay.cli",
     "services.mapper.cli",
 )

@@ -1,0 +1,256 @@
+"""`footpath mission`: run the whole stack headless to one goal and report how it went.
+
+The stack runs under supervisord on a free loopback port (so a mission never collides with a
+stack started by `make up`), records everything to MCAP, and this process watches the bus as
+one more client: the walked trajectory (pose), contacts, the planner's path and the
+controller's status. It ends when the controller reports `reached` for the goal, when the
+planner reports a failure (goal in collision, no path...), or at the timeout. The report gives
+success, reason, times, path length, the least clearance of the walked trajectory to any
+obstacle surface (from the world's exact geometry), contacts, cross-track error, planning time,
+and the MCAP and .rrd paths; the exit code is 0 only on success.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from proto import keys
+from proto.messages import ContactEvent, ControllerStatus, Odometry, PositionGoal
+from proto.messages import Path as PathMsg
+from services.runtime.node import Node
+from services.stack import launch
+from services.stack.goal import PLANNERS, finite
+from services.stack.stackfile import DEFAULT_STACK, load_stack
+from services.stack.supervise import Stack
+
+
+@dataclass
+class MissionReport:
+    success: bool
+    reason: str
+    world: str
+    planner: str
+    controller: str
+    goal: tuple[float, float]
+    time_s: float = 0.0  # simulated seconds from goal to arrival (or to the end)
+    wall_time_s: float = 0.0
+    path_length_m: float = 0.0  # planned path
+    walked_length_m: float = 0.0
+    min_clearance_m: float = math.inf  # walked trajectory to obstacle surfaces (robot centre)
+    contacts: int = 0
+    cross_track_mean_m: float = 0.0
+    cross_track_max_m: float = 0.0
+    planning_time_ms: float = 0.0
+    replans: int = 0
+    final_distance_m: float = math.inf
+    mcap: str = ""
+    rrd: str = ""
+    run_dir: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    def json(self) -> str:
+        d = asdict(self)
+        for k, v in d.items():
+            if isinstance(v, float) and not math.isfinite(v):
+                d[k] = None
+        return json.dumps(d)
+
+
+@dataclass
+class _Watch:
+    goal_id: str
+    poses: list[tuple[int, float, float]] = field(default_factory=list)
+    contacts: list[ContactEvent] = field(default_factory=list)
+    paths: list[PathMsg] = field(default_factory=list)
+    cross_track: list[float] = field(default_factory=list)
+    outcome: tuple[bool, str] | None = None
+    t_goal_ns: int = 0
+    t_end_ns: int = 0
+
+    def on_pose(self, m: Odometry, key: str) -> None:
+        self.poses.append((m.header.stamp_ns, m.x, m.y))
+
+    def on_contact(self, m: ContactEvent, key: str) -> None:
+        self.contacts.append(m)
+
+    def on_path(self, m: PathMsg, key: str) -> None:
+        if m.goal_id != self.goal_id:
+            return
+        self.paths.append(m)
+        if m.status != "ok" and self.outcome is None:
+            self.outcome = (False, f"planner: {m.status}: {m.message}".rstrip(": "))
+            self.t_end_ns = m.header.stamp_ns
+
+    def on_status(self, m: ControllerStatus, key: str) -> None:
+        if m.goal_id != self.goal_id:
+            return
+        if m.state in ("following", "stopped_by_gate"):
+            self.cross_track.append(abs(m.cross_track_m))
+        if m.state == "reached" and self.outcome is None:
+            self.outcome = (True, "reached")
+            self.t_end_ns = m.header.stamp_ns
+
+
+def run_mission(
+    world: str,
+    goal_xy: tuple[float, float] | None,
+    start: tuple[float, float, float] | None = None,
+    planner: str = "astar",
+    controller: str | None = None,
+    lockstep: bool = False,
+    timeout_s: float = 120.0,
+    map_mode: str = "live",
+    stack_path: Path = DEFAULT_STACK,
+    run_dir: Path | None = None,
+    convert_rrd: bool = True,
+) -> MissionReport:
+    """Run one mission and return its report (never raises for a failed mission)."""
+    stack = load_stack(stack_path)
+    stack = launch.on_free_port(stack)
+    run_dir = run_dir or launch.new_run_dir(stack, "mission")
+    the_world = launch.load_world(world)
+    goal_xy = goal_xy if goal_xy is not None else launch.world_goal(the_world)
+    overrides = launch.overrides_for(
+        stack,
+        run_dir,
+        world=world,
+        map_mode=map_mode,
+        lockstep=lockstep,
+        viz=False,
+        start=start,
+        controller=controller,
+    )
+    report = MissionReport(
+        success=False,
+        reason="",
+        world=world,
+        planner=planner,
+        controller=controller or "default",
+        goal=goal_xy,
+    )
+    report.run_dir = str(run_dir)
+    report.mcap = str(launch.mcap_path(run_dir))
+    watch = _Watch(goal_id=f"mission-{time.time_ns()}")
+    t_wall0 = time.monotonic()
+    with Stack(stack, run_dir, overrides) as running:
+        running.wait_ready(stack.stack.ready_timeout_s)
+        with Node("mission", running.runtime()) as node:
+            node.subscribe(keys.POSE, watch.on_pose, mode="queue")
+            node.subscribe(keys.CONTACT, watch.on_contact, mode="queue")
+            node.subscribe(keys.PATH, watch.on_path, mode="queue")
+            node.subscribe(keys.CONTROLLER_STATUS, watch.on_status, mode="queue")
+            goal = PositionGoal(goal_id=watch.goal_id, x=goal_xy[0], y=goal_xy[1], planner=planner)  # type: ignore[arg-type]
+            launch.publish_goal_when_ready(node, goal)
+            watch.t_goal_ns = node.clock.now_ns()
+            t_goal_wall = time.monotonic()
+            node.spin(until=lambda: watch.outcome is not None, timeout_s=timeout_s)
+            if watch.outcome is None:
+                watch.outcome = (False, f"timeout: goal not reached within {timeout_s:.0f} s")
+                watch.t_end_ns = node.clock.now_ns()
+            node.spin(timeout_s=0.3)  # collect the last poses and contacts
+            report.wall_time_s = time.monotonic() - t_goal_wall
+    _fill(report, watch, the_world)
+    if convert_rrd:
+        report.rrd = launch.convert_to_rrd(Path(report.mcap), report.notes)
+    report.wall_time_s = max(report.wall_time_s, 0.0)
+    report.notes.append(f"stack wall time {time.monotonic() - t_wall0:.1f} s")
+    return report
+
+
+def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
+    assert watch.outcome is not None
+    report.success, report.reason = watch.outcome
+    report.time_s = max(0.0, (watch.t_end_ns - watch.t_goal_ns) / 1e9)
+    ok_paths = [p for p in watch.paths if p.status == "ok"]
+    if ok_paths:
+        report.path_length_m = ok_paths[0].length_m
+        report.planning_time_ms = ok_paths[0].planning_time_ms
+        report.replans = len(ok_paths) - 1
+    report.contacts = len(watch.contacts)
+    if watch.cross_track:
+        report.cross_track_mean_m = float(np.mean(watch.cross_track))
+        report.cross_track_max_m = float(np.max(watch.cross_track))
+    if watch.poses:
+        xy = np.array([(x, y) for _, x, y in watch.poses])
+        report.walked_length_m = (
+            float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if len(xy) > 1 else 0.0
+        )
+        report.min_clearance_m = float(np.min(world.distance_to_obstacles(xy)))
+        report.final_distance_m = float(
+            math.hypot(xy[-1, 0] - report.goal[0], xy[-1, 1] - report.goal[1])
+        )
+
+
+def _pair(text: str) -> tuple[float, float]:
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(f"{text!r} must be X,Y")
+    return finite(parts[0]), finite(parts[1])
+
+
+def _pose(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r} must be X,Y,YAW")
+    return finite(parts[0]), finite(parts[1]), finite(parts[2])
+
+
+def run(args: argparse.Namespace) -> int:
+    launch.load_world(args.world)  # a bad world name or file fails here, in one line
+    report = run_mission(
+        args.world,
+        args.goal,
+        start=args.start,
+        planner=args.planner,
+        controller=args.controller,
+        lockstep=args.lockstep,
+        timeout_s=args.timeout,
+        map_mode=args.map,
+        stack_path=args.stack,
+        convert_rrd=not args.no_rrd,
+    )
+    if args.json:
+        print(report.json())
+    else:
+        verdict = "SUCCESS" if report.success else "FAILURE"
+        r = report
+        print(f"{verdict}: {r.reason}")
+        print(f"  world {r.world}, goal {r.goal}, planner {r.planner}, controller {r.controller}")
+        print(f"  time {r.time_s:.1f} s simulated ({r.wall_time_s:.1f} s wall)")
+        print(f"  path {r.path_length_m:.2f} m in {r.planning_time_ms:.1f} ms, {r.replans} replans")
+        print(f"  walked {r.walked_length_m:.2f} m, min clearance {r.min_clearance_m:.3f} m")
+        print(f"  contacts {r.contacts}")
+        print(f"  cross-track mean {r.cross_track_mean_m:.3f} m, max {r.cross_track_max_m:.3f} m")
+        print(f"  mcap {report.mcap}")
+        print(f"  rrd  {report.rrd or '(not converted)'}")
+        for note in report.notes:
+            print(f"  note: {note}")
+    return 0 if report.success else 1
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("mission", help="run the whole stack headless to one goal and report")
+    p.add_argument("--world", default="office", help="world name (sim/worlds) or world/map file")
+    p.add_argument("--goal", type=_pair, default=None, help="X,Y in m (default: the world's goal)")
+    p.add_argument(
+        "--start", type=_pose, default=None, help="X,Y,YAW start pose (default: the world's)"
+    )
+    p.add_argument("--planner", choices=PLANNERS, default="astar")
+    p.add_argument("--controller", default=None, help="controller name (default: the stack's)")
+    p.add_argument(
+        "--lockstep", action="store_true", help="simulator waits for every control command"
+    )
+    p.add_argument("--timeout", type=float, default=180.0, help="wall seconds before giving up")
+    p.add_argument("--map", choices=("live", "static"), default="live", help="mapper mode")
+    p.add_argument("--stack", type=Path, default=DEFAULT_STACK, help="stack file")
+    p.add_argument("--no-rrd", action="store_true", help="skip converting the MCAP to .rrd")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=run)
