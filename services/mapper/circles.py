@@ -18,14 +18,16 @@ the corners of a component's outer cells outside its circle:
   2. the cells of the largest component that are not on a traced boundary (thick walls) form
      8-connected interior components, each with its own circle like any other component.
 
-**Cover (`cover_circles`)**: greedy, deepest cells first. Each not-yet-covered occupied cell
-becomes the centre of a circle whose radius is its distance to the nearest non-occupied cell
-edge plus `slack_m` (at least half a cell diagonal, so the cell's own square is inside); every
-occupied cell whose whole square lies inside that circle is marked covered. Deep circles cover
-the inside of thick obstacles, the thin borders get small circles that bulge into free space by
-at most ~0.2 cell; every square is inside at least one circle by construction. `max_circles`
-bounds the count: if the cover has more circles, `slack_m` doubles (bigger circles, more free
-space swallowed) until it fits.
+**Cover (`cover_circles`)**: greedy, anchored on uncovered occupied cells taken shallowest
+first (distance to the nearest non-occupied cell). For an anchor u the centre starts at u and
+climbs to its deepest 8-neighbour as long as the circle allowed there — radius = distance to
+the obstacle edge plus `slack_m` (default 0.2 cell) — still holds u's whole square; deep
+centres make big circles that cover long stretches of a thick obstacle's border while
+bulging past it by at most the slack. Every occupied cell whose whole square lies inside the
+circle is marked covered, so every square is inside at least one circle by construction, and
+there are never more circles than occupied cells. `max_circles` bounds the count: if the
+cover has more circles, the slack doubles (bigger circles, more free space swallowed) until
+it fits.
 
 `circle_metrics` reports, for any circle set: the count, the fraction of occupied cells whose
 whole square lies inside one circle (a sufficient test for coverage), and the fraction of the
@@ -50,6 +52,8 @@ FloatArray = npt.NDArray[np.float64]
 # as inside after the metre conversion's rounding.
 _RADIUS_EPS_CELLS = 1e-6
 _HALF_DIAGONAL = math.sqrt(0.5)
+_DEFAULT_SLACK_CELLS = 0.2  # cover circles reach this far past an obstacle edge, cells
+_MAX_CLIMB = 256  # steps a cover circle's centre may move inward from its anchor cell
 
 
 class CircleParameterError(ValueError):
@@ -95,25 +99,33 @@ def _component_extents(
 
 
 @numba.njit(cache=True, nogil=True)
-def _greedy_cover(
-    occ: np.ndarray, depth: np.ndarray, slack: float, max_out: int
+def _climb_cover(
+    occ: np.ndarray,
+    depth: np.ndarray,
+    depth_scale: float,
+    bulge: float,
+    max_out: int,
+    max_climb: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Greedy cover in cell units; returns (ix, iy, radius) of the circles placed."""
+    """Greedy cover anchored on uncovered cells, shallowest first; centres climb inward.
+
+    For an uncovered cell u the centre starts at u and moves to its deepest 8-neighbour while
+    the circle allowed there (radius = distance to the nearest avoided square + `bulge`)
+    still holds u's whole square; the circle gets that allowed radius. Returns (ix, iy, r).
+    """
     h, w = occ.shape
-    # Bucket cells by floor(depth) so the deepest are visited first without a full sort.
     dmax = 0
     n_occ = 0
     for iy in range(h):
         for ix in range(w):
             if occ[iy, ix]:
                 n_occ += 1
-                k = int(depth[iy, ix])
-                dmax = max(dmax, k)
+                dmax = max(dmax, int(depth[iy, ix]))
     counts = np.zeros(dmax + 2, np.int64)
     for iy in range(h):
         for ix in range(w):
             if occ[iy, ix]:
-                counts[dmax - int(depth[iy, ix])] += 1
+                counts[int(depth[iy, ix])] += 1
     starts = np.zeros(dmax + 2, np.int64)
     for k in range(1, dmax + 2):
         starts[k] = starts[k - 1] + counts[k - 1]
@@ -122,7 +134,7 @@ def _greedy_cover(
     for iy in range(h):
         for ix in range(w):
             if occ[iy, ix]:
-                k = dmax - int(depth[iy, ix])
+                k = int(depth[iy, ix])
                 order[fill[k]] = iy * w + ix
                 fill[k] += 1
     covered = np.zeros((h, w), np.bool_)
@@ -130,36 +142,55 @@ def _greedy_cover(
     out_y = np.empty(max_out, np.int64)
     out_r = np.empty(max_out, np.float64)
     n = 0
-    rmin = math.sqrt(0.5)
+    rmin = math.sqrt(0.5) + 1e-6
     for t in range(n_occ):
         idx = order[t]
-        iy = idx // w
-        ix = idx - iy * w
-        if covered[iy, ix]:
+        uy = idx // w
+        ux = idx - uy * w
+        if covered[uy, ux]:
             continue
-        r = depth[iy, ix] - 0.5 + slack
-        r = max(r, rmin)
-        r += 1e-6
+        cx, cy = ux, uy
+        for _ in range(max_climb):
+            best = depth[cy, cx]
+            bx, by = cx, cy
+            for dy in (-1, 0, 1):
+                for dx in (-1, 0, 1):
+                    qx, qy = cx + dx, cy + dy
+                    if 0 <= qx < w and 0 <= qy < h and occ[qy, qx] and depth[qy, qx] > best:
+                        # u's far corner must stay inside the circle allowed at q.
+                        fx = abs(ux - qx) + 0.5
+                        fy = abs(uy - qy) + 0.5
+                        allowed = depth[qy, qx] * depth_scale - 0.5 + bulge
+                        if fx * fx + fy * fy <= allowed * allowed:
+                            best = depth[qy, qx]
+                            bx, by = qx, qy
+            if bx == cx and by == cy:
+                break
+            cx, cy = bx, by
+        r = max(depth[cy, cx] * depth_scale - 0.5 + bulge, rmin) + 1e-6
+        fx = abs(ux - cx) + 0.5
+        fy = abs(uy - cy) + 0.5
+        r = max(r, math.sqrt(fx * fx + fy * fy) + 1e-6)
         r2 = r * r
         reach = math.floor(r - 0.5)
-        y0 = max(iy - reach, 0)
-        y1 = min(iy + reach, h - 1)
-        x0 = max(ix - reach, 0)
-        x1 = min(ix + reach, w - 1)
+        y0 = max(cy - reach, 0)
+        y1 = min(cy + reach, h - 1)
+        x0 = max(cx - reach, 0)
+        x1 = min(cx + reach, w - 1)
         for jy in range(y0, y1 + 1):
-            ey = abs(jy - iy) + 0.5
+            ey = abs(jy - cy) + 0.5
             ey2 = ey * ey
             if ey2 > r2:
                 continue
             for jx in range(x0, x1 + 1):
                 if occ[jy, jx] and not covered[jy, jx]:
-                    ex = abs(jx - ix) + 0.5
+                    ex = abs(jx - cx) + 0.5
                     if ex * ex + ey2 <= r2:
                         covered[jy, jx] = True
         if n == max_out:
-            return out_x[:0], out_y[:0], out_r[:0]  # over budget: caller retries
-        out_x[n] = ix
-        out_y[n] = iy
+            return out_x[:0], out_y[:0], out_r[:0]
+        out_x[n] = cx
+        out_y[n] = cy
         out_r[n] = r
         n += 1
     return out_x[:n], out_y[:n], out_r[:n]
@@ -220,7 +251,9 @@ def _mask(occupied: npt.ArrayLike) -> npt.NDArray[np.uint8]:
     a = np.asarray(occupied)
     if a.ndim != 2:
         raise CircleParameterError(f"occupied must be a 2-D grid, got shape {a.shape}")
-    return np.ascontiguousarray(a.astype(bool), dtype=np.uint8)
+    if a.dtype != np.bool_:
+        a = a.astype(np.bool_)
+    return np.ascontiguousarray(a).view(np.uint8)
 
 
 def _to_map(
@@ -279,22 +312,25 @@ def thesis_circles(
     largest = int(np.argmax(areas)) + 1
 
     # Boundary points of the largest component: outer and hole borders, every traced pixel.
-    big = (labels == largest).astype(np.uint8)
+    # Work inside its bounding box only (1 px of padding keeps borders traceable).
+    bx, by, bw, bh = (int(v) for v in stats[largest, :4])
+    big = np.zeros((bh + 2, bw + 2), np.uint8)
+    big[1:-1, 1:-1] = labels[by : by + bh, bx : bx + bw] == largest
     contours, _ = cv2.findContours(big, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
-    pts = np.concatenate([c.reshape(-1, 2) for c in contours]) if contours else np.zeros((0, 2))
-    pts = np.unique(pts.astype(np.int64), axis=0)
+    local = np.concatenate([c.reshape(-1, 2) for c in contours]) if contours else np.zeros((0, 2))
+    local = np.unique(local.astype(np.int64), axis=0)
+    pts = local + np.array([bx - 1, by - 1])
 
     comp_u, comp_v, comp_r = _component_circles(labels, n, stats, cents, skip=largest, safe=safe)
     if safe:
-        inner = big.copy()
-        inner[pts[:, 1], pts[:, 0]] = 0
-        if inner.any():
+        big[local[:, 1], local[:, 0]] = 0  # what is left is the interior of thick walls
+        if big.any():
             n2, lab2, st2, ce2 = cv2.connectedComponentsWithStats(
-                inner, connectivity=8, ltype=cv2.CV_32S
+                big, connectivity=8, ltype=cv2.CV_32S
             )
             iu, iv, ir = _component_circles(lab2, n2, st2, ce2, skip=-1, safe=True)
-            comp_u = np.concatenate([comp_u, iu])
-            comp_v = np.concatenate([comp_v, iv])
+            comp_u = np.concatenate([comp_u, iu + (bx - 1)])
+            comp_v = np.concatenate([comp_v, iv + (by - 1)])
             comp_r = np.concatenate([comp_r, ir])
     # A single boundary point: r_max = 0, δx = δy = 1, so its radius is 1/2 cell (then r0).
     pt_r = np.full(len(pts), 0.5)
@@ -339,21 +375,21 @@ def cover_circles(
     occupied: npt.ArrayLike,
     resolution_m: float,
     origin_xy: tuple[float, float] = (0.0, 0.0),
-    slack_m: float = 0.0,
+    slack_m: float | None = None,
     max_circles: int | None = None,
     origin_yaw: float = 0.0,
     avoid: npt.ArrayLike | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """Cover every occupied cell square with circles that swallow little free space.
 
-    Returns (centers (N, 2) m, radii (N,) m). `slack_m` lets circles reach that far past the
-    obstacle edge; `max_circles` (if given) doubles the slack until the count fits. `avoid`
-    (bool (H, W)) are the cells circles keep out of; default every non-occupied cell. Passing
-    the known-free cells lets circles grow into unknown space (fewer circles on SLAM maps
-    whose unknown outside is not plannable anyway).
+    Returns (centers (N, 2) m, radii (N,) m). `slack_m` is how far a circle may reach past
+    the obstacle edge (default 0.2 cell); `max_circles` (if given) doubles the slack until
+    the count fits. `avoid` (bool (H, W)) are the cells circles keep out of; default every
+    non-occupied cell. Passing the known-free cells lets circles grow into unknown space
+    (fewer circles on SLAM maps whose unknown outside is not plannable anyway).
     """
     _check_common(resolution_m)
-    if slack_m < 0:
+    if slack_m is not None and not slack_m >= 0:
         raise CircleParameterError(f"slack_m must be >= 0, got {slack_m}")
     if max_circles is not None and max_circles < 1:
         raise CircleParameterError(f"max_circles must be >= 1, got {max_circles}")
@@ -370,14 +406,15 @@ def cover_circles(
             raise CircleParameterError(f"avoid has shape {av.shape}, expected {mask.shape}")
         keep_out = np.where(av > 0, 0, 1).astype(np.uint8) | mask
     padded = cv2.copyMakeBorder(keep_out, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
-    depth = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-    depth = np.ascontiguousarray(depth, dtype=np.float32)
-    occ = mask.astype(np.bool_)
-    depth[~occ] = 0.0
-    slack = slack_m / resolution_m
+    # Depth only sizes the circles (coverage is tested exactly), so the 5x5 chamfer distance,
+    # 5x faster than the exact one, is used, scaled down to stay below the true distance (its
+    # over-estimate is under 2%).
+    depth = np.asarray(cv2.distanceTransform(padded, cv2.DIST_L2, 5), np.float32)[1:-1, 1:-1]
+    occ = mask.view(np.bool_)
+    slack = _DEFAULT_SLACK_CELLS if slack_m is None else slack_m / resolution_m
     budget = n_occ if max_circles is None else min(max_circles, n_occ)
     for _ in range(24):
-        ix, iy, r = _greedy_cover(occ, depth, slack, budget)
+        ix, iy, r = _climb_cover(occ, depth, 1 / 1.03, slack, budget, _MAX_CLIMB)
         if len(r):
             return _to_map(ix + 0.5, iy + 0.5, r, resolution_m, origin_xy, origin_yaw)
         slack = max(2.0 * slack, 0.25)

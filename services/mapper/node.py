@@ -61,7 +61,7 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     circle_method: Literal["cover", "thesis"] = "cover"
     r_th_m: float = 0.0  # 0 = one cell
     r0_m: float = 0.0  # 0 = one cell
-    cover_slack_m: float = 0.0
+    cover_slack_m: float = -1.0  # < 0: the default 0.2 cell
     max_circles: int = 0
     # Live grid
     resolution_m: float = 0.05

@@ -55,7 +55,7 @@ class SafetySettings:
     circle_method: CircleMethod = "cover"
     r_th_m: float | None = None  # Algorithm 1 threshold radius (None = one cell)
     r0_m: float | None = None  # Algorithm 1 default radius (None = one cell)
-    cover_slack_m: float = 0.0
+    cover_slack_m: float = -1.0  # < 0: the default 0.2 cell
     max_circles: int = 0  # 0 = no bound beyond one circle per occupied cell
     circles_into_unknown: bool = False  # let cover circles grow into unknown space
 
@@ -113,7 +113,7 @@ def build_circles(
         occ,
         grid.resolution_m,
         origin,
-        slack_m=s.cover_slack_m,
+        slack_m=s.cover_slack_m if s.cover_slack_m >= 0 else None,
         max_circles=s.max_circles or None,
         origin_yaw=grid.origin_yaw,
         avoid=grid.free(s.occupied_threshold) if s.circles_into_unknown else None,

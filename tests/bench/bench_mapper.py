@@ -1,0 +1,297 @@
+"""Mapper benchmark: grid -> circles, scan -> grid, cloud -> grid, each beside a peer.
+
+1. Grid -> circles on 2048 x 2048 maps (the real Levine Hall map and two synthetic ones like
+   the peer baselines': random blobs and a braided maze), against a straightforward OpenCV
+   Algorithm 1 (connectedComponentsWithStats, findContours on the largest component, a numpy
+   centroid / max-radius per component over its bounding box). Ours: `thesis_circles` (the
+   same algorithm plus the safety fixes) and `cover_circles`; count, coverage and free space
+   lost are reported for all three.
+2. One 360-beam scan, ray-cast on the Willow Garage map (real building, 20 m range), into a
+   1000 x 1000 log-odds grid at 5 cm (target <= 1 ms), beside pyoctomap inserting the same
+   360 end points as a planar cloud.
+3. A 16 x 900-point cloud (16 rings, +-15 degrees, sensor 1 m high, 2.5 m walls, floor) from
+   the same map, into the 1000 x 1000 grid with the height band (target <= 5 ms), beside
+   pyoctomap's `insertPointCloud` of the same cloud at 5 cm voxels.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from services.mapper.circles import circle_metrics, cover_circles, thesis_circles, warm_up
+from services.mapper.maps import GridMap, load_map
+from services.mapper.occupancy import LogOddsGrid
+from tests.bench.harness import Report, measure, ratio
+from tests.support import SHARED_DATA
+
+RES_M = 0.05
+GRID_CELLS = 1000
+SENSOR_XY = (20.0, 24.0)  # m, in the Willow Garage map (a corridor crossing)
+MAX_RANGE_M = 20.0
+
+
+# --------------------------------------------------------------------------------------------
+# peer: straightforward OpenCV Algorithm 1
+
+
+def opencv_algorithm1(
+    occ: npt.NDArray[np.bool_], res: float, r_th: float, r0: float
+) -> tuple[np.ndarray, np.ndarray]:
+    mask = occ.astype(np.uint8)
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return np.zeros((0, 2)), np.zeros(0)
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    centers, radii = [], []
+    for i in range(1, n):
+        if i == largest:
+            continue
+        x, y, w, h = stats[i, :4]
+        ys, xs = np.nonzero(labels[y : y + h, x : x + w] == i)
+        cx, cy = cents[i]
+        r = np.sqrt(((xs + x - cx) ** 2 + (ys + y - cy) ** 2).max()) + max(w, h) / (w + h)
+        r_m = r * res
+        centers.append(((cx + 0.5) * res, (cy + 0.5) * res))
+        radii.append(r0 if r_m < r_th else r_m)
+    contours, _ = cv2.findContours(
+        (labels == largest).astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE
+    )
+    pts = np.unique(np.concatenate([c.reshape(-1, 2) for c in contours]), axis=0)
+    for px, py in pts:
+        centers.append(((px + 0.5) * res, (py + 0.5) * res))
+        radii.append(r0 if 0.5 * res < r_th else 0.5 * res)
+    return np.asarray(centers), np.asarray(radii)
+
+
+# --------------------------------------------------------------------------------------------
+# maps
+
+
+def blobs(n: int, seed: int = 1) -> npt.NDArray[np.bool_]:
+    rng = np.random.default_rng(seed)
+    occ = np.zeros((n, n), bool)
+    while occ.mean() < 0.2:
+        x, y = rng.integers(0, n, 2)
+        w, h = rng.integers(n // 64, n // 10, 2)
+        occ[y : y + h, x : x + w] = True
+    return occ
+
+
+def braided_maze(n: int, corridor: int = 3, seed: int = 2) -> npt.NDArray[np.bool_]:
+    """A maze of 1-cell walls around `corridor`-wide passages, with ~10 % walls removed."""
+    rng = np.random.default_rng(seed)
+    step = corridor + 1
+    cells = n // step
+    occ = np.ones((cells * step + 1, cells * step + 1), bool)
+    seen = np.zeros((cells, cells), bool)
+    stack = [(0, 0)]
+    seen[0, 0] = True
+    occ[1 : 1 + corridor, 1 : 1 + corridor] = False
+    while stack:
+        cx, cy = stack[-1]
+        nbrs = [
+            (cx + dx, cy + dy)
+            for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1))
+            if 0 <= cx + dx < cells and 0 <= cy + dy < cells and not seen[cy + dy, cx + dx]
+        ]
+        if not nbrs:
+            stack.pop()
+            continue
+        nx, ny = nbrs[rng.integers(len(nbrs))]
+        seen[ny, nx] = True
+        x0, y0 = min(cx, nx) * step + 1, min(cy, ny) * step + 1
+        occ[
+            y0 : y0 + (abs(ny - cy) * step + corridor), x0 : x0 + (abs(nx - cx) * step + corridor)
+        ] = False
+        stack.append((nx, ny))
+    walls = np.argwhere(occ[1:-1, 1:-1])
+    drop = walls[rng.random(len(walls)) < 0.1] + 1
+    occ[drop[:, 0], drop[:, 1]] = False
+    out = np.zeros((n, n), bool)
+    m = min(n, occ.shape[0])
+    out[:m, :m] = occ[:m, :m]
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# sensors
+
+
+def raycast(grid: GridMap, x: float, y: float, angles: np.ndarray, max_r: float) -> np.ndarray:
+    """Ranges from (x, y) to the first occupied cell along each angle (inf = none in range)."""
+    occ = grid.occupied()
+    t = np.arange(0.0, max_r, grid.resolution_m / 4)
+    px = x + np.cos(angles)[:, None] * t[None, :]
+    py = y + np.sin(angles)[:, None] * t[None, :]
+    ix, iy = grid.world_to_cell(np.stack([px, py], -1).reshape(-1, 2))
+    inside = grid.in_bounds(ix, iy)
+    hit = np.zeros(ix.shape, bool)
+    hit[inside] = occ[iy[inside], ix[inside]]
+    hit = hit.reshape(px.shape)
+    first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
+    return np.where(first >= 0, t[np.maximum(first, 0)], np.inf)
+
+
+def lidar_cloud(grid: GridMap, sensor_z: float = 1.0, wall_h: float = 2.5) -> np.ndarray:
+    az = np.linspace(-math.pi, math.pi, 900, endpoint=False)
+    el = np.deg2rad(np.linspace(-15.0, 15.0, 16))
+    dxy = raycast(grid, *SENSOR_XY, az, MAX_RANGE_M)
+    E, D = np.meshgrid(el, dxy, indexing="ij")
+    A = np.broadcast_to(az, E.shape)
+    with np.errstate(invalid="ignore"):
+        d = D / np.cos(E)
+        z = sensor_z + d * np.sin(E)
+        floor = (z < 0) | (~np.isfinite(d) & (E < 0))
+        d = np.where(floor, sensor_z / np.abs(np.sin(np.minimum(E, -1e-6))), d)
+        ceiling = (z > wall_h) | (~np.isfinite(d) & (E >= 0))
+        d = np.where(ceiling & ~floor, (wall_h - sensor_z) / np.maximum(np.sin(E), 1e-6), d)
+    d = np.minimum(d, 30.0)
+    pts = np.stack([d * np.cos(E) * np.cos(A), d * np.cos(E) * np.sin(A), d * np.sin(E)], -1)
+    return pts.reshape(-1, 3)
+
+
+# --------------------------------------------------------------------------------------------
+
+
+def _circles_section(report: Report) -> None:
+    report.heading("Grid -> circles, 2048 x 2048")
+    maps: list[tuple[str, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]] = []
+    levine = SHARED_DATA / "rosmaps" / "levine" / "map.yaml"
+    if levine.is_file():
+        g = load_map(levine)
+        maps.append(("levine (real)", g.occupied(), g.free()))
+    for name, occ in (("blobs2048", blobs(2048)), ("maze2048", braided_maze(2048))):
+        maps.append((name, occ, ~occ))
+    warm_up()
+    rows = []
+    for name, occ, free in maps:
+        peer = measure(lambda occ=occ: opencv_algorithm1(occ, RES_M, RES_M, RES_M), repeat=5)
+        ours_t = measure(lambda occ=occ: thesis_circles(occ, RES_M), repeat=5)
+        ours_c = measure(lambda occ=occ: cover_circles(occ, RES_M), repeat=5)
+        for label, st, fn in (
+            (
+                "OpenCV Algorithm 1 (peer)",
+                peer,
+                lambda o: opencv_algorithm1(o, RES_M, RES_M, RES_M),
+            ),
+            ("ours: thesis_circles", ours_t, lambda o: thesis_circles(o, RES_M)),
+            ("ours: cover_circles", ours_c, lambda o: cover_circles(o, RES_M)),
+        ):
+            c, r = fn(occ)
+            m = circle_metrics(occ, free, RES_M, (0.0, 0.0), c, r)
+            rows.append(
+                [
+                    name,
+                    label,
+                    st.ms(),
+                    "—" if st is peer else ratio(st, peer),
+                    m.circles,
+                    f"{100 * m.coverage:.2f}%",
+                    f"{100 * m.free_space_lost:.3f}%",
+                ]
+            )
+    report.table(
+        [
+            "map",
+            "method",
+            "ms median (min–max)",
+            "vs peer",
+            "circles",
+            "coverage",
+            "free space lost",
+        ],
+        rows,
+    )
+    report.note(
+        "Coverage = occupied cells whose whole square lies inside one circle; the peer (the "
+        "algorithm as written) leaves corners out, ours adds the safety fixes. Target: ours "
+        "no slower than the peer (ratio >= 1)."
+    )
+
+
+def _sensor_section(report: Report) -> None:
+    import pyoctomap
+
+    willow = SHARED_DATA / "rosmaps" / "willow_garage" / "map.yaml"
+    if not willow.is_file():
+        report.note("Sensor benchmarks skipped: shared data absent.")
+        return
+    g = load_map(willow)
+    sx, sy = SENSOR_XY
+    origin = (sx - GRID_CELLS * RES_M / 2, sy - GRID_CELLS * RES_M / 2)
+    inc = 2 * math.pi / 360
+    ranges = raycast(g, sx, sy, np.arange(360) * inc, MAX_RANGE_M)
+    grid = LogOddsGrid(GRID_CELLS, GRID_CELLS, RES_M, *origin)
+
+    def scan() -> None:
+        grid.insert_scan(ranges, 0.0, inc, 0.05, MAX_RANGE_M, sx, sy, 0.0, no_return_clear_m=5.0)
+
+    ok = np.isfinite(ranges)
+    ang = np.arange(360)[ok] * inc
+    ends = np.column_stack(
+        [sx + ranges[ok] * np.cos(ang), sy + ranges[ok] * np.sin(ang), np.full(ok.sum(), 1.0)]
+    )
+    tree = pyoctomap.OcTree(RES_M)
+    sensor3 = np.array([sx, sy, 1.0])
+
+    def octo_scan() -> None:
+        tree.insertPointCloud(ends, sensor3, max_range=MAX_RANGE_M)
+
+    cloud = lidar_cloud(g)
+    cgrid = LogOddsGrid(GRID_CELLS, GRID_CELLS, RES_M, *origin)
+    pose = (sx, sy, 1.0, 0.0, 0.0, 0.0)
+
+    def ours_cloud() -> None:
+        cgrid.insert_cloud(cloud, pose, 0.1, 1.6, max_range_m=MAX_RANGE_M, min_range_m=0.3)
+
+    world = cloud + sensor3
+    tree2 = pyoctomap.OcTree(RES_M)
+
+    def octo_cloud() -> None:
+        tree2.insertPointCloud(world, sensor3, max_range=MAX_RANGE_M)
+
+    s_ours = measure(scan, repeat=51, warmup=3)
+    s_peer = measure(octo_scan, repeat=7, warmup=1)
+    c_ours = measure(ours_cloud, repeat=31, warmup=3)
+    c_peer = measure(octo_cloud, repeat=5, warmup=1)
+    report.heading("Sensor insertion")
+    report.table(
+        [
+            "input",
+            "ours ms median (min–max)",
+            "pyoctomap ms median (min–max)",
+            "vs pyoctomap",
+            "target",
+        ],
+        [
+            [
+                f"360-beam scan ({int(ok.sum())} returns) -> 1000², 5 cm",
+                s_ours.ms(),
+                s_peer.ms(),
+                ratio(s_ours, s_peer),
+                f"<= 1 ms: {'met' if s_ours.median <= 1e-3 else 'NOT met'}",
+            ],
+            [
+                f"16 x 900 cloud ({len(cloud)} points) -> 1000², 5 cm",
+                c_ours.ms(),
+                c_peer.ms(),
+                ratio(c_ours, c_peer),
+                f"<= 5 ms: {'met' if c_ours.median <= 5e-3 else 'NOT met'}",
+            ],
+        ],
+    )
+    report.note(
+        "pyoctomap builds a 3-D octree (5 cm voxels) by ray casting every point; ours traces the "
+        "2-D projection of each ray's in-band part into the log-odds grid (exact grid "
+        "traversal), with rays that share a 2-D projection traced once. The scan row gives "
+        "pyoctomap the scan's end points as a planar cloud."
+    )
+
+
+def run(report: Report) -> None:
+    _circles_section(report)
+    _sensor_section(report)
