@@ -136,6 +136,9 @@ def run_mixed(rt: RuntimeConfig, seconds: float, rate_hz: float, grid_hz: float)
         t0 = time.perf_counter()
         g = 0
         for i in range(n):
+            if node.stopping:  # SIGINT/SIGTERM
+                n = i
+                break
             _pace(t0, i / rate_hz)
             for topic, pub in zip(MIXED_TOPICS, pubs, strict=True):
                 pub.put(expected(topic, i, rate_hz))

@@ -15,12 +15,14 @@ the player catches up.
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Final
 
 import zenoh
 from mcap.reader import make_reader
@@ -132,6 +134,76 @@ def wait_until(target: float, stop: threading.Event) -> None:
         pass
 
 
+class _Prefetch:
+    """Runs an iterator of (record, payload) on a thread, up to a byte budget ahead.
+
+    Decoding a 1 MB grid from JSON takes milliseconds; doing it ahead of time keeps it out of
+    the gap before the grid's slot. Errors in the reader surface in the consuming thread.
+    """
+
+    _END: Final = object()
+
+    def __init__(
+        self,
+        source: Iterator[tuple[Record, bytes]],
+        max_bytes: int = 64 << 20,
+        max_items: int = 8192,
+    ) -> None:
+        self._source = source
+        self._max_bytes = max_bytes
+        self._max_items = max_items
+        self._items: deque[Any] = deque()
+        self._bytes = 0
+        self._cond = threading.Condition()
+        self._closed = False
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._fill, name="replay reader", daemon=True)
+
+    def __enter__(self) -> Iterator[tuple[Record, bytes]]:
+        self._thread.start()
+        return self._drain()
+
+    def __exit__(self, *exc: object) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        self._thread.join(5)
+
+    def _fill(self) -> None:
+        try:
+            for item in self._source:
+                with self._cond:
+                    while not self._closed and (
+                        self._bytes >= self._max_bytes or len(self._items) >= self._max_items
+                    ):
+                        self._cond.wait(0.1)
+                    if self._closed:
+                        return
+                    self._items.append(item)
+                    self._bytes += len(item[1])
+                    self._cond.notify_all()
+        except BaseException as exc:  # handed to the consumer, which re-raises it
+            self._error = exc
+        finally:
+            with self._cond:
+                self._items.append(self._END)
+                self._cond.notify_all()
+
+    def _drain(self) -> Iterator[tuple[Record, bytes]]:
+        while True:
+            with self._cond:
+                while not self._items:
+                    self._cond.wait(0.1)
+                item = self._items.popleft()
+                if item is self._END:
+                    if self._error is not None:
+                        raise self._error
+                    return
+                self._bytes -= len(item[1])
+                self._cond.notify_all()
+            yield item
+
+
 class Player:
     """Republishes one recording on a Zenoh session."""
 
@@ -209,31 +281,44 @@ class Player:
                 on_truncated(t)
 
         speed = self.opts.speed
-        while not stop.is_set():
-            first_ns: int | None = None
-            t0 = 0.0
-            for rec in self._records(truncated):
-                tp = type(rec.msg)
-                payload = codec.encode(rec.msg)  # prepared before waiting for the slot
-                pub = self._publisher(rec.key, tp)
-                if first_ns is None:
-                    first_ns, t0 = rec.log_time_ns, time.perf_counter()
-                target = t0 + slot_s(rec.log_time_ns, first_ns, speed)
-                if speed is not None:
-                    wait_until(target, stop)
-                if stop.is_set():
+        # The reader thread decodes while this one waits for slots; a short switch interval
+        # lets this thread take the GIL back within ~0.5 ms when a slot comes due.
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(0.0005)
+        try:
+            while not stop.is_set():
+                first_ns: int | None = None
+                t0 = 0.0
+                with _Prefetch(self._prepared(truncated)) as items:
+                    for rec, payload in items:
+                        pub = self._publisher(rec.key, type(rec.msg))
+                        if first_ns is None:
+                            first_ns, t0 = rec.log_time_ns, time.perf_counter()
+                        target = t0 + slot_s(rec.log_time_ns, first_ns, speed)
+                        if speed is not None:
+                            wait_until(target, stop)
+                        if stop.is_set():
+                            break
+                        pub.put(payload)
+                        if speed is not None:
+                            late = time.perf_counter() - target
+                            stats.late_max_s = max(stats.late_max_s, late)
+                        stats.published += 1
+                        stats.per_key[rec.key] = stats.per_key.get(rec.key, 0) + 1
+                        if on_message is not None:
+                            on_message(rec)
+                stats.passes += 1
+                if not self.opts.loop or first_ns is None:
                     break
-                pub.put(payload)
-                if speed is not None:
-                    stats.late_max_s = max(stats.late_max_s, time.perf_counter() - target)
-                stats.published += 1
-                stats.per_key[rec.key] = stats.per_key.get(rec.key, 0) + 1
-                if on_message is not None:
-                    on_message(rec)
-            stats.passes += 1
-            if not self.opts.loop or first_ns is None:
-                break
+        finally:
+            sys.setswitchinterval(old_switch)
         return stats
+
+    def _prepared(
+        self, on_truncated: Callable[[TruncatedRecording], None]
+    ) -> Iterator[tuple[Record, bytes]]:
+        for rec in self._records(on_truncated):
+            yield rec, codec.encode(rec.msg)
 
     def close(self) -> None:
         for p in self._pubs.values():
