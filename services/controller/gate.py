@@ -7,18 +7,20 @@ In order:
 3. Acceleration limits per axis against the previous command, dt from the stack clock; the
    change is again scaled as a whole.
 4. Collision look-ahead: the command is held for `horizon_s` from the current pose (the exact
-   arc of a constant body twist) and sampled against the cost grid. Scaling a twist keeps its
-   arc and only slows the walk along it, so if the arc enters stop cost after t_hit seconds the
+   arc of a constant body twist) and sampled against the cost grid. A sample is blocked when
+   its cost is at least `stop_cost` (lethal, 254, by default) or when the body, a disc of
+   `footprint_radius_m` around the centre, would overlap a lethal cell. Scaling a twist keeps
+   its arc and only slows the walk along it, so if the arc is blocked after t_hit seconds the
    whole twist is scaled by (t_hit - margin) / horizon: the robot slows as it nears the
-   obstacle and stops before the cell. When the robot already stands in stop cost, only a
-   command whose arc leaves it within the horizon (without the cost rising first) may move:
-   the robot can walk out, never deeper or along inside it.
+   obstacle and stops before touching it. When the robot already stands in a blocked place,
+   only a command whose arc leaves it within the horizon, without going deeper first (higher
+   cost, or closer to a lethal cell), may move: the robot can walk out, never further in.
    Safety wins over smoothness: this step may brake harder than the acceleration limit.
 
 Costs are Nav2 uint8 values on a grid with row 0 at the bottom and `origin` the map pose of
-cell (0, 0)'s corner. The default stop cost is 253 (inscribed): for a point robot (the CoM),
-an inscribed cell means the body already touches the obstacle, and lethal (254) is the
-obstacle itself; set `stop_cost = 254` to stop only at lethal cells.
+cell (0, 0)'s corner. The gate does not rely on what the mapper's 253 band means (footpath's
+mapper widens it to the planning margin, wider than the body): the body footprint is checked
+against lethal cells directly, with OpenCV's exact distance transform.
 """
 
 from __future__ import annotations
@@ -26,11 +28,12 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import cv2
 import msgspec
 import numpy as np
 import numpy.typing as npt
 
-from proto.messages import INSCRIBED_INFLATED_OBSTACLE, NO_INFORMATION
+from proto.messages import LETHAL_OBSTACLE, NO_INFORMATION
 from services.controller.geometry import ZERO, Pose, Twist, integrate_twist
 
 
@@ -51,7 +54,8 @@ class GateConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
     max_ay_mps2: float = 1.0
     max_aw_radps2: float = 2.0
     horizon_s: float = 1.0  # forward simulation of each command
-    stop_cost: int = INSCRIBED_INFLATED_OBSTACLE  # costs from here to 254 are never entered
+    stop_cost: int = LETHAL_OBSTACLE  # costs from here to 254 are never entered
+    footprint_radius_m: float = 0.25  # the body never overlaps a lethal cell (0 = point robot)
     unknown_is_obstacle: bool = False  # treat 255 (and off-grid) like stop cost
     stop_margin_m: float = 0.05  # stop this far before the first stop-cost sample
     min_scale: float = 0.05  # a look-ahead scale below this is a full stop
@@ -70,8 +74,9 @@ class GateConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
         ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"gate.{name} must be positive, got {getattr(self, name)}")
-        if self.path_timeout_s < 0.0 or self.stop_margin_m < 0.0:
-            raise ValueError("gate.path_timeout_s and gate.stop_margin_m must not be negative")
+        for name in ("path_timeout_s", "stop_margin_m", "footprint_radius_m"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"gate.{name} must not be negative, got {getattr(self, name)}")
         if not 1 <= self.stop_cost <= 254:
             raise ValueError(f"gate.stop_cost must be in 1..254, got {self.stop_cost}")
 
@@ -98,9 +103,31 @@ class CostLookup:
         self.resolution_m = resolution_m
         self.origin = (origin_x, origin_y, origin_yaw)
         self._c, self._s = math.cos(origin_yaw), math.sin(origin_yaw)
+        self._lethal_distance: npt.NDArray[np.float32] | None = None
 
-    def cost_at(self, x: npt.ArrayLike, y: npt.ArrayLike) -> npt.NDArray[np.uint8]:
-        """Costs at map points; off the grid is NO_INFORMATION (255)."""
+    def lethal_distance(self) -> npt.NDArray[np.float32]:
+        """Distance (m) from each cell's centre to the nearest lethal cell's edge (0 on one).
+
+        OpenCV's exact Euclidean transform gives centre-to-centre distances; half a cell
+        less is the distance to that cell's nearest edge (exact along the axes, a little
+        short on the diagonals, so on the safe side). Computed once per grid.
+        """
+        if self._lethal_distance is None:
+            lethal = self.data == LETHAL_OBSTACLE
+            if not lethal.any():
+                self._lethal_distance = np.full(self.data.shape, np.inf, dtype=np.float32)
+            else:
+                free = np.where(lethal, 0, 255).astype(np.uint8)
+                d = cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+                edge = (d - 0.5) * np.float32(self.resolution_m)
+                self._lethal_distance = np.where(lethal, 0.0, np.maximum(edge, 0.0)).astype(
+                    np.float32
+                )
+        return self._lethal_distance
+
+    def _cells(
+        self, x: npt.ArrayLike, y: npt.ArrayLike
+    ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
         dx = np.asarray(x, dtype=np.float64) - self.origin[0]
         dy = np.asarray(y, dtype=np.float64) - self.origin[1]
         gx = self._c * dx + self._s * dy  # into the grid's own axes
@@ -109,6 +136,18 @@ class CostLookup:
         row = np.floor(gy / self.resolution_m).astype(np.int64)
         h, w = self.data.shape
         inside = (row >= 0) & (row < h) & (col >= 0) & (col < w)
+        return row, col, inside
+
+    def clearance_at(self, x: npt.ArrayLike, y: npt.ArrayLike) -> npt.NDArray[np.float32]:
+        """Distance (m) to the nearest lethal cell at map points; off the grid is +inf."""
+        row, col, inside = self._cells(x, y)
+        out = np.full(np.shape(row), np.inf, dtype=np.float32)
+        out[inside] = self.lethal_distance()[row[inside], col[inside]]
+        return out
+
+    def cost_at(self, x: npt.ArrayLike, y: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+        """Costs at map points; off the grid is NO_INFORMATION (255)."""
+        row, col, inside = self._cells(x, y)
         out = np.full(np.shape(col), NO_INFORMATION, dtype=np.uint8)
         out[inside] = self.data[row[inside], col[inside]]
         return out
@@ -152,26 +191,32 @@ def limit_accel(t: Twist, last: Twist, dt_s: float, cfg: GateConfig) -> Twist:
 
 
 def lookahead_scale(pose: Pose, t: Twist, costs: CostLookup, cfg: GateConfig) -> float:
-    """Largest factor in [0, 1] for `t` whose `horizon_s` arc stops short of stop cost."""
+    """Largest factor in [0, 1] for `t` whose `horizon_s` arc stops short of blocked places."""
     speed = math.hypot(t.vx, t.vy)
     if speed < 1e-9:
-        return 1.0  # turning in place sweeps no new cells for a point robot
+        return 1.0  # turning in place: the disc footprint covers the same cells
     travel_m = speed * cfg.horizon_s
     n = max(2, math.ceil(travel_m / (0.5 * costs.resolution_m)) + 1)
     times = np.linspace(0.0, cfg.horizon_s, n)
     arc = integrate_twist(pose, t, times)
     c = costs.cost_at(arc[:, 0], arc[:, 1]).astype(np.int16)
-    blocked = (c >= cfg.stop_cost) & (c <= 254)
+    blocked = (c >= cfg.stop_cost) & (c <= LETHAL_OBSTACLE)
     if cfg.unknown_is_obstacle:
         blocked |= c == NO_INFORMATION
+    clear = costs.clearance_at(arc[:, 0], arc[:, 1])
+    if cfg.footprint_radius_m > 0.0:
+        blocked |= clear < cfg.footprint_radius_m
     if not blocked.any():
         return 1.0
     if blocked[0]:
-        # Already inside: only a way out is allowed, one that leaves the stop cost within the
-        # horizon without the cost rising first; re-entering later is checked as usual.
+        # Already inside: only a way out is allowed, one that leaves the blocked place within
+        # the horizon without going deeper first; re-entering later is checked as usual.
         free = np.flatnonzero(~blocked)
-        rising = np.flatnonzero(np.diff(np.where(blocked, c, 0)) > 0)
-        if free.size == 0 or (rising.size and rising[0] + 1 < free[0]):
+        if free.size == 0:
+            return 0.0
+        out = slice(0, int(free[0]))
+        deeper = (c[out] > c[0]).any() or (clear[out] < clear[0] - 0.5 * costs.resolution_m).any()
+        if deeper:
             return 0.0
         rest = blocked[free[0] :]
         if not rest.any():

@@ -3,13 +3,13 @@
 For each world (the `office` world's default route is the one the issue's targets are about)
 the route is planned with the planner core's A* on a cost grid built from the world's exact
 obstacle distances, inscribed at the 0.35 m safety margin, its collinear cells merged into
-waypoints. The simulator core (MuJoCo walker with
-acceleration ramps, servo lag and a 3 cm gait sway) is then driven in lockstep by
-`Follower` -- the same decision code the controller node runs -- once with the thesis's PD
-heading controller and once with the pursuit tracker, the gate checking a cost grid whose
-inscribed band is the body radius (0.25 m). Reported: cross-track error against the planned
-path (mean, 95th percentile, max), time to goal, contact events, least clearance from the
-body's centre to an obstacle, and the controller's compute time per tick.
+waypoints. The simulator core (MuJoCo walker with acceleration ramps, servo lag and a 3 cm
+gait sway) is then driven in lockstep by `Follower` -- the same decision code the controller
+node runs -- once with the thesis's PD heading controller and once with the pursuit tracker;
+its gate (default settings: the 0.25 m body footprint kept off lethal cells) checks the same
+cost grid the route was planned on. Reported: cross-track error against the planned path
+(mean, 95th percentile, max), time to goal, contact events, least clearance from the body's
+centre to an obstacle, and the controller's compute time per tick.
 """
 
 from __future__ import annotations
@@ -31,7 +31,7 @@ from tests.bench.harness import Report
 
 RESOLUTION_M = 0.05
 MARGIN_M = 0.35  # planning safety margin (DESIGN.md)
-BODY_RADIUS_M = 0.25  # the simulated body; the gate's inscribed band
+BODY_RADIUS_M = 0.25  # the simulated body (the gate's default footprint)
 TIME_LIMIT_S = 240.0
 TARGET_MEAN_M, TARGET_MAX_M = 0.05, 0.15  # for the pursuit tracker on the office route
 ROUTES = (("office", True), ("office", False), ("corridor", True), ("maze", True))
@@ -80,7 +80,6 @@ def plan_route(name: str, merge: bool = True) -> Route:
         raise ValueError(f"world {name} has no default goal")
     distance, (ox, oy) = world.distance_field(RESOLUTION_M, max_distance_m=1.5)
     plan_costs = costs_from_distance(distance, MARGIN_M)
-    gate_costs = costs_from_distance(distance, BODY_RADIUS_M)
 
     def cell(x: float, y: float) -> tuple[int, int]:
         return int((x - ox) / RESOLUTION_M), int((y - oy) / RESOLUTION_M)
@@ -94,7 +93,7 @@ def plan_route(name: str, merge: bool = True) -> Route:
         world,
         waypoints,
         float(found.length * RESOLUTION_M),
-        CostLookup(gate_costs, RESOLUTION_M, ox, oy),
+        CostLookup(plan_costs, RESOLUTION_M, ox, oy),
     )
 
 
@@ -149,10 +148,11 @@ def run(report: Report) -> None:
         f"the {MARGIN_M} m margin as its inscribed band; waypoints are the turn points "
         f"(collinear cells merged) or, in one office row, every cell centre. "
         f"The controller runs `services.controller.follower.Follower` with default settings "
-        f"(the node's code path) and its gate checks a cost grid inscribed at the "
-        f"{BODY_RADIUS_M} m body radius. Cross-track = distance from the body centre to the "
-        f"planned polyline after every period. Targets (issue 7, office route, pursuit): "
-        f"mean ≤ {TARGET_MEAN_M * 100:.0f} cm, max ≤ {TARGET_MAX_M * 100:.0f} cm, no contacts."
+        f"(the node's code path); its gate checks the planning cost grid, keeping the "
+        f"{BODY_RADIUS_M} m body footprint off lethal cells. Cross-track = distance from "
+        f"the body centre to the planned polyline after every period. Targets (issue 7, "
+        f"office route, pursuit): mean ≤ {TARGET_MEAN_M * 100:.0f} cm, "
+        f"max ≤ {TARGET_MAX_M * 100:.0f} cm, no contacts."
     )
     rows = []
     for name, merge in ROUTES:

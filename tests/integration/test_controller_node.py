@@ -206,12 +206,12 @@ def test_gate_stops_before_a_lethal_wall(
         seen_stop = False
         for _ in range(300):
             sim.step()
-            assert sim.pose.x < 2.0, "the robot entered lethal cost"
+            assert sim.pose.x <= 2.0 - 0.25, "the body (0.25 m radius) reached the lethal wall"
             if sim.status is not None and sim.status.state == "stopped_by_gate":
                 seen_stop = True
                 break
         assert seen_stop, sim.status
-        assert sim.pose.x > 1.6  # it walked up to the wall before stopping
+        assert sim.pose.x > 1.5  # it walked up to the wall before stopping
 
 
 def test_answer_is_resent_while_the_clock_stands_still(

@@ -53,7 +53,7 @@ def test_command_into_lethal_cost_is_stopped() -> None:
 
 
 def test_command_towards_lethal_cost_is_slowed_in_proportion() -> None:
-    cfg = GateConfig()
+    cfg = GateConfig(footprint_radius_m=0.0)  # a point robot: only the cells themselves
     costs = wall_grid()
     # 0.5 m/s from x = 2.6: the arc reaches the wall at x = 3.0 after 0.8 s.
     k = lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(0.5, 0.0, 0.0), costs, cfg)
@@ -64,18 +64,27 @@ def test_command_towards_lethal_cost_is_slowed_in_proportion() -> None:
     assert lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(-0.3, 0.2, 0.0), costs, cfg) == 1.0
 
 
+def test_body_footprint_keeps_its_radius_from_lethal_cells() -> None:
+    cfg = GateConfig(footprint_radius_m=0.25)
+    costs = wall_grid()
+    # The body's edge meets the wall when its centre reaches x = 2.75: after 0.3 s from 2.6.
+    k = lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(0.5, 0.0, 0.0), costs, cfg)
+    assert k == pytest.approx(0.3 - (cfg.stop_margin_m + 0.5 * RES) / 0.5, abs=0.03)
+    assert costs.clearance_at([2.72], [2.5])[0] == pytest.approx(0.275, abs=1e-6)  # cell centre
+    assert costs.clearance_at([3.01], [2.5])[0] == 0.0
+    # Side-stepping along the wall at 0.3 m clearance is fine.
+    assert lookahead_scale(Pose(2.7, 2.5, 0.0), Twist(0.0, 0.3, 0.0), costs, cfg) == 1.0
+
+
 def test_curving_arc_into_the_wall_is_caught() -> None:
     # Facing north beside the wall while turning right: the arc bends into the wall.
     costs = wall_grid()
-    k = lookahead_scale(Pose(2.7, 1.0, math.pi / 2), Twist(0.6, 0.0, -1.5), costs, GateConfig())
-    assert k < 1.0
-    assert (
-        lookahead_scale(Pose(2.7, 1.0, math.pi / 2), Twist(0.6, 0.0, 1.5), costs, GateConfig())
-        == 1.0
-    )
+    start = Pose(2.5, 1.0, math.pi / 2)
+    assert lookahead_scale(start, Twist(0.6, 0.0, -1.5), costs, GateConfig()) < 1.0
+    assert lookahead_scale(start, Twist(0.6, 0.0, 1.5), costs, GateConfig()) == 1.0
 
 
-def test_closed_loop_driving_at_a_wall_stops_before_it() -> None:
+def test_closed_loop_driving_at_a_wall_stops_before_the_body_touches() -> None:
     cfg = GateConfig()
     costs = wall_grid()
     pose, last = Pose(1.0, 2.5, 0.0), ZERO
@@ -83,16 +92,16 @@ def test_closed_loop_driving_at_a_wall_stops_before_it() -> None:
         r = gate(Twist(0.8, 0.0, 0.0), last, 0.05, pose, costs, cfg, 0.0)
         last = r.twist
         pose = Pose(*integrate_twist(pose, r.twist, 0.05)[0])
-        assert costs.cost_at_point(pose.x, pose.y) < INSCRIBED_INFLATED_OBSTACLE
-    assert 2.8 < pose.x < 3.0  # close to the wall, never in it
+        assert 3.0 - pose.x >= cfg.footprint_radius_m  # the body never reaches the wall
+    assert 3.0 - pose.x < cfg.footprint_radius_m + 0.15  # it walked up close before stopping
     assert last.vx < 0.02
 
 
-def test_inscribed_is_avoided_by_default_and_lethal_only_on_request() -> None:
+def test_lethal_by_default_and_inscribed_on_request() -> None:
     costs = wall_grid(cost=INSCRIBED_INFLATED_OBSTACLE)
     pose, t = Pose(2.9, 2.5, 0.0), Twist(0.5, 0.0, 0.0)
-    assert lookahead_scale(pose, t, costs, GateConfig()) < 0.05
-    assert lookahead_scale(pose, t, costs, GateConfig(stop_cost=LETHAL_OBSTACLE)) == 1.0
+    assert lookahead_scale(pose, t, costs, GateConfig()) == 1.0  # no lethal cell anywhere
+    assert lookahead_scale(pose, t, costs, GateConfig(stop_cost=INSCRIBED_INFLATED_OBSTACLE)) < 0.05
 
 
 def test_robot_inside_stop_cost_may_walk_out_but_not_deeper() -> None:
