@@ -87,6 +87,8 @@ class ControllerNode:
         self._pending_ns: int | None = None  # tick waiting for the pose of its period
         self._pending_wall = 0.0
         self._last_cmd: VelocityCommand | None = None
+        self._period_ns = round(1e9 / cfg.rate_hz)
+        self._pose_interval_ns = 0  # stamp spacing of the last two poses
         self._last_cmd_wall = 0.0
         self.cmd_pub = node.publisher(keys.CMD_VEL, express=True)
         self.status_pub = node.publisher(keys.CONTROLLER_STATUS)
@@ -101,6 +103,9 @@ class ControllerNode:
 
     # ------------------------------------------------------------------ inputs
     def on_pose(self, msg: Odometry, key: str) -> None:
+        prev = self.pose
+        if prev is not None and msg.header.stamp_ns > prev.header.stamp_ns:
+            self._pose_interval_ns = msg.header.stamp_ns - prev.header.stamp_ns
         self.pose = msg
         if self._pending_ns is not None and msg.header.stamp_ns >= self._pending_ns:
             self._control()
@@ -161,11 +166,14 @@ class ControllerNode:
     # ------------------------------------------------------------------ ticks
     def on_tick(self, now_ns: int) -> None:
         pose = self.pose
+        # Wait for this period's pose only when poses come at least once per period (else
+        # the one for this very instant may never be published).
         if (
             self.node.clock.is_sim
             and pose is not None
             and pose.header.stamp_ns < now_ns
             and self.cfg.max_defer_s > 0.0
+            and 0 < self._pose_interval_ns <= self._period_ns
         ):
             self._pending_ns, self._pending_wall = now_ns, time.monotonic()
             return
