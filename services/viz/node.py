@@ -75,7 +75,7 @@ class VizConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     application_id: str = "footpath"
     state_depth: int = 1  # ring depth of state streams (grids, pose, scan, ...)
     series_depth: int = 32  # ring depth of commands and controller status
-    pose_depth: int = 4  # ring depth of the 100 Hz pose (feeds the measured-velocity series)
+    pose_depth: int = 16  # ring of the 100 Hz pose (feeds the measured series): 160 ms of stall
     footprint_radius_m: float = 0.25  # body collision radius drawn around the pose
     trajectory_step_m: float = 0.05  # travelled distance between trajectory segments
     flush_period_s: float = 1.0  # wall seconds between explicit flushes of the sinks
