@@ -13,7 +13,8 @@ The bridge only subscribes. Every key is a ring ("latest") subscription: the Zen
 copy payloads into a bounded ring, and decoding plus logging happen on the node's loop thread, so
 when a sink is slow the oldest state frames are overwritten (and counted in diagnostics as
 dropped) instead of queueing up. Time series (commands, controller status) get a deeper ring so
-that a short stall loses no points; grids are re-logged only when they change.
+that a short stall loses no points; grids are re-logged only when they change. Besides the
+mapping's `sim_time` and `step`, live rows carry Rerun's own wall-clock `log_time`.
 """
 
 from __future__ import annotations
