@@ -37,7 +37,6 @@ known-free area swallowed (each free cell sampled at 4x4 points).
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass
 
 import cv2
@@ -53,7 +52,7 @@ FloatArray = npt.NDArray[np.float64]
 _RADIUS_EPS_CELLS = 1e-6
 _HALF_DIAGONAL = math.sqrt(0.5)
 _DEFAULT_SLACK_CELLS = 0.2  # cover circles reach this far past an obstacle edge, cells
-_MAX_CLIMB = 256  # steps a cover circle's centre may move inward from its anchor cell
+_MAX_CLIMB = 8  # steps a cover circle's centre may move inward from its anchor cell
 
 
 class CircleParameterError(ValueError):
@@ -173,20 +172,16 @@ def _climb_cover(
         r = max(r, math.sqrt(fx * fx + fy * fy) + 1e-6)
         r2 = r * r
         reach = math.floor(r - 0.5)
-        y0 = max(cy - reach, 0)
-        y1 = min(cy + reach, h - 1)
-        x0 = max(cx - reach, 0)
-        x1 = min(cx + reach, w - 1)
-        for jy in range(y0, y1 + 1):
+        for jy in range(max(cy - reach, 0), min(cy + reach, h - 1) + 1):
             ey = abs(jy - cy) + 0.5
-            ey2 = ey * ey
-            if ey2 > r2:
+            rest = r2 - ey * ey
+            if rest < 0.25:
                 continue
-            for jx in range(x0, x1 + 1):
-                if occ[jy, jx] and not covered[jy, jx]:
-                    ex = abs(jx - cx) + 0.5
-                    if ex * ex + ey2 <= r2:
-                        covered[jy, jx] = True
+            # Squares of this row whose far corner is inside: |jx - cx| + 1/2 <= sqrt(rest).
+            half = math.floor(math.sqrt(rest) - 0.5)
+            for jx in range(max(cx - half, 0), min(cx + half, w - 1) + 1):
+                if occ[jy, jx]:
+                    covered[jy, jx] = True
         if n == max_out:
             return out_x[:0], out_y[:0], out_r[:0]
         out_x[n] = cx
@@ -459,32 +454,6 @@ def circle_metrics(
         free_cells=n_free,
         uncovered_cells=n_occ - n_cov,
     )
-
-
-@dataclass(frozen=True)
-class TimedCircles:
-    centers: FloatArray
-    radii: FloatArray
-    time_ms: float
-
-
-def run_method(
-    method: str,
-    occupied: npt.ArrayLike,
-    resolution_m: float,
-    origin_xy: tuple[float, float] = (0.0, 0.0),
-    origin_yaw: float = 0.0,
-    **kw: float,
-) -> TimedCircles:
-    """Run "thesis" or "cover" and time it (wall ms)."""
-    t0 = time.perf_counter()
-    if method == "thesis":
-        c, r = thesis_circles(occupied, resolution_m, origin_xy, origin_yaw=origin_yaw, **kw)  # type: ignore[arg-type]
-    elif method == "cover":
-        c, r = cover_circles(occupied, resolution_m, origin_xy, origin_yaw=origin_yaw, **kw)  # type: ignore[arg-type]
-    else:
-        raise CircleParameterError(f"unknown circle method {method!r} (thesis or cover)")
-    return TimedCircles(c, r, (time.perf_counter() - t0) * 1e3)
 
 
 def warm_up() -> None:

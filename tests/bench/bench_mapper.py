@@ -16,7 +16,9 @@
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -25,10 +27,11 @@ import numpy.typing as npt
 from services.mapper.circles import circle_metrics, cover_circles, thesis_circles, warm_up
 from services.mapper.maps import GridMap, load_map
 from services.mapper.occupancy import LogOddsGrid
-from tests.bench.harness import Report, measure, ratio
+from tests.bench.harness import Report, Stats, measure, ratio
 from tests.support import SHARED_DATA
 
 RES_M = 0.05
+CircleFn = Callable[[npt.NDArray[np.bool_]], tuple[np.ndarray, np.ndarray]]
 GRID_CELLS = 1000
 SENSOR_XY = (20.0, 24.0)  # m, in the Willow Garage map (a corridor crossing)
 MAX_RANGE_M = 20.0
@@ -167,20 +170,17 @@ def _circles_section(report: Report) -> None:
     for name, occ in (("blobs2048", blobs(2048)), ("maze2048", braided_maze(2048))):
         maps.append((name, occ, ~occ))
     warm_up()
+    methods: list[tuple[str, CircleFn]] = [
+        ("OpenCV Algorithm 1 (peer)", lambda o: opencv_algorithm1(o, RES_M, RES_M, RES_M)),
+        ("ours: thesis_circles", lambda o: thesis_circles(o, RES_M)),
+        ("ours: cover_circles", lambda o: cover_circles(o, RES_M)),
+    ]
     rows = []
     for name, occ, free in maps:
-        peer = measure(lambda occ=occ: opencv_algorithm1(occ, RES_M, RES_M, RES_M), repeat=5)
-        ours_t = measure(lambda occ=occ: thesis_circles(occ, RES_M), repeat=5)
-        ours_c = measure(lambda occ=occ: cover_circles(occ, RES_M), repeat=5)
-        for label, st, fn in (
-            (
-                "OpenCV Algorithm 1 (peer)",
-                peer,
-                lambda o: opencv_algorithm1(o, RES_M, RES_M, RES_M),
-            ),
-            ("ours: thesis_circles", ours_t, lambda o: thesis_circles(o, RES_M)),
-            ("ours: cover_circles", ours_c, lambda o: cover_circles(o, RES_M)),
-        ):
+        peer: Stats | None = None
+        for label, fn in methods:
+            st = measure(functools.partial(fn, occ), repeat=5)
+            peer = peer or st
             c, r = fn(occ)
             m = circle_metrics(occ, free, RES_M, (0.0, 0.0), c, r)
             rows.append(

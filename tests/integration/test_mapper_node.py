@@ -161,16 +161,21 @@ def test_live_mode_builds_the_map_from_scans_and_clouds(router_endpoint):
                 )
 
             wait_for(built, 30, "a live grid with the scan's walls and the cloud's pillar")
-            node.spin(until=lambda: bool(costs) and bool(circles), timeout_s=10)
+            stamp = grids[-1].header.stamp_ns
+
+            def products_of(msgs: list) -> list:
+                return [m for m in msgs if m.source_stamp_ns >= stamp]
+
+            node.spin(until=lambda: bool(products_of(costs) and products_of(circles)), timeout_s=10)
         g = from_message(grids[-1])
         floor = g.world_to_cell((1.0, 0.0))
         assert 0 <= g.occupancy[floor[1], floor[0]] < 50  # the floor point never marks
         outside = g.world_to_cell((4.0, 4.0))
         assert g.occupancy[outside[1], outside[0]] == -1
-        c = costs[-1].data.to_numpy((200, 200))
+        c = products_of(costs)[-1].data.to_numpy((200, 200))
         assert c[outside[1], outside[0]] == 0  # unknown is plannable in live mode
         assert (c == LETHAL_OBSTACLE).any()
-        assert circles[-1].radii.shape[0] > 0
+        assert products_of(circles)[-1].radii.shape[0] > 0
     finally:
         assert stop_process(proc) == 0
 
