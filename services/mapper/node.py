@@ -67,8 +67,8 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     resolution_m: float = 0.05
     width_m: float = 40.0
     height_m: float = 40.0
-    origin_x: float = -20.0
-    origin_y: float = -20.0
+    origin_x: float = -5.0  # the live grid spans [-5, 35] m: every sim world fits
+    origin_y: float = -5.0
     p_hit: float = 0.7
     p_miss: float = 0.45
     p_min: float = 0.12
