@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test lint bench clean view certs
+.PHONY: setup test lint bench clean view certs up down
 
 setup: $(STAMP)
 
@@ -22,6 +22,14 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(VENV)/bin/mypy
+
+# Run the stack (deploy/stack.toml) on the office world and walk to its default goal; Ctrl-C stops.
+up: $(STAMP)
+	$(PY) -m services.stack up $(if $(WORLD),--world $(WORLD))
+
+# Stop a stack started with `make up` (e.g. in the background or another shell).
+down: $(STAMP)
+	$(PY) -m services.stack down
 
 bench: $(STAMP)
 	$(PY) -m tests.bench $(ROOMS)
