@@ -228,3 +228,24 @@ def test_carmen_reader_rejects_malformed_lines(tmp_path):
     p.write_text("FLASER 3 1.0 2.0\n")
     with pytest.raises(InvalidLog, match=r"bad\.log:1"):
         list(read_flaser(p))
+
+
+def test_thin_rays_clear_one_cell_per_step_exact_traversal_every_cell_crossed():
+    exact, thin = make_grid(), make_grid(thin_rays=True)
+    for g in (exact, thin):
+        # From a cell centre 10 cells right and 5 up: a shallow diagonal.
+        g.insert_scan(
+            np.array([math.hypot(0.5, 0.25)]),
+            math.atan2(0.25, 0.5),
+            0.0,
+            0.0,
+            20.0,
+            0.025,
+            0.025,
+            0.0,
+        )
+    n_exact = int((exact.occupancy() == 40).sum())
+    n_thin = int((thin.occupancy() == 40).sum())
+    assert n_exact == 10 + 5  # |dx| + |dy| cells before the hit
+    assert n_thin == 10  # max(|dx|, |dy|) cells before the hit
+    assert exact.occupancy()[105, 110] == 70 and thin.occupancy()[105, 110] == 70
