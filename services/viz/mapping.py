@@ -30,9 +30,10 @@ frame, east to the right and north up on the screen. Grids are placed in that fr
 mirroring), after flipping their rows so that image row 0 is the grid's top row (highest y).
 `grid_transform` documents the algebra; `to_view`/`from_view` convert points.
 
-Timelines: `sim_time` (duration) = the message's `header.stamp_ns` on the stack clock; `step`
-(sequence) = the index of the message in the mapper's input order, so a converted recording and
-the live bridge number samples the same way.
+Timelines: `sim_time` = the message's `header.stamp_ns` on the stack clock, a duration since the
+simulation started (or a timestamp when the stack runs on the wall clock, decided by the first
+message); `step` (sequence) = the index of the message in the mapper's input order, so a
+converted recording and the live bridge number samples the same way.
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ from proto.messages import (
 F64 = npt.NDArray[np.float64]
 
 SIM_TIME = "sim_time"
+WALL_CLOCK_MIN_NS = 10**17  # stamps from 1973 on are wall-clock times, not simulated durations
 STEP = "step"
 
 # Draw order in the map view: grids underneath, then obstacles, plan, robot on top.
@@ -427,6 +429,9 @@ class RerunMapper:
         self.batch_rows = batch_rows
         self._batches: dict[str, _Rows] = {}
         self._stamp_ns = 0
+        # Decided by the first message: stamps on a wall clock (ns since the epoch, a stack run
+        # without the simulator) go on `sim_time` as timestamps, simulated ones as durations.
+        self.wall_clock: bool | None = None
         self._time_set = False
         self._route: dict[str, Callable[[Any], bool] | None] = {}
         self._step = 0
@@ -476,6 +481,8 @@ class RerunMapper:
             return False
         header = getattr(msg, "header", None)
         self._stamp_ns = int(header.stamp_ns) if header is not None else 0
+        if self.wall_clock is None:
+            self.wall_clock = self._stamp_ns >= WALL_CLOCK_MIN_NS
         self._time_set = False  # timelines are set on the first row-by-row log of this message
         done = handler(msg)
         self._step += 1
@@ -510,7 +517,13 @@ class RerunMapper:
         self.rec.send_columns(
             entity,
             indexes=[
-                rr.TimeColumn(SIM_TIME, duration=np.asarray(rows.stamps_ns, "timedelta64[ns]")),
+                (
+                    rr.TimeColumn(SIM_TIME, timestamp=np.asarray(rows.stamps_ns, "datetime64[ns]"))
+                    if self.wall_clock
+                    else rr.TimeColumn(
+                        SIM_TIME, duration=np.asarray(rows.stamps_ns, "timedelta64[ns]")
+                    )
+                ),
                 rr.TimeColumn(STEP, sequence=np.asarray(rows.steps, np.int64)),
             ],
             columns=_row_columns(rows.kind, np.asarray(rows.values, np.float64)),
@@ -577,7 +590,10 @@ class RerunMapper:
     def _log(self, entity: str, *archetypes: Any) -> None:
         """`rec.log` on this message's timelines (set lazily: batched series rows need none)."""
         if not self._time_set:
-            self.rec.set_time(SIM_TIME, duration=np.timedelta64(self._stamp_ns, "ns"))
+            if self.wall_clock:
+                self.rec.set_time(SIM_TIME, timestamp=np.datetime64(self._stamp_ns, "ns"))
+            else:
+                self.rec.set_time(SIM_TIME, duration=np.timedelta64(self._stamp_ns, "ns"))
             self.rec.set_time(STEP, sequence=self._step)
             self._time_set = True
         self.rec.log(entity, *archetypes)

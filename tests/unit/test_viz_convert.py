@@ -71,8 +71,9 @@ def test_conversion_writes_one_row_per_drawn_message(mission, tmp_path: Path) ->
     stamps: list[int] = []
     for chunk in rrc.RrdReader(out).stream():
         if chunk.entity_path == p.velocity("vx", "measured") and not chunk.is_static:
-            b = chunk.to_record_batch()
-            stamps += b.column(b.schema.names.index("sim_time")).cast(pa.int64()).to_pylist()
+            col = chunk.to_record_batch().column("sim_time")
+            assert pa.types.is_duration(col.type)  # simulated time: a duration since the start
+            stamps += col.cast(pa.int64()).to_pylist()
     assert sorted(stamps) == [round(k * 1e9 / SPEC.pose_hz) for k in range(n_pose)]
     assert rrc.RrdReader(out).blueprints(), "the default blueprint is stored in the .rrd"
 

@@ -318,3 +318,25 @@ def test_contacts_are_marked_and_logged_as_errors(tmp_path: Path) -> None:
     np.testing.assert_allclose(pos, [[2.0, -3.0]])
     assert chunk_column(out, "/digit/robot/contacts", "Points2D:labels") == [["wall_3"]]
     assert chunk_column(out, "/digit/events", "TextLog:level") == [["ERROR"]]
+
+
+@pytest.mark.parametrize("batch_rows", [0, 4])
+def test_wall_clock_stamps_go_on_sim_time_as_timestamps(tmp_path: Path, batch_rows: int) -> None:
+    out = tmp_path / "wall.rrd"
+    rec = new_stream(out)
+    m = RerunMapper(rec, "digit", batch_rows=batch_rows)
+    t0 = 1_800_000_000 * 10**9  # 2027-01-15, ns since the epoch
+    for k in range(3):
+        m.log(keys.POSE.key(), Odometry(header=Header(stamp_ns=t0 + k * 10_000_000), vx=0.1))
+    m.flush()
+    rec.flush()
+    rec.disconnect()
+    assert m.wall_clock is True
+    for chunk in rrc.RrdReader(out).stream():
+        if chunk.entity_path == "/digit/metrics/vx/measured" and not chunk.is_static:
+            col = chunk.to_record_batch().column("sim_time")
+            assert pa.types.is_timestamp(col.type)
+            assert col.cast(pa.int64()).to_pylist() == [t0, t0 + 10_000_000, t0 + 20_000_000]
+            break
+    else:
+        raise AssertionError("no measured-vx rows")
