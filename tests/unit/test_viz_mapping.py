@@ -278,12 +278,17 @@ def test_blueprint_has_a_map_view_beside_time_series(tmp_path: Path) -> None:
     reader = rrc.RrdReader(out)
     (bp,) = reader.blueprints()
     classes: set[str] = set()
+    ranged: set[str] = set()
     for chunk in reader.stream(store=bp):
         batch = chunk.to_record_batch()
+        if "VisibleTimeRanges:ranges" in batch.schema.names and "/overrides/" in chunk.entity_path:
+            ranged.add(chunk.entity_path.split("/overrides", 1)[1].removesuffix("/visualizers"))
         for name in batch.schema.names:
             if name.endswith("ViewBlueprint:class_identifier"):
                 classes.update(v[0] for v in batch.column(name).to_pylist() if v)
     assert {"2D", "TimeSeries", "TextLog"} <= classes
+    # the travelled trajectory (and contacts) stay visible from the start up to the cursor
+    assert ranged == {"/digit/robot/trajectory", "/digit/robot/contacts"}
 
 
 def test_costmap_image_is_row_flipped_with_cost_values_as_class_ids(tmp_path: Path) -> None:
