@@ -49,9 +49,10 @@ class SimConfigError(ValueError):
 class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Robot, sensor and integration settings of the core simulator (SI units)."""
 
-    timestep_s: Pos = 0.005  # physics step
+    timestep_s: Pos = 0.01  # physics step (implicit velocity servos and contacts are stable here)
     control_period_s: Pos = 0.05  # one lockstep period (the controller runs at 20 Hz)
     seed: int = 0  # sensor noise generator
+    start_time_s: NonNeg = 0.0  # simulated time at the start, a whole number of control periods
     # Body (Digit-sized)
     mass_kg: Pos = 48.0
     radius_m: Pos = 0.25  # collision cylinder
@@ -429,6 +430,11 @@ class Simulator:
                 f"control_period_s={c.control_period_s} must be a whole number of "
                 f"timestep_s={c.timestep_s}"
             )
+        self.start_ns = round(c.start_time_s * NS_PER_S)
+        if self.start_ns % self.period_ns:
+            raise SimConfigError(
+                f"start_time_s={c.start_time_s} must be a whole number of control periods"
+            )
         if c.vx_min > c.vx_max:
             raise SimConfigError(f"vx_min={c.vx_min} is above vx_max={c.vx_max}")
         self.spec = build_spec(world, c)
@@ -478,7 +484,7 @@ class Simulator:
     # ------------------------------------------------------------------ time and commands
     @property
     def time_ns(self) -> int:
-        return self._steps * self.step_ns
+        return self.start_ns + self._steps * self.step_ns
 
     @property
     def command(self) -> tuple[float, float, float]:
@@ -533,9 +539,10 @@ class Simulator:
             self._physics_step()
 
     def _physics_step(self) -> None:
-        # Plain floats and precomputed constants: this runs 200 times per simulated second,
+        # Plain floats and precomputed constants: this runs 100 times per simulated second,
         # and numpy's per-call overhead on 3-vectors would cost more than the MuJoCo step.
-        if self._cmd_ns is None or self._steps * self.step_ns - self._cmd_ns > self._watchdog_ns:
+        now_ns = self.start_ns + self._steps * self.step_ns
+        if self._cmd_ns is None or now_ns - self._cmd_ns > self._watchdog_ns:
             tx = ty = tw = 0.0
         else:
             tx, ty, tw = self._cmd

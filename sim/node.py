@@ -15,12 +15,13 @@ Modes: `realtime` paces simulated time to the wall clock; `speed` runs `speed_fa
 faster (a huge factor = as fast as the machine allows); `lockstep` advances one control period
 only after a `CMD_VEL` stamped at or after the period's start has arrived. Lockstep protocol:
 at each period start T the simulator publishes Clock (stamp T) and then Pose (stamp T) and
-waits up to `lockstep_timeout_s` (wall) for a command with `header.stamp_ns >= T`; it then
+waits up to `lockstep_timeout_s` (wall) for a command with T <= `header.stamp_ns` < T + period
+(the period's answer; an older one is late, a later one is on a foreign clock); it then
 simulates [T, T + period) with that command. If none arrives in time it counts a missed
 deadline (`lockstep_missed` in diagnostics, and a log line) and simulates the period with zero
 velocity. Until the first command ever arrives, it waits up to `lockstep_start_timeout_s` per
 period, so a slow start costs wall time but not simulated time. While a `goto` walk is active
-the walker drives and lockstep does not wait.
+the walker drives and lockstep does not wait. Simulated time starts at `start_time_s` (1 s).
 """
 
 from __future__ import annotations
@@ -64,6 +65,10 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     """The `[sim]` table: the core's settings plus world, mode and rates."""
 
     world: str = "office"  # a shipped world name, a world .toml, or a map file
+    # Simulated time starts at 1 s, not 0: the stack reads a stamp of 0 as "unset" (a Publisher
+    # fills it with its own clock), so a controller echoing the first Clock's stamp could send
+    # a command stamped with wall time.
+    start_time_s: Annotated[float, msgspec.Meta(ge=0.0)] = 1.0
     map_resolution_m: float | None = None  # cell size for image / .npy maps
     start: tuple[float, float, float] | None = None  # x (m), y (m), yaw (rad) override
     mode: Mode = "realtime"
@@ -176,7 +181,7 @@ class SimNode:
                 header=self._header(),
                 mode=self.cfg.mode,
                 speed_factor=self.cfg.speed_factor if self.cfg.mode == "speed" else 1.0,
-                step=self.sim.time_ns // self.period_ns,
+                step=(self.sim.time_ns - self.sim.start_ns) // self.period_ns,
             )
         )
 
@@ -221,7 +226,7 @@ class SimNode:
         found = self.sim.contacts()
         if not found:
             return
-        period = self.sim.time_ns // self.period_ns
+        period = (self.sim.time_ns - self.sim.start_ns) // self.period_ns
         if period == self._contact_period:
             return
         self._contact_period = period
@@ -257,7 +262,9 @@ class SimNode:
 
     # ------------------------------------------------------------------ loop
     def _drive_walker(self) -> None:
-        was_active = self.walker.active
+        if not self.walker.active:
+            return
+        was_active = True
         cmd = self.walker.update(self.sim.pose(), self.sim.time_ns)
         if cmd is not None:
             self.sim.set_command(*cmd)
@@ -272,9 +279,13 @@ class SimNode:
         timeout = self.cfg.lockstep_start_timeout_s if first else self.cfg.lockstep_timeout_s
         deadline = time.monotonic() + timeout
 
+        end_ns = period_start_ns + self.period_ns
+
         def ready() -> bool:
+            # The answer for this period: stamped in [T, T + period). A later stamp (a clock
+            # that is not the simulator's) would otherwise be reused for periods to come.
             c = self.last_cmd
-            return c is not None and c.header.stamp_ns >= period_start_ns
+            return c is not None and period_start_ns <= c.header.stamp_ns < end_ns
 
         node.spin_once(0.0)
         while not ready() and not node.stopping:
@@ -315,25 +326,27 @@ class SimNode:
         wall0, sim0 = time.monotonic(), sim.time_ns
         rate_wall, rate_sim = wall0, sim0
         behind_logged = False
+        t_start = sim.start_ns
         while not node.stopping:
             t = sim.time_ns
-            if t % self.period_ns == 0 and lockstep and not self.walker.active:
+            if (t - t_start) % self.period_ns == 0 and lockstep and not self.walker.active:
                 self._await_command(t)
                 if node.stopping:
                     break
             self._drive_walker()
             sim.advance(self.pose_ns)
             t = sim.time_ns
+            rel = t - t_start
             node.clock.update(t)
             self._check_contacts()
-            if t % self.period_ns == 0:
+            if rel % self.period_ns == 0:
                 self._publish_clock()  # before the pose: a controller stamps with this clock
                 if self.walker.active:
                     self._publish_goto()
             self._publish_pose()
-            if t % self.scan_ns == 0:
+            if rel % self.scan_ns == 0:
                 self._publish_scan()
-            if t % self.cloud_ns == 0:
+            if rel % self.cloud_ns == 0:
                 self._publish_cloud()
             now = time.monotonic()
             if now - rate_wall >= 1.0:
@@ -350,9 +363,11 @@ class SimNode:
                     behind_logged = True
                 wall0, sim0 = now, t
                 target = now
-            node.spin_once(0.0)
-            while (left := target - time.monotonic()) > 0 and not node.stopping:
-                node.spin_once(left)
+            if target > time.monotonic():
+                while (left := target - time.monotonic()) > 0 and not node.stopping:
+                    node.spin_once(left)
+            elif rel % self.period_ns == 0:  # behind the pace: take input once per period
+                node.spin_once(0.0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -27,6 +27,8 @@ from proto.messages import (
 from services.runtime.node import Node
 from tests.support import python_process, runtime_for, stop_process
 
+T0_NS = 1_000_000_000  # the simulator's clock starts at 1 s (0 means "unset" on the bus)
+
 
 @contextmanager
 def sim_process(endpoint: str, robot: str, *args: str) -> Iterator[subprocess.Popen[bytes]]:
@@ -168,6 +170,7 @@ def _lockstep_run(
             )
 
         node.subscribe(keys.CLOCK, answer, mode="queue")
+        end = T0_NS + periods * 50_000_000
         with sim_process(
             endpoint,
             robot,
@@ -179,18 +182,16 @@ def _lockstep_run(
             "lockstep_timeout_s=2.0",
         ):
             probe.spin_until(
-                lambda: (
-                    bool(probe.poses) and probe.poses[-1].header.stamp_ns >= periods * 50_000_000
-                ),
+                lambda: bool(probe.poses) and probe.poses[-1].header.stamp_ns >= end,
                 60,
                 f"{periods} lockstep periods",
             )
         poses = [
             (p.header.stamp_ns, p.x, p.y, p.yaw, p.vx, p.vy, p.wz)
             for p in probe.poses
-            if p.header.stamp_ns <= periods * 50_000_000
+            if p.header.stamp_ns <= end
         ]
-        scans = [s.ranges.data for s in probe.scans if s.header.stamp_ns < periods * 50_000_000]
+        scans = [s.ranges.data for s in probe.scans if s.header.stamp_ns < end]
         missed = max((d.values.get("lockstep_missed", 0.0) for d in probe.diag), default=0.0)
         assert missed == 0.0
         return poses, scans
@@ -201,26 +202,24 @@ def test_lockstep_runs_are_bit_for_bit_repeatable(router_endpoint: str) -> None:
     poses_a, scans_a = _lockstep_run(router_endpoint, "ls_a", periods, {})
     poses_b, scans_b = _lockstep_run(router_endpoint, "ls_b", periods, {5: 0.3, 30: 0.5, 31: 0.2})
     assert len(poses_a) == periods * 5 + 1  # 100 Hz poses, from t = 0
-    assert [p[0] for p in poses_a] == [k * 10_000_000 for k in range(periods * 5 + 1)]
+    assert [p[0] for p in poses_a] == [T0_NS + k * 10_000_000 for k in range(periods * 5 + 1)]
     assert poses_a == poses_b  # exact floats, although run b answered late several times
     assert scans_a == scans_b
     travelled = math.hypot(poses_a[-1][1] - poses_a[0][1], poses_a[-1][2] - poses_a[0][2])
     assert travelled > 1.0  # the commands really moved the robot
 
 
-def test_lockstep_counts_a_missed_deadline_and_advances_at_rest(router_endpoint: str) -> None:
+def test_lockstep_counts_missed_deadlines_and_advances_at_rest(router_endpoint: str) -> None:
     rt = runtime_for(router_endpoint, robot="ls_m")
     with Node("probe", rt) as node:
         probe = Probe(node)
         cmd_pub = node.publisher(keys.CMD_VEL, express=True)
 
         def answer(clock: Clock, key: str) -> None:
-            if clock.step < 10:  # then the "controller" dies
-                cmd_pub.put(
-                    VelocityCommand(
-                        header=Header(stamp_ns=clock.header.stamp_ns, frame_id="base"), vx=0.5
-                    )
-                )
+            # Ten good answers; then commands stamped on a foreign (wall) clock, which must
+            # not count as any period's answer.
+            stamp = clock.header.stamp_ns if clock.step < 10 else time.time_ns()
+            cmd_pub.put(VelocityCommand(header=Header(stamp_ns=stamp, frame_id="base"), vx=0.5))
 
         node.subscribe(keys.CLOCK, answer, mode="queue")
         with sim_process(
@@ -239,7 +238,7 @@ def test_lockstep_counts_a_missed_deadline_and_advances_at_rest(router_endpoint:
                 "missed deadlines in diagnostics",
             )
             t_sim = probe.clocks[-1].header.stamp_ns
-            assert t_sim > 10 * 50_000_000  # time goes on without the controller
+            assert t_sim > T0_NS + 10 * 50_000_000  # time goes on without the controller
             # ... at rest: each missed period runs with a zero command (0.5 s ramp down).
             assert abs(probe.poses[-1].vx) < 0.01
         out = proc.stdout.read().decode() if proc.stdout else ""

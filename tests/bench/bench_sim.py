@@ -1,0 +1,247 @@
+"""Simulator benchmark: simulated seconds per wall second on `forest`, and ray cost per scan.
+
+1. Ray casting: one 360-beam 2D scan (and one 16 x 360 3D sweep) at several poses in the
+   1000-pole forest and in the office, our staged, culled `RayCaster` against the peer: one
+   plain full-range `mj_multiRay` call over the same model (the straightforward use, and the
+   exact same ranges; the tests check equality).
+2. Throughput of the core, in-process, walking the forest trail with the goto walker: physics
+   at 100 Hz, pose at 100 Hz, 2D lidar at 10 Hz, (a) bare core calls, (b) plus building and
+   encoding the Odometry / LaserScan messages as the node does; the peer row is the same loop
+   with single-call ray casting.
+3. The real process: `python -m sim --world forest --speed 1e6` on a router, publishing pose
+   at 100 Hz and scans at 10 Hz over Zenoh; simulated seconds per wall second are read off the
+   Clock messages a subscriber receives. The issue's target is 50x real time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from proto import codec, keys
+from proto.arrays import Array
+from proto.messages import Header, LaserScan, Odometry, Pose3D
+from services.runtime.node import Node
+from sim.core import RayCaster, SimConfig, Simulator
+from sim.walker import GotoTarget, GotoWalker
+from sim.world import load_world
+from tests import support
+from tests.bench.harness import Report, Stats, measure, ratio
+
+TARGET_X = 50.0
+TRAIL = [(7.0, 11.0), (15.0, 7.0), (21.0, 19.0), (13.0, 24.0), (28.5, 28.5)]
+POSES = {
+    "forest": [(1.5, 1.5, 0.8), (11.0, 9.0, 0.0), (15.0, 15.0, 2.0), (21.0, 19.0, -1.0)],
+    "office": [(2.0, 2.0, 1.57), (10.5, 7.0, 0.0), (17.5, 11.5, 3.0)],
+}
+
+
+def _cast_stats(
+    sim: Simulator, caster: RayCaster, cloud: bool, repeat: int
+) -> tuple[Stats, Stats, bool]:
+    """(ours, peer, same ranges) for one sensor of `sim` at its current pose."""
+    site = sim._cloud_site if cloud else sim._lidar_site
+    origin = sim._sensor_origin(site)
+    dirs = sim._world_dirs(sim._cloud_dirs_body if cloud else sim._scan_dirs_body)
+    caster.cast(sim.data, origin, dirs)  # builds the near-field tile once
+    ours = measure(lambda: caster.cast(sim.data, origin, dirs), repeat=repeat, warmup=2)
+    peer = measure(
+        lambda: caster.cast(sim.data, origin, dirs, staged=False), repeat=repeat, warmup=2
+    )
+    same = np.array_equal(
+        caster.cast(sim.data, origin, dirs)[0], caster.cast(sim.data, origin, dirs, staged=False)[0]
+    )
+    return ours, peer, same
+
+
+def _ray_costs(report: Report) -> None:
+    rows = []
+    for name, poses in POSES.items():
+        world = load_world(name)
+        for pose in poses:
+            sim = Simulator(world, SimConfig(), start=pose)
+            ours, peer, same = _cast_stats(sim, sim.scan_caster, False, 60)
+            c_ours, c_peer, c_same = _cast_stats(sim, sim.cloud_caster, True, 10)
+            rows.append(
+                [
+                    f"{name} ({world.obstacle_count} obstacles)",
+                    f"({pose[0]:g}, {pose[1]:g})",
+                    ours.ms(),
+                    peer.ms(),
+                    ratio(ours, peer),
+                    "yes" if same and c_same else "NO",
+                    c_ours.ms(),
+                    c_peer.ms(),
+                    ratio(c_ours, c_peer),
+                ]
+            )
+    report.heading("Ray casting cost per scan (2D: 360 beams, 20 m; 3D: 16 x 360 beams, 20 m)")
+    report.table(
+        [
+            "world",
+            "sensor at",
+            "2D ours ms",
+            "2D peer: one mj_multiRay ms",
+            "ratio",
+            "same ranges",
+            "3D ours ms",
+            "3D peer ms",
+            "ratio",
+        ],
+        rows,
+    )
+
+
+def _core_loop(seconds: float, encode: bool, staged: bool | None) -> float:
+    """Walk the forest trail for `seconds` of simulated time; returns the wall time."""
+    sim = Simulator(load_world("forest"), SimConfig(), start=(1.5, 1.5, 0.9))
+    walker = GotoWalker()
+    targets = list(TRAIL)
+    walker.start(GotoTarget("t0", *targets.pop(0), None, 0.3, 0.3))
+    steps = round(seconds * 100)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        cmd = walker.update(sim.pose(), sim.time_ns)
+        if cmd is None and targets:
+            walker.start(GotoTarget(f"t{k}", *targets.pop(0), None, 0.3, 0.3))
+            cmd = walker.update(sim.pose(), sim.time_ns)
+        if cmd is not None:
+            sim.set_command(*cmd)
+        sim.advance(10_000_000)
+        p = sim.pose()
+        if encode:
+            codec.encode(
+                Odometry(
+                    header=Header(stamp_ns=sim.time_ns),
+                    x=p.x,
+                    y=p.y,
+                    yaw=p.yaw,
+                    vx=p.vx,
+                    vy=p.vy,
+                    wz=p.wz,
+                )
+            )
+        if k % 10 == 9:
+            ranges = sim.scan() if staged is None else sim.scan_exact(staged).astype(np.float32)
+            if encode:
+                x, y, z, yaw = sim.lidar_pose()
+                codec.encode(
+                    LaserScan(
+                        header=Header(stamp_ns=sim.time_ns, frame_id="lidar"),
+                        sensor_pose=Pose3D(x=x, y=y, z=z, yaw=yaw),
+                        angle_min_rad=-math.pi,
+                        angle_increment_rad=2 * math.pi / 360,
+                        range_min_m=0.1,
+                        range_max_m=20.0,
+                        ranges=Array.from_numpy(ranges, "<f4"),
+                    )
+                )
+    return time.perf_counter() - t0
+
+
+def _throughput(report: Report) -> None:
+    sim_s = 30.0
+    loops = (
+        ("core: physics + pose 100 Hz + scan 10 Hz", False, None),
+        ("core + Odometry/LaserScan messages encoded", True, None),
+        ("peer: same with one mj_multiRay per scan", True, False),
+    )
+    walls: dict[str, list[float]] = {label: [] for label, _, _ in loops}
+    for _ in range(3):  # interleaved, so a burst of load on the shared machine hits all alike
+        for label, encode, staged in loops:
+            walls[label].append(_core_loop(sim_s, encode, staged))
+    rows = []
+    results: dict[str, Stats] = {}
+    for label, _, _ in loops:
+        st = results[label] = Stats(tuple(walls[label]))
+        rows.append(
+            [
+                label,
+                f"{sim_s / st.median:.1f}x",
+                f"{sim_s / st.max:.1f}x - {sim_s / st.min:.1f}x",
+                f"{sim_s / st.median / TARGET_X:.2f}",
+            ]
+        )
+    report.heading(
+        f"Simulated seconds per wall second, in-process, forest trail walk "
+        f"({sim_s:g} s simulated, 3 interleaved runs)"
+    )
+    report.table(["loop", "median", "range", "÷ 50x target"], rows)
+    ours = results["core + Odometry/LaserScan messages encoded"]
+    peer = results["peer: same with one mj_multiRay per scan"]
+    report.note(
+        f"Staged ray casting makes the whole encoded loop {ratio(ours, peer)} faster than "
+        "single-call casting."
+    )
+
+
+def _process(report: Report) -> None:
+    with support.router() as ep:
+        rt = support.runtime_for(ep, robot="bench")
+        clocks: list[tuple[float, int]] = []
+        poses = [0]
+        scans = [0]
+        with Node("bench_probe", rt) as node:
+            node.subscribe(
+                keys.CLOCK,
+                lambda m, k: clocks.append((time.monotonic(), m.header.stamp_ns)),
+                mode="queue",
+            )
+            node.subscribe(keys.POSE, lambda m, k: poses.__setitem__(0, poses[0] + 1), mode="queue")
+            node.subscribe(keys.SCAN, lambda m, k: scans.__setitem__(0, scans[0] + 1), mode="queue")
+            t_start = time.monotonic()
+            proc = support.python_process(
+                [
+                    "-m",
+                    "sim",
+                    "--connect",
+                    ep,
+                    "--robot",
+                    "bench",
+                    "--world",
+                    "forest",
+                    "--speed",
+                    "1e6",
+                    "--set",
+                    "start=[11.0, 9.0, 0.0]",
+                ]
+            )
+            try:
+                node.spin(until=lambda: bool(clocks), timeout_s=30)
+                startup = time.monotonic() - t_start
+                window = 10.0
+                p0, s0, n0 = poses[0], scans[0], len(clocks)
+                node.spin(timeout_s=window)
+            finally:
+                support.stop_process(proc)
+        (w0, t0), (w1, t1) = clocks[n0 - 1], clocks[-1]
+        factor = (t1 - t0) / 1e9 / (w1 - w0)
+        sim_window = (t1 - t0) / 1e9
+        report.heading("The `python -m sim` process, forest, as fast as possible, over Zenoh")
+        report.table(
+            [
+                "start-up to first Clock",
+                "sim s per wall s",
+                "÷ 50x target",
+                "poses received per sim s",
+                "scans received per sim s",
+            ],
+            [
+                [
+                    f"{startup:.2f} s",
+                    f"{factor:.1f}x",
+                    f"{factor / TARGET_X:.2f}",
+                    f"{(poses[0] - p0) / sim_window:.1f}",
+                    f"{(scans[0] - s0) / sim_window:.1f}",
+                ]
+            ],
+        )
+
+
+def run(report: Report) -> None:
+    report.note(__doc__ or "")
+    _ray_costs(report)
+    _throughput(report)
+    _process(report)
