@@ -31,7 +31,7 @@ it fits.
 
 `circle_metrics` reports, for any circle set: the count, the fraction of occupied cells whose
 whole square lies inside one circle (a sufficient test for coverage), and the fraction of the
-known-free area swallowed (each free cell sampled at 4x4 points).
+known-free area swallowed (each free cell sampled at 8 x 8 points).
 """
 
 from __future__ import annotations
@@ -98,9 +98,33 @@ def _component_extents(
 
 
 @numba.njit(cache=True, nogil=True)
+def _edge_distance(keep: np.ndarray, mu: float, mv: float, win: int) -> float:
+    """Distance (cells) from point (mu, mv) to the nearest square with keep == 0.
+
+    `keep` is padded by one cell on every side (the border counts as avoided); only squares
+    within `win` cells are searched, farther ones count as `win`.
+    """
+    hp, wp = keep.shape
+    best2 = float(win * win)
+    cx = math.floor(mu) + 1
+    cy = math.floor(mv) + 1
+    for qy in range(max(cy - win, 0), min(cy + win, hp - 1) + 1):
+        ey = max(abs(qy - 1 + 0.5 - mv) - 0.5, 0.0)
+        if ey * ey >= best2:
+            continue
+        for qx in range(max(cx - win, 0), min(cx + win, wp - 1) + 1):
+            if keep[qy, qx] == 0:
+                ex = max(abs(qx - 1 + 0.5 - mu) - 0.5, 0.0)
+                d2 = ex * ex + ey * ey
+                best2 = min(best2, d2)
+    return math.sqrt(best2)
+
+
+@numba.njit(cache=True, nogil=True)
 def _climb_cover(
     occ: np.ndarray,
     depth: np.ndarray,
+    keep: np.ndarray,
     depth_scale: float,
     bulge: float,
     max_out: int,
@@ -110,7 +134,10 @@ def _climb_cover(
 
     For an uncovered cell u the centre starts at u and moves to its deepest 8-neighbour while
     the circle allowed there (radius = distance to the nearest avoided square + `bulge`)
-    still holds u's whole square; the circle gets that allowed radius. Returns (ix, iy, r).
+    still holds u's whole square; the circle gets that allowed radius. When that leaves a
+    lone cell's circle, a circle on the edge shared with an uncovered 4-neighbour (holding
+    both squares) is taken instead if it bulges no more than `bulge` (two-cell-thick walls).
+    Returns circle centres (u, v) and radii in cell units.
     """
     h, w = occ.shape
     dmax = 0
@@ -137,11 +164,12 @@ def _climb_cover(
                 order[fill[k]] = iy * w + ix
                 fill[k] += 1
     covered = np.zeros((h, w), np.bool_)
-    out_x = np.empty(max_out, np.int64)
-    out_y = np.empty(max_out, np.int64)
+    out_x = np.empty(max_out, np.float64)
+    out_y = np.empty(max_out, np.float64)
     out_r = np.empty(max_out, np.float64)
     n = 0
     rmin = math.sqrt(0.5) + 1e-6
+    r_pair = math.sqrt(1.25) + 1e-6  # circle around a 2 x 1 pair of squares
     for t in range(n_occ):
         idx = order[t]
         uy = idx // w
@@ -170,22 +198,36 @@ def _climb_cover(
         fx = abs(ux - cx) + 0.5
         fy = abs(uy - cy) + 0.5
         r = max(r, math.sqrt(fx * fx + fy * fy) + 1e-6)
+        mu = cx + 0.5
+        mv = cy + 0.5
+        if cx == ux and cy == uy and r < 1.5:
+            # A lone cell's circle: try a 2 x 1 circle with an uncovered 4-neighbour.
+            for dx, dy in ((1, 0), (0, 1), (-1, 0), (0, -1)):
+                vx, vy = ux + dx, uy + dy
+                if 0 <= vx < w and 0 <= vy < h and occ[vy, vx] and not covered[vy, vx]:
+                    pu = ux + 0.5 + 0.5 * dx
+                    pv = uy + 0.5 + 0.5 * dy
+                    if r_pair <= _edge_distance(keep, pu, pv, 3) + bulge:
+                        mu, mv, r = pu, pv, r_pair
+                        break
         r2 = r * r
-        reach = math.floor(r - 0.5)
-        for jy in range(max(cy - reach, 0), min(cy + reach, h - 1) + 1):
-            ey = abs(jy - cy) + 0.5
+        # Mark every occupied square whose far corner is inside the circle.
+        for jy in range(max(math.floor(mv - r), 0), min(math.floor(mv + r), h - 1) + 1):
+            ey = max(abs(jy - mv), abs(jy + 1.0 - mv))
             rest = r2 - ey * ey
-            if rest < 0.25:
+            if rest < 0.0:
                 continue
-            # Squares of this row whose far corner is inside: |jx - cx| + 1/2 <= sqrt(rest).
-            half = math.floor(math.sqrt(rest) - 0.5)
-            for jx in range(max(cx - half, 0), min(cx + half, w - 1) + 1):
+            ex = math.sqrt(rest)
+            # Far corner |x - mu| <= ex for both x = jx and x = jx + 1.
+            x0 = max(math.ceil(mu - ex), 0)
+            x1 = min(math.floor(mu + ex) - 1, w - 1)
+            for jx in range(x0, x1 + 1):
                 if occ[jy, jx]:
                     covered[jy, jx] = True
         if n == max_out:
             return out_x[:0], out_y[:0], out_r[:0]
-        out_x[n] = cx
-        out_y[n] = cy
+        out_x[n] = mu
+        out_y[n] = mv
         out_r[n] = r
         n += 1
     return out_x[:n], out_y[:n], out_r[:n]
@@ -198,7 +240,9 @@ def _metrics_kernel(
     """(occupied cells fully inside one circle, free sample points inside any circle)."""
     h, w = occ.shape
     covered = np.zeros((h, w), np.bool_)
-    lost = np.zeros((h, w), np.uint16)
+    lost = np.zeros((h, w), np.uint64)  # 8 x 8 sample points per free cell
+    full = np.uint64(0xFFFFFFFFFFFFFFFF)
+    one = np.uint64(1)
     for k in range(u.shape[0]):
         cu = u[k]
         cv = v[k]
@@ -210,20 +254,23 @@ def _metrics_kernel(
         y1 = min(math.floor(cv + rr), h - 1)
         for jy in range(y0, y1 + 1):
             for jx in range(x0, x1 + 1):
+                ex = max(abs(jx - cu), abs(jx + 1.0 - cu))
+                ey = max(abs(jy - cv), abs(jy + 1.0 - cv))
+                inside = ex * ex + ey * ey <= r2
                 if occ[jy, jx]:
-                    if not covered[jy, jx]:
-                        ex = max(abs(jx - cu), abs(jx + 1.0 - cu))
-                        ey = max(abs(jy - cv), abs(jy + 1.0 - cv))
-                        if ex * ex + ey * ey <= r2:
-                            covered[jy, jx] = True
-                elif free[jy, jx] and lost[jy, jx] != 0xFFFF:
+                    if inside:
+                        covered[jy, jx] = True
+                elif free[jy, jx] and lost[jy, jx] != full:
+                    if inside:
+                        lost[jy, jx] = full
+                        continue
                     bits = lost[jy, jx]
-                    for sy in range(4):
-                        py = jy + 0.125 + 0.25 * sy - cv
-                        for sx in range(4):
-                            px = jx + 0.125 + 0.25 * sx - cu
+                    for sy in range(8):
+                        py = jy + 0.0625 + 0.125 * sy - cv
+                        for sx in range(8):
+                            px = jx + 0.0625 + 0.125 * sx - cu
                             if px * px + py * py <= r2:
-                                bits |= np.uint16(1 << (sy * 4 + sx))
+                                bits |= one << np.uint64(sy * 8 + sx)
                     lost[jy, jx] = bits
     n_cov = 0
     n_lost = 0
@@ -233,8 +280,8 @@ def _metrics_kernel(
                 n_cov += 1
             b = lost[jy, jx]
             while b:
-                n_lost += b & 1
-                b >>= 1
+                n_lost += int(b & one)
+                b >>= one
     return n_cov, n_lost
 
 
@@ -409,9 +456,9 @@ def cover_circles(
     slack = _DEFAULT_SLACK_CELLS if slack_m is None else slack_m / resolution_m
     budget = n_occ if max_circles is None else min(max_circles, n_occ)
     for _ in range(24):
-        ix, iy, r = _climb_cover(occ, depth, 1 / 1.03, slack, budget, _MAX_CLIMB)
+        u, v, r = _climb_cover(occ, depth, padded, 1 / 1.03, slack, budget, _MAX_CLIMB)
         if len(r):
-            return _to_map(ix + 0.5, iy + 0.5, r, resolution_m, origin_xy, origin_yaw)
+            return _to_map(u, v, r, resolution_m, origin_xy, origin_yaw)
         slack = max(2.0 * slack, 0.25)
     raise CircleParameterError(f"no cover with at most {max_circles} circles")
 
@@ -449,7 +496,7 @@ def circle_metrics(
     return CircleMetrics(
         circles=len(r),
         coverage=n_cov / n_occ if n_occ else 1.0,
-        free_space_lost=n_lost / (16.0 * n_free) if n_free else 0.0,
+        free_space_lost=n_lost / (64.0 * n_free) if n_free else 0.0,
         occupied_cells=n_occ,
         free_cells=n_free,
         uncovered_cells=n_occ - n_cov,
