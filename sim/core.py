@@ -320,27 +320,39 @@ class RayCaster:
         todo = np.flatnonzero(~hit)
         if len(todo) == 0:
             return dist, gid
-        # Stage 2: the rest to full range, only among obstacles their azimuths meet.
+        # Stage 2: the rest to full range, only among obstacles their azimuths meet. Azimuths
+        # are binned (0.5°) on three turns [-3pi, 3pi), so arcs that cross ±pi need no care;
+        # sharing a bin counts as meeting (conservative: at worst a useless candidate).
         rel = self._obst_pos[:, :2] - origin[:2]
         horiz = np.hypot(rel[:, 0], rel[:, 1])
         rb = self._obst_rb
         with np.errstate(invalid="ignore", divide="ignore"):
-            half = np.where(horiz > rb, np.arcsin(np.minimum(1.0, rb / horiz)), 4.0)
+            half = np.where(horiz > rb, np.arcsin(np.minimum(1.0, rb / horiz)), np.pi)
         az_c = np.arctan2(rel[:, 1], rel[:, 0])
         in_range = horiz - rb <= self.range_max_m
-        ray_az = np.arctan2(dirs[todo, 1], dirs[todo, 0])
-        can_hit = _stabbing_counts(az_c[in_range], half[in_range], ray_az) > 0
+        nb = _AZ_BINS
+        scale = nb / (2 * np.pi)
+        lo = ((az_c - half + 3 * np.pi) * scale).astype(np.int64)
+        hi = ((az_c + half + 3 * np.pi) * scale).astype(np.int64)
+        lo, hi = lo[in_range], hi[in_range]
+        cover = np.cumsum(
+            np.bincount(lo, minlength=3 * nb + 1) - np.bincount(hi + 1, minlength=3 * nb + 1)
+        )
+        ray_bin = ((np.arctan2(dirs[todo, 1], dirs[todo, 0]) + 3 * np.pi) * scale).astype(np.int64)
+        ray_bin = np.minimum(ray_bin, 2 * nb - 1)  # +pi exactly lands in the middle turn's end
+        can_hit = (cover[ray_bin - nb] + cover[ray_bin] + cover[ray_bin + nb]) > 0
         if self.floor:
             dz = dirs[todo, 2]
             can_hit |= (dz < -1e-9) & (origin[2] <= -dz * self.range_max_m)
-        todo = todo[can_hit]
+        todo, ray_bin = todo[can_hit], ray_bin[can_hit]
         if len(todo) == 0:
             return dist, gid
-        a = np.sort(ray_az[can_hit])
-        a = np.concatenate([a - 2 * np.pi, a, a + 2 * np.pi])
-        cand = in_range & (
-            np.searchsorted(a, az_c + half, side="right") > np.searchsorted(a, az_c - half)
+        rays_in = np.bincount(
+            np.concatenate([ray_bin - nb, ray_bin, ray_bin + nb]), minlength=3 * nb + 1
         )
+        before = np.concatenate([[0], np.cumsum(rays_in)])  # rays in bins < k
+        cand = np.zeros(len(self._obst), dtype=bool)
+        cand[in_range] = before[hi + 1] - before[lo] > 0
         groups = self.model.geom_group
         groups[self._obst] = np.where(cand, GROUP_OBSTACLE, self.EXCLUDED_GROUP)
         try:
@@ -385,31 +397,7 @@ class RayCaster:
         return dist, gid
 
 
-def _stabbing_counts(
-    center: FloatArray, half: FloatArray, angles: FloatArray
-) -> npt.NDArray[np.int64]:
-    """For each angle (rad), how many arcs [center - half, center + half] hold it (wrapping)."""
-    full = half >= np.pi
-    lo, hi = (center - half)[~full], (center + half)[~full]
-    # An arc crossing ±pi becomes two pieces inside [-pi, pi].
-    los = np.concatenate(
-        [
-            np.maximum(lo, -np.pi),
-            lo[lo < -np.pi] + 2 * np.pi,
-            np.full(int((hi > np.pi).sum()), -np.pi),
-        ]
-    )
-    his = np.concatenate(
-        [
-            np.minimum(hi, np.pi),
-            np.full(int((lo < -np.pi).sum()), np.pi),
-            hi[hi > np.pi] - 2 * np.pi,
-        ]
-    )
-    los.sort()
-    his.sort()
-    inside = np.searchsorted(los, angles, side="right") - np.searchsorted(his, angles, side="left")
-    return inside + int(full.sum())
+_AZ_BINS = 720  # azimuth bins per turn for stage-2 culling (0.5° each)
 
 
 class Simulator:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -273,3 +274,19 @@ def test_goto_walker_reports_blocked_at_a_wall() -> None:
         sim.step(*cmd)
     assert walker.state == "blocked"
     assert sim.pose().x < 3.9 - 0.2
+
+
+def test_staged_ray_casting_is_exact_in_a_map_world_of_boxes(shared_data: Path) -> None:
+    """A real ROS map: thousands of wall boxes, rays from random free spots."""
+    world = load_world(shared_data / "rosmaps" / "nav2_warehouse" / "map.yaml")
+    assert world.obstacle_count > 1000
+    rng = np.random.default_rng(5)
+    xmin, ymin, xmax, ymax = world.bounds()
+    pts = rng.uniform([xmin, ymin], [xmax, ymax], size=(400, 2))
+    free = pts[world.distance_to_obstacles(pts) > 0.3][:4]
+    assert len(free) == 4
+    for x, y in free:
+        sim = Simulator(world, SimConfig(), start=(float(x), float(y), float(rng.uniform(-3, 3))))
+        staged, single = sim.scan_exact(staged=True), sim.scan_exact(staged=False)
+        assert np.array_equal(staged, single)
+        assert (staged > 0).sum() > 100
