@@ -3,6 +3,7 @@
     footpath map ../shared/data/rosmaps/levine/map.yaml
     footpath map maze.map --resolution 0.1 --json
     footpath map map.yaml --png out.png --circles both
+    footpath map ../shared/data/lidar/intel-corrected.log.gz --png intel.png   # built from scans
 
 `--json` prints one object with `width`, `height`, `resolution`, `origin`, `occupied`, `free`,
 `unknown`, `load_ms`, `costs_ms`, `strict_cells` and, under `methods.<thesis|cover>`,
@@ -25,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from proto.messages import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE
+from services.mapper.carmen import build_map
 from services.mapper.circles import circle_metrics, warm_up
 from services.mapper.maps import GridMap, load_map
 from services.mapper.products import SafetySettings, build_circles, build_costs
@@ -133,7 +135,10 @@ def render_png(
 
 def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
-    grid = load_map(args.file, args.resolution)
+    if args.file.endswith((".log", ".log.gz")):
+        grid = build_map(args.file, args.resolution or 0.05)
+    else:
+        grid = load_map(args.file, args.resolution)
     load_ms = (time.perf_counter() - t0) * 1e3
     settings = SafetySettings(
         margin_m=args.margin,
@@ -172,7 +177,9 @@ def run(args: argparse.Namespace) -> int:
 def register(sub: Any) -> None:
     """Add `footpath map` to the CLI's subparsers."""
     p = sub.add_parser("map", help="map stats, safety layers and circles", description=__doc__)
-    p.add_argument("file", help="map file: .yaml (ROS), .map (Moving AI), image or .npy")
+    p.add_argument(
+        "file", help="map file: .yaml (ROS), .map (Moving AI), image, .npy, or a CARMEN .log(.gz)"
+    )
     p.add_argument("--resolution", type=float, default=None, help="cell size, m")
     p.add_argument("--margin", type=float, default=0.35, help="strict safety margin, m")
     p.add_argument("--costs", choices=("inflation", "layers"), default="inflation")

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from services.mapper.carmen import InvalidLog, read_flaser
+from services.mapper.carmen import InvalidLog, build_map, read_flaser
 from services.mapper.occupancy import (
     LogOddsGrid,
     LogOddsParams,
@@ -174,28 +174,8 @@ def test_intel_lab_map_walls_match_scan_endpoints(shared_data):
     recs = list(read_flaser(shared_data / INTEL))
     assert len(recs) == 910 and all(len(r.ranges) == 180 for r in recs)
     max_range = 50.0  # 81.83 is the log's no-return reading
-    g = LogOddsGrid(
-        1000,
-        1000,
-        0.05,
-        -25.0,
-        -25.0,
-        LogOddsParams(p_hit=0.7, p_miss=0.48),
-        keep_before_hit_m=0.1,
-    )
-    for r in recs:
-        g.insert_scan(
-            r.ranges,
-            r.angle_min_rad,
-            r.angle_increment_rad,
-            0.0,
-            81.0,
-            r.x,
-            r.y,
-            r.theta,
-            max_range_m=max_range,
-        )
-    grid = g.to_gridmap()
+    grid = build_map(shared_data / INTEL, 0.05, max_range_m=max_range, p_miss=0.48)
+    assert grid.resolution_m == 0.05
     occ = grid.occupancy
     in_occ, total, crossed_free, crossed = 0, 0, 0, 0
     for r in recs:
