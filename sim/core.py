@@ -321,7 +321,7 @@ class RayCaster:
         if len(todo) == 0:
             return dist, gid
         # Stage 2: the rest to full range, only among obstacles their azimuths meet. Azimuths
-        # are binned (0.5°) on three turns [-3pi, 3pi), so arcs that cross ±pi need no care;
+        # are binned (0.125°) on three turns [-3pi, 3pi), so arcs that cross ±pi need no care;
         # sharing a bin counts as meeting (conservative: at worst a useless candidate).
         rel = self._obst_pos[:, :2] - origin[:2]
         horiz = np.hypot(rel[:, 0], rel[:, 1])
@@ -397,7 +397,7 @@ class RayCaster:
         return dist, gid
 
 
-_AZ_BINS = 720  # azimuth bins per turn for stage-2 culling (0.5° each)
+_AZ_BINS = 2880  # azimuth bins per turn for stage-2 culling (0.125° each)
 
 
 class Simulator:
