@@ -53,9 +53,8 @@ def run(args: argparse.Namespace) -> int:
         for r in rows:
             if "boxes" in r:
                 goal = "none" if r["goal"] is None else f"({r['goal'][0]:g}, {r['goal'][1]:g})"
-                reach = {True: ", goal reachable", False: ", GOAL UNREACHABLE"}.get(
-                    r.get("goal_reachable"), ""
-                )
+                ok = r.get("goal_reachable")
+                reach = "" if ok is None else ", goal reachable" if ok else ", GOAL UNREACHABLE"
                 print(
                     f"{r['world']}: {r['boxes']} boxes, {r['cylinders']} cylinders, start "
                     f"({r['start'][0]:g}, {r['start'][1]:g}), goal {goal}{reach}"
