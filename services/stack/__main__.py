@@ -12,7 +12,6 @@ import argparse
 import os
 import signal
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -37,10 +36,9 @@ def up(args: argparse.Namespace) -> int:
     overrides = launch.overrides_for(
         stack, run_dir, world=world, map_mode=args.map, lockstep=False, viz=True
     )
-    stop = threading.Event()
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
+        raise KeyboardInterrupt  # while starting; once running, the node's handlers take over
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
@@ -79,11 +77,12 @@ def up(args: argparse.Namespace) -> int:
                     f"footpath: recording to {run_dir}; Ctrl-C or `make down` stops the stack",
                     flush=True,
                 )
-                while not stop.is_set():
-                    node.spin_once(0.2)
+                node.spin()  # the node's own SIGINT/SIGTERM handlers end this
     except (StackError, ConfigError) as exc:
         print(f"footpath: error: {exc}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        pass
     finally:
         pid_file.unlink(missing_ok=True)
     print(f"footpath: stopped; recording in {run_dir}", flush=True)

@@ -140,7 +140,8 @@ def run_mission(
     report.mcap = str(launch.mcap_path(run_dir))
     watch = _Watch(goal_id=f"mission-{time.time_ns()}")
     t_wall0 = time.monotonic()
-    with Stack(stack, run_dir, overrides) as running:
+    # Missions are headless: the recording is converted to .rrd afterwards instead of live.
+    with Stack(stack, run_dir, overrides, skip=("viz",)) as running:
         running.wait_ready(stack.stack.ready_timeout_s)
         with Node("mission", running.runtime()) as node:
             node.subscribe(keys.POSE, watch.on_pose, mode="queue")

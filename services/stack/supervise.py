@@ -50,9 +50,13 @@ def command_for(stack: StackFile, proc: ProcessSpec, overrides: Sequence[str]) -
 
 
 def render_supervisord(
-    stack: StackFile, run_dir: Path, overrides: Mapping[str, Sequence[str]]
+    stack: StackFile,
+    run_dir: Path,
+    overrides: Mapping[str, Sequence[str]],
+    skip: frozenset[str] = frozenset(),
 ) -> str:
-    """supervisord.conf text for `stack`; `overrides[name]` are `--set` values for a process."""
+    """supervisord.conf text for `stack`; `overrides[name]` are `--set` values for a process,
+    and the processes named in `skip` are left out."""
     logs = run_dir / "logs"
     sock = run_dir / "supervisor.sock"
     lines = [
@@ -74,7 +78,7 @@ def render_supervisord(
         "",
     ]
     env = f'PYTHONUNBUFFERED="1",PYTHONPATH="{REPO_ROOT}"'
-    for prio, proc in enumerate(p for p in stack.processes if p.enabled):
+    for prio, proc in enumerate(p for p in stack.processes if p.enabled and p.name not in skip):
         cmd = " ".join(_quote(a) for a in command_for(stack, proc, overrides.get(proc.name, ())))
         lines += [
             f"[program:{proc.name}]",
@@ -102,17 +106,23 @@ class Stack:
     """One supervised stack; `with Stack(stack, run_dir) as s:` starts it and stops it."""
 
     def __init__(
-        self, stack: StackFile, run_dir: Path, overrides: Mapping[str, Sequence[str]] | None = None
+        self,
+        stack: StackFile,
+        run_dir: Path,
+        overrides: Mapping[str, Sequence[str]] | None = None,
+        skip: Sequence[str] = (),
     ) -> None:
         self.stack = stack
         self.run_dir = run_dir
         self.overrides = dict(overrides or {})
+        self.skip = frozenset(skip)
         self.conf_path = run_dir / "supervisord.conf"
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
     def services(self) -> list[str]:
-        return [p.name for p in self.stack.processes if p.enabled and p.service]
+        procs = self.stack.processes
+        return [p.name for p in procs if p.enabled and p.service and p.name not in self.skip]
 
     def runtime(self) -> RuntimeConfig:
         robot = self.stack.tables.get("runtime", {}).get("robot", keys.DEFAULT_ROBOT)
@@ -120,7 +130,9 @@ class Stack:
 
     def start(self) -> None:
         (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
-        self.conf_path.write_text(render_supervisord(self.stack, self.run_dir, self.overrides))
+        self.conf_path.write_text(
+            render_supervisord(self.stack, self.run_dir, self.overrides, self.skip)
+        )
         log = (self.run_dir / "supervisord.out").open("wb")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "supervisor.supervisord", "-c", str(self.conf_path)],
