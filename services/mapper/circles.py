@@ -23,8 +23,10 @@ first (distance to the nearest non-occupied cell). For an anchor u the centre st
 climbs to its deepest 8-neighbour as long as the circle allowed there — radius = distance to
 the obstacle edge plus `slack_m` (default 0.2 cell) — still holds u's whole square; deep
 centres make big circles that cover long stretches of a thick obstacle's border while
-bulging past it by at most the slack. Every occupied cell whose whole square lies inside the
-circle is marked covered, so every square is inside at least one circle by construction, and
+bulging past it by at most the slack. A lone cell's circle is replaced by one on the edge
+shared with an uncovered 4-neighbour (radius √1.25 cells, holding both squares) when that
+bulges no more than the slack: two-cell-thick walls then take one circle per two cells and
+lose less. Every occupied cell whose whole square lies inside the circle is marked covered, so every square is inside at least one circle by construction, and
 there are never more circles than occupied cells. `max_circles` bounds the count: if the
 cover has more circles, the slack doubles (bigger circles, more free space swallowed) until
 it fits.
