@@ -13,10 +13,11 @@ a yaw hinge, driven by velocity servos. What it models, and what it does not:
 - A watchdog (default 0.5 s of simulated time) zeroes the command when none arrives.
 - 2D lidar and 3D lidar (16 channels over ±15°, hitting the floor too) cast rays with batched
   `mj_multiRay` calls, with Gaussian range noise from a seeded generator, so runs repeat
-  bit for bit. Rays are cast in stages of growing cutoff (see `RayCaster`), which gives the
-  same ranges as one full-range call at a fraction of the cost in cluttered worlds.
+  bit for bit. In cluttered worlds rays are cast in two culled stages (see `RayCaster`),
+  which gives the same ranges as one full-range call at a fraction of the cost.
 
-Time is an integer count of physics steps (`time_ns`), so periods never drift.
+Time (`time_ns`) is `start_time_s` plus an integer count of physics steps, so periods never
+drift.
 """
 
 from __future__ import annotations
@@ -504,6 +505,17 @@ class Simulator:
         self._cmd = vals
         self._cmd_ns = self.time_ns
         return vals
+
+    def place(self, x: float, y: float, yaw: float) -> None:
+        """Put the robot at rest at (x, y, yaw) (map frame), e.g. to start another run; the
+        command is cleared and the watchdog tripped until the next one."""
+        self.data.qpos[:3] = [x, y, yaw]
+        self.data.qvel[:] = 0.0
+        self.data.ctrl[:] = 0.0
+        self._setpoint = (0.0, 0.0, 0.0)
+        self._cmd, self._cmd_ns = (0.0, 0.0, 0.0), None
+        self._sway_scale = 0.0
+        mujoco.mj_forward(self.model, self.data)
 
     def step_period(self, cmd: tuple[float, float, float] | None = None) -> Pose:
         """Advance one control period, first applying `cmd` if given; returns the new pose."""

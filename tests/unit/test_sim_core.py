@@ -290,3 +290,17 @@ def test_staged_ray_casting_is_exact_in_a_map_world_of_boxes(shared_data: Path) 
         staged, single = sim.scan_exact(staged=True), sim.scan_exact(staged=False)
         assert np.array_equal(staged, single)
         assert (staged > 0).sum() > 100
+
+
+def test_place_puts_the_robot_at_rest_anywhere() -> None:
+    sim = Simulator(room(), SimConfig())
+    run(sim, (0.8, 0.0, 0.5), 2.0)
+    sim.place(-1.0, 1.5, 2.0)
+    p = sim.pose()
+    assert (p.x, p.y, p.yaw) == pytest.approx((-1.0, 1.5, 2.0))
+    assert (p.vx, p.vy, p.wz) == (0.0, 0.0, 0.0)
+    assert sim.watchdog_tripped
+    sim.step_period()
+    assert sim.pose().x == pytest.approx(-1.0, abs=1e-9)
+    x, y, _, _ = sim.lidar_pose()
+    assert (x, y) == pytest.approx((-1.0, 1.5))
