@@ -7,7 +7,9 @@ three products at most every `publish_period_s` (stack clock), only when somethi
 
 Live mode plans through unknown space optimistically: unknown cells travel as -1 in the grid
 and cost `live_unknown_cost` (default 0, free) in the cost grid, while the inflation of known
-obstacles still spreads into them; circles are built from known obstacles only.
+obstacles still spreads into them; circles are built from known obstacles only and never
+reach into unknown space. In static mode unknown space is not plannable (cost 255), so cover
+circles may grow into it (`static_circles_into_unknown`), which takes fewer circles.
 
     python -m services.mapper --set map_file='"../shared/data/rosmaps/levine/map.yaml"'
     python -m services.mapper            # live mode
@@ -63,6 +65,7 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     r0_m: float = 0.0  # 0 = one cell
     cover_slack_m: float = -1.0  # < 0: the default 0.2 cell
     max_circles: int = 0
+    static_circles_into_unknown: bool = True  # static maps: cover circles may fill unknown
     # Live grid
     resolution_m: float = 0.05
     width_m: float = 40.0
@@ -101,6 +104,7 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             r0_m=self.r0_m or None,
             cover_slack_m=self.cover_slack_m,
             max_circles=self.max_circles,
+            circles_into_unknown=self.static_circles_into_unknown and not live,
         )
 
 
