@@ -26,8 +26,9 @@ centres make big circles that cover long stretches of a thick obstacle's border 
 bulging past it by at most the slack. A lone cell's circle is replaced by one on the edge
 shared with an uncovered 4-neighbour (radius √1.25 cells, holding both squares) when that
 bulges no more than the slack: two-cell-thick walls then take one circle per two cells and
-lose less. Every occupied cell whose whole square lies inside the circle is marked covered, so every square is inside at least one circle by construction, and
-there are never more circles than occupied cells. `max_circles` bounds the count: if the
+lose less. Every occupied cell whose whole square lies inside the circle is marked covered,
+so every square is inside at least one circle by construction, and there are never more
+circles than occupied cells. `max_circles` bounds the count: if the
 cover has more circles, the slack doubles (bigger circles, more free space swallowed) until
 it fits.
 
