@@ -51,6 +51,7 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     rotate_duration_s: NonNegF = 0.0  # start a new file after this long (0 = never)
     max_queue: Annotated[int, msgspec.Meta(ge=1)] = 1_000_000  # samples buffered before loss
     summary: Literal["text", "json", "none"] = "text"  # what to print at exit
+    linger_s: NonNegF = 0.3  # keep receiving this long after SIGINT/SIGTERM (samples in flight)
 
 
 class Recorder:
@@ -73,6 +74,8 @@ class Recorder:
         self.quarantined = 0
         self.max_backlog = 0
         self.started_wall_ns = time.time_ns()
+        self.first_log_ns = 0  # receive time of the first sample
+        self.last_written_ns = 0  # wall time the last sample was written
         self._since_tick = 0
         key_expr = keys.everything("*" if cfg.all_robots else node.robot)
         self.sub: RawSubscription = node.subscribe_raw(
@@ -82,9 +85,12 @@ class Recorder:
         print(f"recorder: writing {self.writer.path} ({key_expr})", flush=True)
 
     def _on_sample(self, key: str, payload: bytes, encoding: str, log_ns: int) -> None:
+        if self.received == 0:
+            self.first_log_ns = log_ns
         self.received += 1
         if not self.writer.write(key, payload, log_ns):
             self.quarantined += 1
+        self.last_written_ns = time.time_ns()
         self._since_tick += 1
         if self._since_tick >= _TICK_EVERY:  # a long drain must still close chunks in time
             self._since_tick = 0
@@ -106,7 +112,14 @@ class Recorder:
         v["file_bytes"] = float(self.writer.bytes_written)
 
     def finish(self) -> list[FileStats]:
-        """Stop the intake, write what is queued, finish the file(s), print the summary."""
+        """Stop the intake, write what is queued, finish the file(s), print the summary.
+
+        The subscription stays open for `linger_s` first: when the whole stack is stopped at
+        once, the last samples its publishers sent are still on their way through the router.
+        """
+        deadline = time.monotonic() + self.cfg.linger_s
+        while time.monotonic() < deadline:
+            self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
         self.sub.undeclare()
         self.sub._drain()
         files = self.writer.close()
@@ -132,6 +145,8 @@ class Recorder:
             "quarantined": self.quarantined,
             "lost": self.sub.overflow,
             "max_backlog": self.max_backlog,
+            "first_received_ns": self.first_log_ns,
+            "last_written_ns": self.last_written_ns,  # wall time, for throughput figures
         }
 
     def summary_text(self, files: list[FileStats]) -> str:

@@ -30,7 +30,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Final, Literal
+from typing import Any, Final, Literal
 
 import msgspec
 from mcap.well_known import MessageEncoding, SchemaEncoding
@@ -86,7 +86,6 @@ class ChannelStats:
 
     type_name: str
     messages: int = 0
-    payload_bytes: int = 0  # JSON bytes stored
     first_log_ns: int = 0
     last_log_ns: int = 0
 
@@ -174,20 +173,27 @@ class _File:
 
     def add(self, ch: int, topic: str, type_name: str, log_ns: int, pub_ns: int, seq: int,
             data: bytes) -> None:  # fmt: skip
-        self.writer.add_message(ch, log_time=log_ns, data=data, publish_time=pub_ns, sequence=seq)
+        """Add one message (the slow, general path; `RunWriter.write` inlines it)."""
+        self.writer.add_message(ch, log_ns, data, pub_ns, seq)
+        self.mark_dirty()
+        self.count(topic, type_name, log_ns)
+
+    def mark_dirty(self) -> None:
         if not self.dirty:
             self.dirty = True
             self.dirty_since_mono = time.monotonic()
+
+    def count(self, topic: str, type_name: str, log_ns: int) -> ChannelStats:
         st = self.stats
         cs = st.channels.get(topic)
         if cs is None:
             cs = st.channels[topic] = ChannelStats(type_name, first_log_ns=log_ns)
+            if st.first_log_ns == 0 or log_ns < st.first_log_ns:
+                st.first_log_ns = log_ns
         cs.messages += 1
-        cs.payload_bytes += len(data)
         cs.last_log_ns = log_ns
-        if st.first_log_ns == 0:
-            st.first_log_ns = log_ns
         st.last_log_ns = max(st.last_log_ns, log_ns)
+        return cs
 
     def flush(self) -> None:
         """Close the chunk in progress and push everything to the OS."""
@@ -205,6 +211,28 @@ class _File:
         self.stats.file_bytes = self.stream.tell()
         self.stream.close()
         return self.stats
+
+
+_json_encode: Final = msgspec.json.Encoder().encode  # what `codec.to_json` does
+_UNSEEN: Final = object()
+
+
+@dataclass(frozen=True)
+class _Route:
+    """How samples on one key are decoded and which schema their channel gets."""
+
+    type: type[Message]
+    decoder: msgspec.msgpack.Decoder[Any]
+    schema_name: str
+
+
+def _reason(tp: type[Message], payload: bytes, key: str) -> str:
+    """The codec's own wording of why `payload` is not a valid `tp`."""
+    try:
+        codec.decode_as(tp, payload, key)
+    except codec.ProtoDecodeError as exc:
+        return exc.reason
+    return f"not a valid {tp.__name__}"
 
 
 class RunWriter:
@@ -230,8 +258,8 @@ class RunWriter:
         self._rotate_size = rotate_size_bytes
         self._rotate_duration_s = rotate_duration_s
         self._metadata = dict(metadata or {})
-        # key -> (type, schema name) for keys that have a registered type; None = no type.
-        self._types: dict[str, tuple[type[Message], str] | None] = {}
+        # key -> how to decode it; None = no type is registered for the key.
+        self._routes: dict[str, _Route | None] = {}
         self.finished: list[FileStats] = []
         self._part = 0
         self._file: _File | None = self._open(unique_path(path))
@@ -267,41 +295,54 @@ class RunWriter:
         self._file = self._open(unique_path(b.with_name(f"{b.stem}-{self._part:03d}{b.suffix}")))
 
     # ------------------------------------------------------------------ samples
-    def _type_of(self, key: str) -> tuple[type[Message], str] | None:
-        try:
-            return self._types[key]
-        except KeyError:
+    def _route(self, key: str) -> _Route | None:
+        route = self._routes.get(key, _UNSEEN)
+        if route is _UNSEEN:
             try:
                 tp = keys.type_for_key(key)
-                entry: tuple[type[Message], str] | None = (tp, f"footpath.{tp.__name__}")
+                route = _Route(tp, msgspec.msgpack.Decoder(tp), f"footpath.{tp.__name__}")
             except keys.KeyExprError:
-                entry = None
-            self._types[key] = entry
-            return entry
+                route = None
+            self._routes[key] = route
+        return route  # type: ignore[return-value]
 
     def write(self, key: str, payload: bytes, log_time_ns: int) -> bool:
-        """Record one sample; returns False if it went to quarantine."""
+        """Record one sample; returns False if it went to quarantine.
+
+        This is the recorder's per-sample hot path, hence the inlined bookkeeping.
+        """
         f = self._file
         if f is None:
             raise RecorderFileError("the run is closed")
-        entry = self._type_of(key)
-        if entry is None:
+        route = self._routes.get(key) or self._route(key)
+        if route is None:
             self._quarantine(key, payload, log_time_ns, "no message type is registered for key")
             return False
-        tp, schema_name = entry
         try:
-            msg = codec.decode_as(tp, payload, key)
-        except codec.ProtoDecodeError as exc:
-            self._quarantine(key, payload, log_time_ns, exc.reason)
+            # The same strict decoder `codec.decode_as` uses, minus its per-call lookups.
+            msg = route.decoder.decode(payload)
+        except (msgspec.DecodeError, ValueError, TypeError):
+            self._quarantine(key, payload, log_time_ns, _reason(route.type, payload, key))
             return False
         header = getattr(msg, "header", None)
-        pub_ns, seq = (
-            (header.stamp_ns, header.seq & _U32) if header is not None else (log_time_ns, 0)
-        )
+        if header is not None:
+            pub_ns, seq = header.stamp_ns, header.seq & _U32
+        else:
+            pub_ns, seq = log_time_ns, 0
         ch = f.channels.get(key)
         if ch is None:
-            ch = f.channel(key, schema_name, lambda: codec.json_schema_bytes(tp))
-        f.add(ch, key, tp.__name__, log_time_ns, pub_ns, seq, codec.to_json(msg))
+            tp = route.type
+            ch = f.channel(key, route.schema_name, lambda: codec.json_schema_bytes(tp))
+        f.writer.add_message(ch, log_time_ns, _json_encode(msg), pub_ns, seq)
+        if not f.dirty:
+            f.mark_dirty()
+        cs = f.stats.channels.get(key)
+        if cs is None:
+            f.count(key, route.type.__name__, log_time_ns)
+        else:
+            cs.messages += 1
+            cs.last_log_ns = log_time_ns
+            f.stats.last_log_ns = max(f.stats.last_log_ns, log_time_ns)
         return True
 
     def quarantine(self, key: str, payload: bytes, log_time_ns: int, reason: str) -> None:

@@ -10,6 +10,7 @@ import base64
 import json
 import math
 import shutil
+import time
 from pathlib import Path
 
 import jsonschema
@@ -178,6 +179,19 @@ def test_rotation_by_size_splits_into_complete_files(tmp_path: Path) -> None:
         assert info.complete and info.truncated is None
         back += [r.msg for r in iter_records(f.path)]
     assert back == [m for _, m, _ in samples]
+
+
+def test_rotation_by_duration(tmp_path: Path) -> None:
+    w = RunWriter(tmp_path / "d.mcap", rotate_duration_s=60.0)
+    w.write(keys.POSE.key(), codec.encode(_odom(0)), 1)
+    w.tick()  # well within the minute: same file
+    assert w.path == tmp_path / "d.mcap"
+    w.tick(now_mono=time.monotonic() + 61.0)
+    assert w.path == tmp_path / "d-001.mcap"
+    w.write(keys.POSE.key(), codec.encode(_odom(1)), 2)
+    files = w.close()
+    assert [f.messages for f in files] == [1, 1]
+    assert [r.msg for f in files for r in iter_records(f.path)] == [_odom(0), _odom(1)]
 
 
 def test_truncated_files_yield_every_complete_chunk(tmp_path: Path) -> None:

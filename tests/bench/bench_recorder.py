@@ -1,0 +1,210 @@
+"""Recorder benchmarks: sustained 1 KB throughput with zero loss, and 1 MB grid write rate.
+
+Ours is the whole recorder: a real `python -m services.recorder` process on a real router, fed
+by `services.recorder.loadgen` in a third process (1 KB laser scans, congestion control BLOCK),
+each sample decoded strictly, re-encoded as JSON and written to a zstd MCAP. The peer is the
+`mcap` package's own `Writer` adding the same JSON payloads, pre-encoded, in this process: the
+ceiling for any recorder that writes this file format in Python. Both run in the same session.
+
+Throughput = samples / (first sample received .. last sample written), from the recorder's
+JSON summary and the file's log times; zero loss = every sent sample is in the file.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from proto import codec, keys
+from proto.arrays import Array
+from proto.messages import Diagnostics, Header, OccupancyGrid
+from services.recorder import loadgen
+from services.recorder.reader import iter_raw
+from services.recorder.writer import RunWriter
+from services.runtime.node import open_session
+from tests import support
+from tests.bench.harness import Report, Stats, measure
+
+N_SCANS = 250_000
+OFFERED_HZ = 50_000
+N_GRIDS = 40
+
+
+def _raw_writer_rate(payloads: list[bytes], n: int, path: Path) -> float:
+    """Messages per second the plain mcap Writer (zstd, default chunks) takes in."""
+    m = len(payloads)
+    with open(path, "wb") as f:
+        w = Writer(f, compression=CompressionType.ZSTD)
+        w.start()
+        sid = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
+        ch = w.register_channel(topic="t", message_encoding="json", schema_id=sid)
+        t0 = time.perf_counter()
+        for i in range(n):
+            w.add_message(ch, log_time=i, publish_time=i, data=payloads[i % m], sequence=i)
+        w.finish()
+        dt = time.perf_counter() - t0
+    return n / dt
+
+
+class _Watch:
+    """The recorder's `messages` figure from its diagnostics."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = open_session(support.runtime_for(endpoint))
+        self.messages = -1.0
+        self.sub = self.session.declare_subscriber(keys.diagnostics("recorder").key(), self._on)
+
+    def _on(self, sample: Any) -> None:
+        d = codec.decode_as(Diagnostics, sample.payload.to_bytes())
+        self.messages = d.values.get("messages", -1.0)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+        self.session.close()
+
+
+def _recorder_run(endpoint: str, out: Path, profile: str, count: int, rate_hz: float) -> dict:
+    watch = _Watch(endpoint)
+    try:
+        return _recorder_run_watched(endpoint, out, profile, count, rate_hz, watch)
+    finally:
+        watch.close()
+
+
+def _recorder_run_watched(
+    endpoint: str, out: Path, profile: str, count: int, rate_hz: float, watch: _Watch
+) -> dict:
+    rec = support.python_process(
+        ["-m", "services.recorder", "--connect", endpoint, "--set", f'path="{out}"',
+         "--set", 'summary="json"', "--set", "runtime.diagnostics_period_s=0.25"]
+    )  # fmt: skip
+    assert rec.stdout is not None
+    first = rec.stdout.readline().decode()
+    if not first.startswith("recorder: writing"):
+        raise RuntimeError(f"recorder did not start: {first!r}")
+    gen = support.python_process(
+        ["-m", "services.recorder.loadgen", "--connect", endpoint, "--profile", profile,
+         "--count", str(count), "--rate-hz", str(rate_hz)]
+    )  # fmt: skip
+    gen_out, _ = gen.communicate(timeout=300)
+    if gen.returncode != 0:
+        raise RuntimeError(f"loadgen failed: {gen_out.decode()[-500:]}")
+    sent = json.loads(gen_out.decode().strip().splitlines()[-1])
+    n_sent = sum(sent["sent"].values())
+    # The recorder's diagnostics count what it has written (they come after a long drain).
+    support.wait_for(lambda: watch.messages >= n_sent, 300, "the recorder to write everything")
+    support.stop_process(rec, timeout_s=300)
+    summary = json.loads(rec.stdout.read().decode().strip().splitlines()[-1])
+    key = next(iter(sent["sent"]))
+    times = [r.log_time_ns for r in iter_raw(out, [key])]
+    span_s = (summary["last_written_ns"] - times[0]) / 1e9
+    return {
+        "sent": sent["sent"][key],
+        "recorded": len(times),
+        "lost": summary["lost"] + sent["sent"][key] - len(times),
+        "max_backlog": summary["max_backlog"],
+        "rate": len(times) / span_s,
+        "send_rate": sent["sent"][key] / sent["seconds"],
+        "mb": out.stat().st_size / 1e6,
+    }
+
+
+def _grid_like(i: int, side: int = 1000) -> np.ndarray:
+    """Occupancy-like cells: free space, obstacle blobs, an unknown border."""
+    rng = np.random.default_rng(i)
+    g = np.zeros((side, side), np.int8)
+    for _ in range(60):
+        x, y = rng.integers(0, side - 40, 2)
+        w, h = rng.integers(5, 40, 2)
+        g[y : y + h, x : x + w] = 100
+    g[:30, :] = -1
+    g[:, :30] = -1
+    return g
+
+
+def run(report: Report) -> None:
+    tmp = Path(tempfile.mkdtemp(prefix="bench_recorder_"))
+    scans = [loadgen.scan_message(i, loadgen.STAMP0_NS + i) for i in range(1000)]
+    scan_json = [codec.to_json(m) for m in scans]
+    report.note(
+        f"1 KB messages: `LaserScan` with {loadgen.SCAN_BEAMS} float32 beams "
+        f"({len(codec.encode(scans[0]))} B msgpack on the wire, {len(scan_json[0])} B JSON in "
+        "the file). Processes: router, recorder, load generator, all on this machine."
+    )
+    with support.router() as endpoint:
+        paced = _recorder_run(endpoint, tmp / "paced.mcap", "scan", N_SCANS, OFFERED_HZ)
+        flat = _recorder_run(endpoint, tmp / "flat.mcap", "scan", N_SCANS, 0)
+        grids_e2e = _recorder_run(endpoint, tmp / "grids.mcap", "grid", N_GRIDS, 0)
+    raw_scan = _raw_writer_rate(scan_json, N_SCANS, tmp / "raw_scan.mcap")
+
+    report.heading("Sustained 1 KB throughput, zero loss (recorder process vs raw mcap Writer)")
+    rows = []
+    for name, r in (("offered 50 000 msg/s", paced), ("offered flat out", flat)):
+        rows.append([
+            name, f"{r['send_rate']:,.0f}", f"{r['sent']:,}", f"{r['recorded']:,}", r["lost"],
+            f"{r['max_backlog']:,}", f"{r['rate']:,.0f}", f"{raw_scan:,.0f}",
+            f"{r['rate'] / raw_scan:.2f}",
+        ])  # fmt: skip
+    report.table(
+        ["run", "sent msg/s", "sent", "in file", "lost", "max backlog", "recorded msg/s",
+         "raw mcap Writer msg/s", "ours / raw"],
+        rows,
+    )  # fmt: skip
+    ok = paced["lost"] == 0 and flat["lost"] == 0 and flat["rate"] >= 50_000
+    report.note(
+        f"Goal ≥ 50 000 msg/s recorded with no loss: **{'met' if ok else 'NOT met'}** in this run "
+        f"(flat out: {flat['rate']:,.0f} msg/s, {flat['lost']} lost). `max backlog` = most "
+        "samples queued in the recorder at once; at the offered 50 000 msg/s it stays small "
+        "when the recorder keeps up."
+    )
+
+    # 1 MB grids: our writer path (msgpack in -> strict decode -> JSON -> MCAP) in-process,
+    # beside the raw Writer taking the same grids pre-encoded as JSON.
+    grid_msgs = [
+        OccupancyGrid(
+            header=Header(stamp_ns=1 + i, seq=i),
+            data=Array.from_numpy(_grid_like(i)),
+        )
+        for i in range(8)
+    ]
+    packed = [codec.encode(g) for g in grid_msgs]
+    as_json = [codec.to_json(g) for g in grid_msgs]
+    mb = len(packed[0]) / 1e6
+    counter = iter(range(10**9))
+
+    def ours() -> None:
+        w = RunWriter(tmp / f"grid_{next(counter)}.mcap")
+        for i in range(N_GRIDS):
+            w.write(keys.GRID.key(), packed[i % len(packed)], 1 + i)
+        w.close()
+
+    def peer() -> None:
+        _raw_writer_rate(as_json, N_GRIDS, tmp / "raw_grid.mcap")
+
+    s_ours: Stats = measure(ours, repeat=5, warmup=1)
+    s_peer: Stats = measure(peer, repeat=5, warmup=1)
+    report.heading("1 MB occupancy grids: MCAP write rate")
+    per = N_GRIDS
+    report.table(
+        ["path", "grids/s", "MB/s (msgpack in)", "ms per grid", "vs raw Writer"],
+        [
+            ["ours: RunWriter.write (decode + JSON + MCAP)", f"{per / s_ours.median:.0f}",
+             f"{per * mb / s_ours.median:.0f}", f"{s_ours.median / per * 1e3:.2f}",
+             f"{s_peer.median / s_ours.median:.2f}×"],
+            ["raw mcap Writer, JSON pre-encoded", f"{per / s_peer.median:.0f}",
+             f"{per * mb / s_peer.median:.0f}", f"{s_peer.median / per * 1e3:.2f}", "1.00×"],
+            ["ours end to end: recorder process, loadgen flat out",
+             f"{grids_e2e['rate']:.0f}", f"{grids_e2e['rate'] * mb:.0f}",
+             f"{1e3 / grids_e2e['rate']:.2f}", f"lost {grids_e2e['lost']}"],
+        ],
+    )  # fmt: skip
+    report.note(
+        f"Grids are {mb:.2f} MB int8 (1000×1000, occupancy-like); {N_GRIDS} per timed run, "
+        "median of 5 runs for the in-process rows. The JSON form is base64 (1.33× the bytes)."
+    )
