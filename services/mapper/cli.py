@@ -176,7 +176,12 @@ def run(args: argparse.Namespace) -> int:
 
 def register(sub: Any) -> None:
     """Add `footpath map` to the CLI's subparsers."""
-    p = sub.add_parser("map", help="map stats, safety layers and circles", description=__doc__)
+    p = sub.add_parser(
+        "map",
+        help="map stats, safety layers and circles",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument(
         "file", help="map file: .yaml (ROS), .map (Moving AI), image, .npy, or a CARMEN .log(.gz)"
     )
