@@ -17,10 +17,11 @@ import numpy as np
 import numpy.typing as npt
 
 from proto.messages import LETHAL_OBSTACLE, MAX_GRADED_COST, CircleSet, CostGrid
+from services.planner import sampling
 from services.planner.astar import AStarGrid, AStarOptions
 from services.planner.errors import InvalidRequest
 
-__all__ = ["GridPlanner", "InvalidRequest", "PlanResult", "plan_among_circles"]
+__all__ = ["CirclePlanner", "GridPlanner", "InvalidRequest", "PlanResult"]
 
 GRID_PLANNERS = frozenset({"astar", "astar_thesis"})
 XY = tuple[float, float]
@@ -161,27 +162,12 @@ def circle_arrays(msg: CircleSet) -> tuple[Points, npt.NDArray[np.float64]]:
     )
 
 
-def segment_clearance(
-    a: Points, b: Points, centers: Points, radii: npt.NDArray[np.float64]
-) -> npt.NDArray[np.float64]:
-    """For each segment a[i]→b[i], the least distance to any circle's edge (exact)."""
-    if len(centers) == 0:
-        return np.full(len(a), math.inf)
-    d = b - a
-    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
-    rel = centers[None, :, :] - a[:, None, :]
-    t = np.clip(np.einsum("ijk,ik->ij", rel, d) / dd[:, None], 0.0, 1.0)
-    closest = a[:, None, :] + t[:, :, None] * d[:, None, :]
-    dist = np.linalg.norm(closest - centers[None, :, :], axis=2) - radii[None, :]
-    return np.min(dist, axis=1)
-
-
 def circles_path_safe(msg: CircleSet, remaining: Points, margin_m: float) -> bool:
     """Whether every segment after the robot's own keeps `margin_m` from every circle."""
     if len(remaining) < 3:
         return True
     centers, radii = circle_arrays(msg)
-    clear = segment_clearance(remaining[1:-1], remaining[2:], centers, radii)
+    clear = sampling.segment_clearances(remaining[1:], centers, radii)
     return bool(np.all(clear >= margin_m - 1e-9))
 
 
@@ -198,43 +184,62 @@ def progress_index(waypoints: Points, xy: XY, index: int) -> int:
     return index + int(np.argmin(dist))
 
 
-def plan_among_circles(
-    msg: CircleSet,
-    start: XY,
-    goal: XY,
-    planner: str,
-    *,
-    margin_m: float,
-    seed: int,
-    time_limit_s: float,
-    max_iterations: int,
-    range_m: float,
-) -> PlanResult:
-    """An OMPL plan among the circles of `msg` (see `sampling.plan`)."""
-    from services.planner import sampling  # type: ignore[attr-defined]  # noqa: PLC0415
+class CirclePlanner:
+    """Sampling planners among one circle set; the spatial index is built once per margin."""
 
-    centers, radii = circle_arrays(msg)
-    bounds = msg.bounds if msg.bounds[2] > msg.bounds[0] and msg.bounds[3] > msg.bounds[1] else None
-    result = sampling.plan(
-        centers,
-        radii,
-        start,
-        goal,
-        planner=planner,
-        margin_m=margin_m,
-        bounds=bounds,
-        seed=seed,
-        time_limit_s=time_limit_s,
-        max_iterations=max_iterations,
-        range_m=range_m,
-    )
-    wp = np.asarray(result.waypoints, dtype=np.float64)
-    clear = (
-        segment_clearance(wp[:-1], wp[1:], centers, radii) if len(wp) > 1 else np.array([math.inf])
-    )
-    return PlanResult(
-        waypoints=wp,
-        cost=float(result.cost),
-        iterations=int(result.iterations),
-        min_clearance_m=float(np.min(clear)),
-    )
+    def __init__(self, msg: CircleSet) -> None:
+        self.centers, self.radii = circle_arrays(msg)
+        b = msg.bounds
+        self.bounds = b if b[2] > b[0] and b[3] > b[1] else None
+        self._index: dict[float, sampling.CircleIndex] = {}
+
+    def index(self, margin_m: float, start: XY, goal: XY) -> sampling.CircleIndex:
+        bounds = self.bounds or _enclosing(self.centers, self.radii, start, goal)
+        if self.bounds is None or margin_m not in self._index:
+            self._index[margin_m] = sampling.CircleIndex(self.centers, self.radii, margin_m, bounds)
+        return self._index[margin_m]
+
+    def plan(self, start: XY, goal: XY, options: sampling.SamplingOptions) -> PlanResult:
+        """Plan among the circles; a start inside the margin (but outside every circle) first
+        walks straight out to the nearest strictly safe point, as A* escapes the inscribed band.
+        """
+        index = self.index(options.margin_m, start, goal)
+        prefix: list[XY] = []
+        if not index.point_free(*start) and index.nearest_edge_m(*start) > 0.0:
+            exit_xy = escape_point(index, start)
+            if exit_xy is not None:
+                prefix, start = [start], exit_xy
+        result = sampling.plan_among_circles(index, start, goal, options)
+        wp = np.asarray(result.waypoints, dtype=np.float64)
+        clearance = result.min_clearance_m
+        if prefix:
+            wp = np.vstack([np.array(prefix), wp])
+            clearance = sampling.path_clearance(wp, self.centers, self.radii)
+        return PlanResult(
+            waypoints=wp,
+            cost=sampling.polyline_length(wp),
+            iterations=result.iterations,
+            min_clearance_m=clearance,
+        )
+
+
+def escape_point(
+    index: sampling.CircleIndex, start: XY, max_m: float = 1.0, step_m: float = 0.02
+) -> XY | None:
+    """The nearest strictly safe point within `max_m` of `start` (rings of 64 directions)."""
+    angles = np.linspace(0.0, 2 * math.pi, 64, endpoint=False)
+    for radius in np.arange(step_m, max_m + 1e-9, step_m):
+        for a in angles:
+            p = (start[0] + radius * math.cos(a), start[1] + radius * math.sin(a))
+            if index.inside_bounds(*p) and index.point_free(*p):
+                return p
+    return None
+
+
+def _enclosing(
+    centers: Points, radii: npt.NDArray[np.float64], *points: XY
+) -> tuple[float, float, float, float]:
+    """A box around every circle and the given points, 1 m of slack on each side."""
+    xy = np.vstack([centers - radii[:, None], centers + radii[:, None], np.array(points)])
+    lo, hi = xy.min(axis=0) - 1.0, xy.max(axis=0) + 1.0
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])

@@ -36,7 +36,7 @@ from proto.messages import (
     PlanRequest,
     PositionGoal,
 )
-from services.planner import core
+from services.planner import core, sampling
 from services.planner.errors import PlanningError
 from services.runtime.node import Node
 from services.runtime.service import service_main
@@ -82,6 +82,7 @@ class PlannerNode:
         self.last_blocked_replan_ns = 0
         self.paths = node.publisher(keys.PATH, latched=True)
         self._grid: core.GridPlanner | None = None
+        self._circles: core.CirclePlanner | None = None
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.CIRCLES, self.on_circles, mode="latest", fetch_latest=True)
@@ -109,6 +110,7 @@ class PlannerNode:
 
     def on_circles(self, msg: CircleSet, key: str) -> None:
         self.circles = msg
+        self._circles = None
         self._check_active("circles")
         self._try_pending()
 
@@ -233,11 +235,10 @@ class PlannerNode:
             else:
                 if self.circles is None:
                     raise core.InvalidRequest("no circle set from the mapper yet")
-                result = core.plan_among_circles(
-                    self.circles,
-                    start_xy,
-                    (goal.x, goal.y),
-                    goal.planner,
+                if self._circles is None:
+                    self._circles = core.CirclePlanner(self.circles)
+                options = sampling.SamplingOptions(
+                    planner=goal.planner,
                     margin_m=self.cfg.margin_m if margin is None else margin,
                     seed=self.cfg.seed if seed is None else seed,
                     time_limit_s=self.cfg.time_limit_s if time_limit_s is None else time_limit_s,
@@ -246,6 +247,7 @@ class PlannerNode:
                     else max_iterations,
                     range_m=self.cfg.range_m,
                 )
+                result = self._circles.plan(start_xy, (goal.x, goal.y), options)
         except PlanningError as exc:
             return Path(
                 goal_id=goal.goal_id,
