@@ -184,11 +184,24 @@ def build_spec(world: World, config: SimConfig) -> mujoco.MjSpec:
     return spec
 
 
+@dataclass(frozen=True)
+class _Tile:
+    """A model to cast in: its obstacles' geom ids there, and their indices in `RayCaster`'s
+    obstacle arrays; `ids` maps its geom ids to the full model's."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    ids: npt.NDArray[np.int32]  # full-model geom id of each geom of this model
+    obst_geoms: npt.NDArray[np.int64]  # this model's geom ids of the obstacles
+    obst_idx: npt.NDArray[np.int64]  # their rows in RayCaster._obst
+    exclude_body: int
+
+
 class _NearField:
     """Small MuJoCo models holding only the static obstacles near one square tile of the world.
 
     A ray cast's cost grows with the number of geoms in the model (`mj_multiRay` visits every
-    geom for every ray, if only to skip it), so short-range casts go to the model of the tile
+    geom for every ray, if only to skip it), so casts with a cutoff go to the model of the tile
     the sensor is in: it holds every obstacle whose footprint comes within `reach_m` of the
     tile, hence every surface a ray from inside the tile can meet within `reach_m`. Tiles are
     compiled on first use and kept (a few ms each).
@@ -208,28 +221,23 @@ class _NearField:
         self.obst, self.footprint = obst, footprint
         self.reach_m, self.tile_m = reach_m, tile_m
         self.floor = floor
-        self.tiles: dict[
-            tuple[int, int], tuple[mujoco.MjModel, mujoco.MjData, npt.NDArray[np.int32]]
-        ] = {}
+        self.tiles: dict[tuple[int, int], _Tile] = {}
 
-    def tile(
-        self, origin: FloatArray
-    ) -> tuple[mujoco.MjModel, mujoco.MjData, npt.NDArray[np.int32]]:
+    def tile(self, origin: FloatArray) -> _Tile:
         key = (math.floor(origin[0] / self.tile_m), math.floor(origin[1] / self.tile_m))
         hit = self.tiles.get(key)
         if hit is None:
             hit = self.tiles[key] = self._build(key)
         return hit
 
-    def _build(
-        self, key: tuple[int, int]
-    ) -> tuple[mujoco.MjModel, mujoco.MjData, npt.NDArray[np.int32]]:
+    def _build(self, key: tuple[int, int]) -> _Tile:
         x0, y0 = key[0] * self.tile_m, key[1] * self.tile_m
         pos = self.data.geom_xpos[self.obst]
         # Distance from each obstacle centre to the tile square, minus its footprint radius.
         dx = np.maximum(np.maximum(x0 - pos[:, 0], pos[:, 0] - (x0 + self.tile_m)), 0.0)
         dy = np.maximum(np.maximum(y0 - pos[:, 1], pos[:, 1] - (y0 + self.tile_m)), 0.0)
-        keep = self.obst[np.hypot(dx, dy) - self.footprint <= self.reach_m]
+        idx = np.flatnonzero(np.hypot(dx, dy) - self.footprint <= self.reach_m)
+        keep = self.obst[idx]
         ids = keep if self.floor is None else np.append(keep, self.floor)
         spec = mujoco.MjSpec()
         quat = np.empty(4)
@@ -247,7 +255,7 @@ class _NearField:
         m = spec.compile()
         d = mujoco.MjData(m)
         mujoco.mj_kinematics(m, d)
-        return m, d, ids.astype(np.int32)
+        return _Tile(m, d, ids.astype(np.int32), np.arange(len(keep)), idx, -1)
 
 
 class RayCaster:
@@ -255,13 +263,14 @@ class RayCaster:
 
     One `mj_multiRay` call over a model of G geoms costs about G·(0.3 µs) to prepare and then
     visits every geom for every ray, so a 360-beam scan of a 1000-pole forest takes ~2.5 ms
-    although most beams hit a pole a few metres away. With many obstacles we cast in two
-    stages. Stage 1 casts every ray with a short cutoff (a quarter of the range) in a small
-    model of the obstacles near the sensor (`_NearField`); a hit within the cutoff is final,
-    since any surface nearer than it lies in that model. Stage 2 takes the remaining rays to
-    the full range in the full model, after hiding (in an excluded geom group) every obstacle
-    whose azimuth span contains none of those rays; rays whose azimuth meets no obstacle at
-    all are misses without a cast. The ranges are identical to one full-range call
+    although most beams hit a pole a few metres away. With many obstacles we cast in stages of
+    growing cutoff (a quarter, a half, all of the range). Each stage casts the rays still
+    without a hit in a model holding only the obstacles near the sensor's tile
+    (`_NearField`, the full model for the last stage); a hit within the cutoff is final,
+    since any surface nearer than it lies in that model. From the second stage on, obstacles
+    whose azimuth span meets none of the remaining rays are hidden (moved to an excluded geom
+    group) and rays whose azimuth meets no obstacle wait for the next stage (or, at the last,
+    are misses without a cast). The ranges are identical to one full-range call
     (`staged=False`); the tests check that.
     """
 
@@ -282,7 +291,6 @@ class RayCaster:
         self.exclude_body = exclude_body
         self.geomgroup = np.zeros(6, dtype=np.uint8)
         self.geomgroup[list(groups)] = 1
-        self.near_cutoff_m = range_max_m / 4
         # Static obstacles (world body, obstacle group): their poses never change.
         static = (model.geom_bodyid == 0) & (model.geom_group == GROUP_OBSTACLE)
         self._obst = np.flatnonzero(static)
@@ -293,8 +301,22 @@ class RayCaster:
         is_box = model.geom_type[self._obst] == mujoco.mjtGeom.mjGEOM_BOX
         self._obst_rb = np.where(is_box, np.hypot(size[:, 0], size[:, 1]), size[:, 0])
         floor_id = int(np.flatnonzero(model.geom_group == GROUP_FLOOR)[0]) if self.floor else None
-        self._near = _NearField(
-            model, data, self._obst, self._obst_rb, self.near_cutoff_m, near_tile_m, floor_id
+        self.near_cutoff_m = range_max_m / 4
+        self.levels: list[tuple[_NearField | None, float]] = [
+            (
+                _NearField(model, data, self._obst, self._obst_rb, reach, near_tile_m, floor_id),
+                reach,
+            )
+            for reach in (range_max_m / 4, range_max_m / 2)
+        ]
+        self.levels.append((None, range_max_m))
+        self._full = _Tile(
+            model,
+            data,
+            np.arange(model.ngeom, dtype=np.int32),
+            self._obst,
+            np.arange(len(self._obst)),
+            exclude_body,
         )
         # With few obstacles one full-range call is cheaper than the staging arithmetic.
         self.stage_threshold = 150
@@ -309,61 +331,70 @@ class RayCaster:
         if staged is None:
             staged = len(self._obst) > self.stage_threshold
         if not staged:
-            dist, gid = self._multi(
-                self.model, data, origin, dirs, self.range_max_m, self.exclude_body
-            )
-            return dist, gid
-        # Stage 1: short range, near-field model (it holds no robot: nothing to exclude).
-        nm, nd, ids = self._near.tile(origin)
-        dist, gid = self._multi(nm, nd, origin, dirs, self.near_cutoff_m, -1)
-        hit = gid >= 0
-        gid[hit] = ids[gid[hit]]
-        todo = np.flatnonzero(~hit)
-        if len(todo) == 0:
-            return dist, gid
-        # Stage 2: the rest to full range, only among obstacles their azimuths meet. Azimuths
-        # are binned (0.125°) on three turns [-3pi, 3pi), so arcs that cross ±pi need no care;
-        # sharing a bin counts as meeting (conservative: at worst a useless candidate).
+            return self._multi(self.model, data, origin, dirs, self.range_max_m, self.exclude_body)
+        n = len(dirs)
+        dist = np.full(n, -1.0)
+        gid = np.full(n, -1, dtype=np.int32)
+        todo = np.arange(n)
+        bins: tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.int64]] | None = None
+        last = len(self.levels) - 1
+        for k, (field, cutoff) in enumerate(self.levels):
+            if len(todo) == 0:
+                break
+            tile = self._full if field is None else field.tile(origin)
+            if k == 0:  # every ray is still to do: no culling to gain
+                d, g = self._multi(tile.model, tile.data, origin, dirs, cutoff, tile.exclude_body)
+                rays = todo
+            else:
+                if bins is None:
+                    bins = self._arc_bins(origin)
+                near, lo_all, hi_all = bins
+                sub = tile.obst_idx
+                in_range = near[sub] <= cutoff
+                lo, hi = lo_all[sub][in_range], hi_all[sub][in_range]
+                ray_bin = _azimuth_bin(dirs[todo])
+                can_hit = _arcs_cover(lo, hi, ray_bin)
+                if self.floor:
+                    dz = dirs[todo, 2]
+                    can_hit |= (dz < -1e-9) & (origin[2] <= -dz * cutoff)
+                rays = todo[can_hit]
+                if k == last:
+                    todo = rays  # the others meet nothing within range: misses
+                if len(rays) == 0:
+                    continue
+                cand = np.zeros(len(sub), dtype=bool)
+                cand[in_range] = _arcs_hold_rays(lo, hi, ray_bin[can_hit])
+                groups = tile.model.geom_group
+                groups[tile.obst_geoms] = np.where(cand, GROUP_OBSTACLE, self.EXCLUDED_GROUP)
+                try:
+                    d, g = self._multi(
+                        tile.model, tile.data, origin, dirs[rays], cutoff, tile.exclude_body
+                    )
+                finally:
+                    groups[tile.obst_geoms] = GROUP_OBSTACLE
+            hit = g >= 0
+            dist[rays[hit]] = d[hit]
+            gid[rays[hit]] = tile.ids[g[hit]]
+            done = np.zeros(n, dtype=bool)
+            done[rays[hit]] = True
+            todo = todo[~done[todo]]
+        return dist, gid
+
+    def _arc_bins(
+        self, origin: FloatArray
+    ) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+        """Per obstacle: least horizontal distance to its footprint (m) and the azimuth bins
+        (see `_azimuth_bin`) its span covers, first and last."""
         rel = self._obst_pos[:, :2] - origin[:2]
         horiz = np.hypot(rel[:, 0], rel[:, 1])
         rb = self._obst_rb
         with np.errstate(invalid="ignore", divide="ignore"):
             half = np.where(horiz > rb, np.arcsin(np.minimum(1.0, rb / horiz)), np.pi)
         az_c = np.arctan2(rel[:, 1], rel[:, 0])
-        in_range = horiz - rb <= self.range_max_m
-        nb = _AZ_BINS
-        scale = nb / (2 * np.pi)
+        scale = _AZ_BINS / (2 * np.pi)
         lo = ((az_c - half + 3 * np.pi) * scale).astype(np.int64)
         hi = ((az_c + half + 3 * np.pi) * scale).astype(np.int64)
-        lo, hi = lo[in_range], hi[in_range]
-        cover = np.cumsum(
-            np.bincount(lo, minlength=3 * nb + 1) - np.bincount(hi + 1, minlength=3 * nb + 1)
-        )
-        ray_bin = ((np.arctan2(dirs[todo, 1], dirs[todo, 0]) + 3 * np.pi) * scale).astype(np.int64)
-        ray_bin = np.minimum(ray_bin, 2 * nb - 1)  # +pi exactly lands in the middle turn's end
-        can_hit = (cover[ray_bin - nb] + cover[ray_bin] + cover[ray_bin + nb]) > 0
-        if self.floor:
-            dz = dirs[todo, 2]
-            can_hit |= (dz < -1e-9) & (origin[2] <= -dz * self.range_max_m)
-        todo, ray_bin = todo[can_hit], ray_bin[can_hit]
-        if len(todo) == 0:
-            return dist, gid
-        rays_in = np.bincount(
-            np.concatenate([ray_bin - nb, ray_bin, ray_bin + nb]), minlength=3 * nb + 1
-        )
-        before = np.concatenate([[0], np.cumsum(rays_in)])  # rays in bins < k
-        cand = np.zeros(len(self._obst), dtype=bool)
-        cand[in_range] = before[hi + 1] - before[lo] > 0
-        groups = self.model.geom_group
-        groups[self._obst] = np.where(cand, GROUP_OBSTACLE, self.EXCLUDED_GROUP)
-        try:
-            d2, g2 = self._multi(
-                self.model, data, origin, dirs[todo], self.range_max_m, self.exclude_body
-            )
-        finally:
-            groups[self._obst] = GROUP_OBSTACLE
-        dist[todo], gid[todo] = d2, g2
-        return dist, gid
+        return horiz - rb, lo, hi
 
     def _multi(
         self,
@@ -398,7 +429,42 @@ class RayCaster:
         return dist, gid
 
 
-_AZ_BINS = 2880  # azimuth bins per turn for stage-2 culling (0.125° each)
+# Azimuths are binned (0.125°) over three turns [-3pi, 3pi), so arcs crossing ±pi need no
+# care; an arc and a ray sharing a bin count as meeting (conservative: at worst a needless
+# candidate, never a missed one).
+_AZ_BINS = 2880  # bins per turn
+
+
+def _azimuth_bin(dirs: FloatArray) -> npt.NDArray[np.int64]:
+    """Middle-turn bin of each direction's azimuth."""
+    b = ((np.arctan2(dirs[:, 1], dirs[:, 0]) + 3 * np.pi) * (_AZ_BINS / (2 * np.pi))).astype(
+        np.int64
+    )
+    return np.minimum(b, 2 * _AZ_BINS - 1)  # +pi exactly: the middle turn's last bin
+
+
+def _arcs_cover(
+    lo: npt.NDArray[np.int64], hi: npt.NDArray[np.int64], ray_bin: npt.NDArray[np.int64]
+) -> npt.NDArray[np.bool_]:
+    """For each ray bin: does any arc [lo, hi] (in any of the three turns) cover it?"""
+    nb = _AZ_BINS
+    cover = np.cumsum(
+        np.bincount(lo, minlength=3 * nb + 1) - np.bincount(hi + 1, minlength=3 * nb + 1)
+    )
+    return (cover[ray_bin - nb] + cover[ray_bin] + cover[ray_bin + nb]) > 0
+
+
+def _arcs_hold_rays(
+    lo: npt.NDArray[np.int64], hi: npt.NDArray[np.int64], ray_bin: npt.NDArray[np.int64]
+) -> npt.NDArray[np.bool_]:
+    """For each arc [lo, hi]: does it hold any of the rays (in any turn)?"""
+    nb = _AZ_BINS
+    rays_in = np.bincount(
+        np.concatenate([ray_bin - nb, ray_bin, ray_bin + nb]), minlength=3 * nb + 1
+    )
+    before = np.concatenate([[0], np.cumsum(rays_in)])  # rays in bins < k
+    held: npt.NDArray[np.bool_] = before[hi + 1] - before[lo] > 0
+    return held
 
 
 class Simulator:

@@ -16,7 +16,9 @@
 from __future__ import annotations
 
 import math
+import os
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -94,14 +96,14 @@ def _ray_costs(report: Report) -> None:
     )
 
 
-def _core_loop(seconds: float, encode: bool, staged: bool | None) -> float:
-    """Walk the forest trail for `seconds` of simulated time; returns the wall time."""
+def _core_loop(seconds: float, encode: bool, staged: bool | None) -> tuple[float, float]:
+    """Walk the forest trail for `seconds` of simulated time; returns (wall, CPU) seconds."""
     sim = Simulator(load_world("forest"), SimConfig(), start=(1.5, 1.5, 0.9))
     walker = GotoWalker()
     targets = list(TRAIL)
     walker.start(GotoTarget("t0", *targets.pop(0), None, 0.3, 0.3))
     steps = round(seconds * 100)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(steps):
         cmd = walker.update(sim.pose(), sim.time_ns)
         if cmd is None and targets:
@@ -138,7 +140,7 @@ def _core_loop(seconds: float, encode: bool, staged: bool | None) -> float:
                         ranges=Array.from_numpy(ranges, "<f4"),
                     )
                 )
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def _throughput(report: Report) -> None:
@@ -149,32 +151,45 @@ def _throughput(report: Report) -> None:
         ("peer: same with one mj_multiRay per scan", True, False),
     )
     walls: dict[str, list[float]] = {label: [] for label, _, _ in loops}
+    cpus: dict[str, list[float]] = {label: [] for label, _, _ in loops}
     for _ in range(3):  # interleaved, so a burst of load on the shared machine hits all alike
         for label, encode, staged in loops:
-            walls[label].append(_core_loop(sim_s, encode, staged))
+            wall, cpu = _core_loop(sim_s, encode, staged)
+            walls[label].append(wall)
+            cpus[label].append(cpu)
     rows = []
     results: dict[str, Stats] = {}
     for label, _, _ in loops:
         st = results[label] = Stats(tuple(walls[label]))
+        cpu_st = Stats(tuple(cpus[label]))
         rows.append(
             [
                 label,
                 f"{sim_s / st.median:.1f}x",
                 f"{sim_s / st.max:.1f}x - {sim_s / st.min:.1f}x",
                 f"{sim_s / st.median / TARGET_X:.2f}",
+                f"{sim_s / cpu_st.median:.1f}x",
             ]
         )
     report.heading(
         f"Simulated seconds per wall second, in-process, forest trail walk "
         f"({sim_s:g} s simulated, 3 interleaved runs)"
     )
-    report.table(["loop", "median", "range", "÷ 50x target"], rows)
+    report.table(
+        ["loop", "median", "range", "÷ 50x target", "sim s per CPU s (load-independent)"], rows
+    )
     ours = results["core + Odometry/LaserScan messages encoded"]
     peer = results["peer: same with one mj_multiRay per scan"]
     report.note(
         f"Staged ray casting makes the whole encoded loop {ratio(ours, peer)} faster than "
         "single-call casting."
     )
+
+
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (all its threads), from /proc."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _process(report: Report) -> None:
@@ -213,12 +228,15 @@ def _process(report: Report) -> None:
                 startup = time.monotonic() - t_start
                 window = 10.0
                 p0, s0, n0 = poses[0], scans[0], len(clocks)
+                cpu0 = _cpu_s(proc.pid)
                 node.spin(timeout_s=window)
+                cpu1 = _cpu_s(proc.pid)
             finally:
                 support.stop_process(proc)
         (w0, t0), (w1, t1) = clocks[n0 - 1], clocks[-1]
         factor = (t1 - t0) / 1e9 / (w1 - w0)
         sim_window = (t1 - t0) / 1e9
+        per_cpu = sim_window / max(cpu1 - cpu0, 1e-9)
         report.heading("The `python -m sim` process, forest, as fast as possible, over Zenoh")
         report.table(
             [
@@ -227,6 +245,7 @@ def _process(report: Report) -> None:
                 "÷ 50x target",
                 "poses received per sim s",
                 "scans received per sim s",
+                "sim s per CPU s of the process",
             ],
             [
                 [
@@ -235,6 +254,7 @@ def _process(report: Report) -> None:
                     f"{factor / TARGET_X:.2f}",
                     f"{(poses[0] - p0) / sim_window:.1f}",
                     f"{(scans[0] - s0) / sim_window:.1f}",
+                    f"{per_cpu:.1f}x",
                 ]
             ],
         )
