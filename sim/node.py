@@ -116,7 +116,7 @@ class SimNode:
             WalkerConfig(speed_mps=cfg.goto_speed_mps, turn_rate_radps=cfg.goto_turn_rate_radps)
         )
         self.clock_pub = node.publisher(keys.CLOCK, express=True)
-        self.pose_pub = node.publisher(keys.POSE, express=True)
+        self.pose_pub = node.publisher(keys.POSE)
         self.scan_pub = node.publisher(keys.SCAN)
         self.cloud_pub = node.publisher(keys.CLOUD) if cfg.cloud_enabled else None
         self.contact_pub = node.publisher(keys.CONTACT)
