@@ -21,6 +21,7 @@ from typing import Annotated, Literal
 import msgspec
 
 from proto import keys
+from services.recorder.reader import KeyFilter
 from services.recorder.writer import (
     Compression,
     FileStats,
@@ -51,6 +52,7 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     rotate_duration_s: NonNegF = 0.0  # start a new file after this long (0 = never)
     max_queue: Annotated[int, msgspec.Meta(ge=1)] = 1_000_000  # samples buffered before loss
     summary: Literal["text", "json", "none"] = "text"  # what to print at exit
+    exclude: tuple[str, ...] = ()  # key expressions not to record (default: record everything)
     linger_s: NonNegF = 0.3  # keep receiving this long after SIGINT/SIGTERM (samples in flight)
 
 
@@ -77,6 +79,11 @@ class Recorder:
         self.first_log_ns = 0  # receive time of the first sample
         self.last_written_ns = 0  # wall time the last sample was written
         self._since_tick = 0
+        self.excluded = 0
+        try:  # a KeyFilter that matches the excluded keys
+            self._skip = KeyFilter(cfg.exclude) if cfg.exclude else None
+        except ValueError as exc:
+            raise ConfigError(f"recorder.exclude: {exc}") from None
         key_expr = keys.everything("*" if cfg.all_robots else node.robot)
         self.sub: RawSubscription = node.subscribe_raw(
             key_expr, self._on_sample, depth=cfg.max_queue
@@ -85,6 +92,9 @@ class Recorder:
         print(f"recorder: writing {self.writer.path} ({key_expr})", flush=True)
 
     def _on_sample(self, key: str, payload: bytes, encoding: str, log_ns: int) -> None:
+        if self._skip is not None and self._skip(key):
+            self.excluded += 1
+            return
         if self.received == 0:
             self.first_log_ns = log_ns
         self.received += 1
@@ -105,7 +115,8 @@ class Recorder:
         self.backlog_check()
         self.writer.tick()
         v = self.node.values
-        v["messages"] = float(self.received)
+        v["messages"] = float(self.received)  # written to the file (or its quarantine)
+        v["excluded"] = float(self.excluded)
         v["quarantined"] = float(self.quarantined)
         v["lost"] = float(self.sub.overflow)
         v["max_backlog"] = float(self.max_backlog)
@@ -144,6 +155,7 @@ class Recorder:
             "received": self.received,
             "quarantined": self.quarantined,
             "lost": self.sub.overflow,
+            "excluded": self.excluded,
             "max_backlog": self.max_backlog,
             "first_received_ns": self.first_log_ns,
             "last_written_ns": self.last_written_ns,  # wall time, for throughput figures

@@ -13,8 +13,11 @@ JSON summary and the file's log times; zero loss = every sent sample is in the f
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -29,7 +32,7 @@ from services.recorder.reader import iter_raw
 from services.recorder.writer import RunWriter
 from services.runtime.node import open_session
 from tests import support
-from tests.bench.harness import Report, Stats, measure
+from tests.bench.harness import Report, Stats
 
 N_SCANS = 250_000
 OFFERED_HZ = 50_000
@@ -48,6 +51,8 @@ def _raw_writer_rate(payloads: list[bytes], n: int, path: Path) -> float:
         for i in range(n):
             w.add_message(ch, log_time=i, publish_time=i, data=payloads[i % m], sequence=i)
         w.finish()
+        f.flush()
+        os.fsync(f.fileno())  # as the recorder does when it closes a file
         dt = time.perf_counter() - t0
     return n / dt
 
@@ -82,7 +87,8 @@ def _recorder_run_watched(
 ) -> dict:
     rec = support.python_process(
         ["-m", "services.recorder", "--connect", endpoint, "--set", f'path="{out}"',
-         "--set", 'summary="json"', "--set", "runtime.diagnostics_period_s=0.25"]
+         "--set", 'summary="json"', "--set", "runtime.diagnostics_period_s=0.25",
+         "--set", 'exclude=["footpath/*/recorder/diagnostics"]']
     )  # fmt: skip
     assert rec.stdout is not None
     first = rec.stdout.readline().decode()
@@ -97,7 +103,8 @@ def _recorder_run_watched(
         raise RuntimeError(f"loadgen failed: {gen_out.decode()[-500:]}")
     sent = json.loads(gen_out.decode().strip().splitlines()[-1])
     n_sent = sum(sent["sent"].values())
-    # The recorder's diagnostics count what it has written (they come after a long drain).
+    # The recorder's diagnostics count what it has written (its own diagnostics are left out
+    # of the file here, so the count is the load generator's samples only).
     support.wait_for(lambda: watch.messages >= n_sent, 300, "the recorder to write everything")
     support.stop_process(rec, timeout_s=300)
     summary = json.loads(rec.stdout.read().decode().strip().splitlines()[-1])
@@ -128,28 +135,54 @@ def _grid_like(i: int, side: int = 1000) -> np.ndarray:
     return g
 
 
+def _alternate(a: Callable[[], None], b: Callable[[], None], repeat: int) -> tuple[Stats, Stats]:
+    """Time `a` and `b` in turns (after one warm-up each), so load changes hit both alike."""
+    a()
+    b()
+    ta: list[float] = []
+    tb: list[float] = []
+    for _ in range(repeat):
+        for fn, out in ((a, ta), (b, tb)):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+    return Stats(tuple(ta)), Stats(tuple(tb))
+
+
 def run(report: Report) -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench_recorder_"))
     scans = [loadgen.scan_message(i, loadgen.STAMP0_NS + i) for i in range(1000)]
     scan_json = [codec.to_json(m) for m in scans]
+    scan_packed = [codec.encode(m) for m in scans]
     report.note(
         f"1 KB messages: `LaserScan` with {loadgen.SCAN_BEAMS} float32 beams "
-        f"({len(codec.encode(scans[0]))} B msgpack on the wire, {len(scan_json[0])} B JSON in "
-        "the file). Processes: router, recorder, load generator, all on this machine."
+        f"({len(scan_packed[0])} B msgpack on the wire, {len(scan_json[0])} B JSON in "
+        "the file). Processes: router, recorder, load generator, all on this machine. The raw "
+        "Writer's rate is taken right before and after each recorder run (their mean is the "
+        "row's peer), because the shared machine's load changes from minute to minute."
     )
+
+    def raw_rate() -> float:
+        return _raw_writer_rate(scan_json, 100_000, tmp / "raw_scan.mcap")
+
     with support.router() as endpoint:
+        raw0 = raw_rate()
         paced = _recorder_run(endpoint, tmp / "paced.mcap", "scan", N_SCANS, OFFERED_HZ)
+        raw1 = raw_rate()
         flat = _recorder_run(endpoint, tmp / "flat.mcap", "scan", N_SCANS, 0)
+        raw2 = raw_rate()
         grids_e2e = _recorder_run(endpoint, tmp / "grids.mcap", "grid", N_GRIDS, 0)
-    raw_scan = _raw_writer_rate(scan_json, N_SCANS, tmp / "raw_scan.mcap")
 
     report.heading("Sustained 1 KB throughput, zero loss (recorder process vs raw mcap Writer)")
     rows = []
-    for name, r in (("offered 50 000 msg/s", paced), ("offered flat out", flat)):
+    for name, r, peer_rate in (
+        ("offered 50 000 msg/s", paced, (raw0 + raw1) / 2),
+        ("offered flat out", flat, (raw1 + raw2) / 2),
+    ):
         rows.append([
             name, f"{r['send_rate']:,.0f}", f"{r['sent']:,}", f"{r['recorded']:,}", r["lost"],
-            f"{r['max_backlog']:,}", f"{r['rate']:,.0f}", f"{raw_scan:,.0f}",
-            f"{r['rate'] / raw_scan:.2f}",
+            f"{r['max_backlog']:,}", f"{r['rate']:,.0f}", f"{peer_rate:,.0f}",
+            f"{r['rate'] / peer_rate:.2f}",
         ])  # fmt: skip
     report.table(
         ["run", "sent msg/s", "sent", "in file", "lost", "max backlog", "recorded msg/s",
@@ -160,12 +193,38 @@ def run(report: Report) -> None:
     report.note(
         f"Goal ≥ 50 000 msg/s recorded with no loss: **{'met' if ok else 'NOT met'}** in this run "
         f"(flat out: {flat['rate']:,.0f} msg/s, {flat['lost']} lost). `max backlog` = most "
-        "samples queued in the recorder at once; at the offered 50 000 msg/s it stays small "
-        "when the recorder keeps up."
+        "samples queued in the recorder at once: small when the recorder keeps up with the "
+        "offered rate, about the whole run when it does not."
     )
 
-    # 1 MB grids: our writer path (msgpack in -> strict decode -> JSON -> MCAP) in-process,
-    # beside the raw Writer taking the same grids pre-encoded as JSON.
+    # The recorder's per-sample work without Zenoh: msgpack in -> strict decode -> JSON -> MCAP.
+    n_small = 100_000
+    counter = iter(range(10**9))
+
+    def ours_small() -> None:
+        w = RunWriter(tmp / f"small_{next(counter)}.mcap")
+        for i in range(n_small):
+            w.write(keys.SCAN.key(), scan_packed[i % 1000], 1 + i)
+        w.close()
+
+    def peer_small() -> None:
+        _raw_writer_rate(scan_json, n_small, tmp / "raw_small.mcap")
+
+    s_ours, s_peer = _alternate(ours_small, peer_small, 3)
+    report.heading("1 KB messages in-process: the recorder's writer vs the raw mcap Writer")
+    report.table(
+        ["path", "msg/s", "µs per message", "ours vs raw"],
+        [
+            ["ours: RunWriter.write (decode + JSON + MCAP + fsync)",
+             f"{n_small / s_ours.median:,.0f}", f"{s_ours.median / n_small * 1e6:.2f}",
+             f"{s_peer.median / s_ours.median:.2f}×"],
+            ["raw mcap Writer, JSON pre-encoded (+ fsync)", f"{n_small / s_peer.median:,.0f}",
+             f"{s_peer.median / n_small * 1e6:.2f}", "1.00×"],
+        ],
+    )  # fmt: skip
+
+    # 1 MB grids: our writer path in-process, beside the raw Writer taking the same grids
+    # pre-encoded as JSON.
     grid_msgs = [
         OccupancyGrid(
             header=Header(stamp_ns=1 + i, seq=i),
@@ -176,7 +235,6 @@ def run(report: Report) -> None:
     packed = [codec.encode(g) for g in grid_msgs]
     as_json = [codec.to_json(g) for g in grid_msgs]
     mb = len(packed[0]) / 1e6
-    counter = iter(range(10**9))
 
     def ours() -> None:
         w = RunWriter(tmp / f"grid_{next(counter)}.mcap")
@@ -187,24 +245,25 @@ def run(report: Report) -> None:
     def peer() -> None:
         _raw_writer_rate(as_json, N_GRIDS, tmp / "raw_grid.mcap")
 
-    s_ours: Stats = measure(ours, repeat=5, warmup=1)
-    s_peer: Stats = measure(peer, repeat=5, warmup=1)
+    g_ours, g_peer = _alternate(ours, peer, 5)
     report.heading("1 MB occupancy grids: MCAP write rate")
     per = N_GRIDS
     report.table(
-        ["path", "grids/s", "MB/s (msgpack in)", "ms per grid", "vs raw Writer"],
+        ["path", "grids/s", "MB/s (msgpack in)", "ms per grid", "ours vs raw"],
         [
-            ["ours: RunWriter.write (decode + JSON + MCAP)", f"{per / s_ours.median:.0f}",
-             f"{per * mb / s_ours.median:.0f}", f"{s_ours.median / per * 1e3:.2f}",
-             f"{s_peer.median / s_ours.median:.2f}×"],
-            ["raw mcap Writer, JSON pre-encoded", f"{per / s_peer.median:.0f}",
-             f"{per * mb / s_peer.median:.0f}", f"{s_peer.median / per * 1e3:.2f}", "1.00×"],
+            ["ours: RunWriter.write (decode + JSON + MCAP + fsync)", f"{per / g_ours.median:.0f}",
+             f"{per * mb / g_ours.median:.0f}", f"{g_ours.median / per * 1e3:.2f}",
+             f"{g_peer.median / g_ours.median:.2f}×"],
+            ["raw mcap Writer, JSON pre-encoded (+ fsync)", f"{per / g_peer.median:.0f}",
+             f"{per * mb / g_peer.median:.0f}", f"{g_peer.median / per * 1e3:.2f}", "1.00×"],
             ["ours end to end: recorder process, loadgen flat out",
              f"{grids_e2e['rate']:.0f}", f"{grids_e2e['rate'] * mb:.0f}",
              f"{1e3 / grids_e2e['rate']:.2f}", f"lost {grids_e2e['lost']}"],
         ],
     )  # fmt: skip
     report.note(
-        f"Grids are {mb:.2f} MB int8 (1000×1000, occupancy-like); {N_GRIDS} per timed run, "
-        "median of 5 runs for the in-process rows. The JSON form is base64 (1.33× the bytes)."
+        f"Grids are {mb:.2f} MB int8 (1000×1000, occupancy-like); {N_GRIDS} per timed run; "
+        "in-process rows are medians of runs taken in turns. The JSON form is base64 "
+        "(1.33× the bytes), which is most of the difference to the raw Writer."
     )
+    shutil.rmtree(tmp, ignore_errors=True)

@@ -88,6 +88,11 @@ class DiagWatch:
     def value(self, name: str) -> float:
         return self.latest.values.get(name, -1.0) if self.latest else -1.0
 
+    def data_messages(self) -> float:
+        """A lower bound of the samples written that are not the recorder's diagnostics."""
+        d = self.latest
+        return d.values.get("messages", -1.0) - d.header.seq if d else -1.0
+
     def close(self) -> None:
         self.sub.undeclare()
         self.session.close()
@@ -122,7 +127,8 @@ def test_records_every_message_of_five_1khz_publishers_and_1mb_grids(
         sent: dict[str, int] = json.loads(gen.lines[-1])["sent"]
         assert sent[keys.GRID.key()] == 5 and sent[keys.POSE.key()] == 5000
         total = sum(sent.values())
-        support.wait_for(lambda: diag.value("messages") >= total, 30, "the recorder to catch up")
+        # `messages` also counts the recorder's own diagnostics: at most `seq` of them are in.
+        support.wait_for(lambda: diag.data_messages() >= total, 30, "the recorder to catch up")
     finally:
         assert rec.stop() == 0
     assert any(ln.startswith(f"recorder: wrote {path}") for ln in rec.lines), rec.lines
@@ -192,7 +198,9 @@ def test_kill_9_loses_at_most_the_last_second_and_a_new_run_gets_a_new_file(
 def test_garbage_is_quarantined_and_counted_while_recording_goes_on(
     router_endpoint: str, runtime: RuntimeConfig, tmp_path: Path, diag: DiagWatch
 ) -> None:
-    rec, path = start_recorder(router_endpoint, f'path="{tmp_path / "q.mcap"}"')
+    rec, path = start_recorder(
+        router_endpoint, f'path="{tmp_path / "q.mcap"}"', 'exclude=["footpath/*/recorder/**"]'
+    )
     garbage = [
         (keys.POSE.key(), b"\xc1\xc1 not msgpack"),
         ("footpath/digit/nobody/here", codec.encode(Odometry())),
@@ -220,6 +228,8 @@ def test_garbage_is_quarantined_and_counted_while_recording_goes_on(
     q = list(iter_quarantine(path))
     assert [(x.key, x.payload) for x in q] == garbage
     assert all(x.reason for x in q)
+    assert diag.value("excluded") > 0, "the recorder's own diagnostics were left out"
+    assert not [c for c in read_info(path).channels if "/recorder/" in c.topic]
     assert any("3 quarantined" in ln for ln in rec.lines), rec.lines
     out = subprocess.run(
         [sys.executable, "-m", "services", "info", str(path)],
