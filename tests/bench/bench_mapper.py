@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import time
 from collections.abc import Callable
 
 import cv2
@@ -160,6 +161,20 @@ def lidar_cloud(grid: GridMap, sensor_z: float = 1.0, wall_h: float = 2.5) -> np
 # --------------------------------------------------------------------------------------------
 
 
+def interleaved(fns: list[Callable[[], object]], repeat: int) -> list[Stats]:
+    """Time several callables round-robin (one warm-up each), so that the machine's load,
+    which changes by the second on a shared host, weighs on all of them alike."""
+    for fn in fns:
+        fn()
+    samples: list[list[float]] = [[] for _ in fns]
+    for _ in range(repeat):
+        for fn, out in zip(fns, samples, strict=True):
+            t0 = time.perf_counter()
+            fn()
+            out.append(time.perf_counter() - t0)
+    return [Stats(tuple(s)) for s in samples]
+
+
 def _circles_section(report: Report) -> None:
     report.heading("Grid -> circles, 2048 x 2048")
     maps: list[tuple[str, npt.NDArray[np.bool_], npt.NDArray[np.bool_]]] = []
@@ -177,10 +192,9 @@ def _circles_section(report: Report) -> None:
     ]
     rows = []
     for name, occ, free in maps:
-        peer: Stats | None = None
-        for label, fn in methods:
-            st = measure(functools.partial(fn, occ), repeat=5)
-            peer = peer or st
+        stats = interleaved([functools.partial(fn, occ) for _, fn in methods], repeat=7)
+        peer = stats[0]
+        for (label, fn), st in zip(methods, stats, strict=True):
             c, r = fn(occ)
             m = circle_metrics(occ, free, RES_M, (0.0, 0.0), c, r)
             rows.append(
@@ -209,7 +223,7 @@ def _circles_section(report: Report) -> None:
     report.note(
         "Coverage = occupied cells whose whole square lies inside one circle; the peer (the "
         "algorithm as written) leaves corners out, ours adds the safety fixes. Target: ours "
-        "no slower than the peer (ratio >= 1)."
+        "no slower than the peer (ratio >= 1). The three methods run round-robin, 7 times each."
     )
 
 
