@@ -21,6 +21,7 @@ from proto.messages import (
     Header,
     LaserScan,
     Odometry,
+    PointCloud,
     PositionGoal,
     VelocityCommand,
 )
@@ -51,12 +52,14 @@ class Probe:
         self.contacts: list[ContactEvent] = []
         self.goto: list[ControllerStatus] = []
         self.diag: list[Diagnostics] = []
+        self.clouds: list[PointCloud] = []
         node.subscribe(keys.POSE, lambda m, k: self.poses.append(m), mode="queue")
         node.subscribe(keys.CLOCK, lambda m, k: self.clocks.append(m), mode="queue")
         node.subscribe(keys.SCAN, lambda m, k: self.scans.append(m), mode="queue")
         node.subscribe(keys.CONTACT, lambda m, k: self.contacts.append(m), mode="queue")
         node.subscribe(keys.GOTO_STATUS, lambda m, k: self.goto.append(m), mode="queue")
         node.subscribe(keys.diagnostics("sim"), lambda m, k: self.diag.append(m), mode="queue")
+        node.subscribe(keys.CLOUD, lambda m, k: self.clouds.append(m), mode="queue")
 
     def spin_until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
         if not self.node.spin(until=pred, timeout_s=timeout_s):
@@ -125,12 +128,29 @@ def test_realtime_sim_publishes_and_obeys_commands_and_the_watchdog(router_endpo
             assert probe.poses[-1].x > 0.1 + 0.25 - 0.02  # face at x = 0.1, radius 0.25
 
 
-def test_goto_walks_to_the_target_and_reports_reached(router_endpoint: str) -> None:
+def test_goto_walks_to_the_target_and_reports_reached_with_the_3d_lidar_on(
+    router_endpoint: str,
+) -> None:
     rt = runtime_for(router_endpoint, robot="gt1")
     with Node("probe", rt) as node:
         probe = Probe(node)
-        with sim_process(router_endpoint, "gt1", "--world", "corridor", "--speed", "4"):
-            probe.spin_until(lambda: bool(probe.poses), 20, "first pose")
+        with sim_process(
+            router_endpoint,
+            "gt1",
+            "--world",
+            "corridor",
+            "--speed",
+            "4",
+            "--set",
+            "cloud_enabled=true",
+        ):
+            probe.spin_until(lambda: bool(probe.poses and probe.clouds), 20, "pose and cloud")
+            cloud = probe.clouds[-1]
+            pts = cloud.points.to_numpy((None, 3))
+            assert cloud.sensor_pose.z == pytest.approx(1.45)
+            assert len(pts) > 1000
+            # Walls and floor: some points lie on the floor (z = -1.45 in the sensor frame).
+            assert (abs(pts[:, 2] + 1.45) < 0.05).sum() > 50
             goto = node.publisher(keys.GOTO)
             goal = PositionGoal(goal_id="g7", x=6.0, y=0.9, position_tolerance_m=0.15)
             probe.spin_until(lambda: bool(goto.put(goal)) and bool(probe.goto), 10, "goto status")
