@@ -140,7 +140,7 @@ def test_goto_walks_to_the_target_and_reports_reached_with_the_3d_lidar_on(
             "--world",
             "corridor",
             "--speed",
-            "4",
+            "10",
             "--set",
             "cloud_enabled=true",
         ):
