@@ -429,10 +429,10 @@ class RayCaster:
         return dist, gid
 
 
-# Azimuths are binned (0.125°) over three turns [-3pi, 3pi), so arcs crossing ±pi need no
+# Azimuths are binned (0.25°) over three turns [-3pi, 3pi), so arcs crossing ±pi need no
 # care; an arc and a ray sharing a bin count as meeting (conservative: at worst a needless
 # candidate, never a missed one).
-_AZ_BINS = 2880  # bins per turn
+_AZ_BINS = 1440  # bins per turn
 
 
 def _azimuth_bin(dirs: FloatArray) -> npt.NDArray[np.int64]:

@@ -13,7 +13,7 @@ a non-zero `CMD_VEL` cancels it).
 
 Modes: `realtime` paces simulated time to the wall clock; `speed` runs `speed_factor` times
 faster (a huge factor = as fast as the machine allows); `lockstep` advances one control period
-only after a `CMD_VEL` stamped at or after the period's start has arrived. Lockstep protocol:
+only after the controller's `CMD_VEL` for it has arrived. Lockstep protocol:
 at each period start T the simulator publishes Clock (stamp T) and then Pose (stamp T) and
 waits up to `lockstep_timeout_s` (wall) for a command with T <= `header.stamp_ns` < T + period
 (the period's answer; an older one is late, a later one is on a foreign clock); it then
