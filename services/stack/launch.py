@@ -12,7 +12,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+import cv2
 import msgspec
+import numpy as np
 
 from proto import keys
 from proto.messages import PositionGoal
@@ -60,9 +62,25 @@ def load_world(world: str) -> Any:
     return sim_world.load_world(world)
 
 
-def world_goal(world: Any) -> tuple[float, float]:
-    gx, gy = world.goal[:2]
-    return float(gx), float(gy)
+def world_goal(
+    world: Any, clearance_m: float = 0.6, resolution_m: float = 0.1
+) -> tuple[float, float]:
+    """The world's default goal; a world built from a map file has none, so its goal is the
+    free point farthest from the start among those reachable with `clearance_m` to spare."""
+    if world.goal is not None:
+        gx, gy = world.goal[:2]
+        return float(gx), float(gy)
+    dist, (ox, oy) = world.distance_field(resolution_m, clearance_m + resolution_m)
+    free = (dist >= clearance_m).astype(np.uint8)
+    _, labels = cv2.connectedComponents(free, connectivity=8)
+    sx, sy = world.start[:2]
+    start_label = labels[int((sy - oy) / resolution_m), int((sx - ox) / resolution_m)]
+    if start_label == 0:
+        raise ValueError(f"world {world.name}: the start has less than {clearance_m} m clearance")
+    iy, ix = np.nonzero(labels == start_label)
+    x, y = ox + (ix + 0.5) * resolution_m, oy + (iy + 0.5) * resolution_m
+    far = int(np.argmax(np.hypot(x - sx, y - sy)))
+    return float(x[far]), float(y[far])
 
 
 def default_goal(world: str, goal_id: str) -> PositionGoal:
@@ -88,6 +106,14 @@ def overrides_for(
     if start is not None:
         sim.append(f"start=[{start[0]}, {start[1]}, {start[2]}]")
     mapper: list[str] = []
+    if map_mode == "live":  # the live grid spans the world with 2 m to spare on every side
+        xmin, ymin, xmax, ymax = load_world(world).bounds()
+        mapper += [
+            f"origin_x={xmin - 2.0}",
+            f"origin_y={ymin - 2.0}",
+            f"width_m={xmax - xmin + 4.0}",
+            f"height_m={ymax - ymin + 4.0}",
+        ]
     if map_mode == "static":  # the mapper serves the world as the simulator builds it
         grid_file = run_dir / STATIC_MAP_NAME
         write_static_map(world, grid_file)
