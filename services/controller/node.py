@@ -98,6 +98,7 @@ class ControllerNode:
         node.subscribe(keys.GOAL, self.on_goal, mode="queue", depth=16)
         node.subscribe(keys.CLOCK, self.on_clock, mode="latest")
         self._sim_started = False
+        self._last_state = "idle"
         node.every(1.0 / cfg.rate_hz, self.on_tick)
         node.every(0.005, self.on_wall, wall=True)
 
@@ -133,7 +134,11 @@ class ControllerNode:
             return  # the same path again (a latched re-delivery)
         self._path_id = ident
         if msg.status != "ok":
-            self.follower.clear_path(f"planner: {msg.status}: {msg.message}".rstrip(": "))
+            # A refused new goal leaves the current path alone; a failed replan of the goal
+            # being followed (or a failure while idle) stops the robot.
+            underway = self._last_state in ("following", "stopped_by_gate", "blocked")
+            if not underway or msg.goal_id == self.follower.goal_id:
+                self.follower.clear_path(f"planner: {msg.status}: {msg.message}".rstrip(": "))
             return
         try:
             pts = msg.waypoints.to_numpy((None, 2))
@@ -215,6 +220,7 @@ class ControllerNode:
             )
         )
         self._last_cmd_wall = time.monotonic()
+        self._last_state = d.state
         self.status_pub.put(
             ControllerStatus(
                 header=Header(stamp_ns=now_ns),

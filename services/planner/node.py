@@ -115,8 +115,10 @@ class PlannerNode:
         self._try_pending()
 
     def on_goal(self, goal: PositionGoal, key: str) -> None:
+        # The current goal stays active until the new one has a path: a goal that cannot be
+        # planned (inside an obstacle, off the map, unreachable) is refused with its status
+        # and leaves the robot on its way, as an action server refuses a bad goal.
         self.pending = goal
-        self.active = None
         self._try_pending()
 
     def on_status(self, msg: ControllerStatus, key: str) -> None:
@@ -176,7 +178,8 @@ class PlannerNode:
             )
         else:
             self.node.values["failures"] += 1
-            self.active = None
+            if replan:  # the goal being followed can no longer be reached safely
+                self.active = None
             log.warning("goal %s: %s: %s", goal.goal_id, path.status, path.message)
         self.paths.put(path)
 
