@@ -686,13 +686,17 @@ def occupied_boxes(occupied: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
 
 
 def world_from_map(grid: GridMap, start: Sequence[float] | None = None, name: str = "map") -> World:
-    """A world whose obstacles are exactly the grid's occupied cells (merged into boxes).
+    """A world whose obstacles are exactly the grid's occupied cells (merged into boxes, along
+    rows or along columns, whichever gives fewer).
 
     Unknown cells are left free. The start pose is `start` (x, y[, yaw]) or the centre of the
     free cell farthest from any occupied one.
     """
     occ = grid.occupied()
     rects = occupied_boxes(occ)
+    by_columns = occupied_boxes(occ.T)[:, [1, 0, 3, 2]]  # merged along columns instead
+    if len(by_columns) < len(rects):
+        rects = by_columns
     res = grid.resolution_m
     c, s = math.cos(grid.origin_yaw), math.sin(grid.origin_yaw)
     lx = (rects[:, 0] + rects[:, 2] / 2) * res

@@ -226,3 +226,13 @@ def test_npy_map_world_needs_and_uses_resolution(tmp_path: Path) -> None:
     assert w.start == (1.0, 1.0, 0.0)
     # Rows 5..7 and columns 5..14 at 0.5 m: the block spans x 2.5..7.5, y 2.5..4.0.
     assert w.distance_to_obstacles(np.array([[5.0, 3.25]]))[0] == pytest.approx(-0.75)
+
+
+def test_map_world_merges_along_columns_when_that_gives_fewer_boxes() -> None:
+    occ = np.zeros((30, 30), dtype=np.int8)
+    for k, col in enumerate(range(2, 28, 3)):  # vertical bars of different heights
+        occ[2 : 5 + 2 * k, col] = 100
+    grid = GridMap(occupancy=occ, resolution_m=0.1)
+    w = world_from_map(grid, start=(0.05, 29 * 0.1))
+    assert len(w.boxes) == 9  # one per bar (row merging would need many more)
+    assert np.array_equal(w.to_grid(0.1, grid.bounds()).occupied(), grid.occupied())
