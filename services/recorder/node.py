@@ -2,18 +2,23 @@
 
     python -m services.recorder [--set path=runs/x.mcap] [--set rotate_size_mb=512] ...
 
-Samples are taken off the Zenoh threads by the node's raw subscription (an unbounded-order
-queue, copied payload plus receive wall time) and written on the node's loop by `RunWriter`:
-decoded strictly, stored as JSON, or quarantined raw when they do not decode. Chunks are closed
-at least every `flush_period_s`; SIGINT/SIGTERM stop the intake, write what is still queued,
-finish the file with its summary and index, print what was written and exit 0.
+Samples are taken off the Zenoh threads by the node's raw subscription (copied payload plus
+receive wall time, in arrival order), decoded strictly and JSON-encoded on the node's loop
+(`RunWriter.prepare`; a sample that does not decode is bound for quarantine), then appended to
+the MCAP file by a file thread (`RunWriter.append`), so chunk compression and disk writes
+overlap with decoding. Chunks are closed at least every `flush_period_s`; SIGINT/SIGTERM keep
+receiving for `linger_s`, stop the intake, write what is still queued, finish the file with its
+summary and index, print what was written and exit 0.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import sys
+import threading
 import time
+from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Annotated, Literal
@@ -25,6 +30,7 @@ from services.recorder.reader import KeyFilter
 from services.recorder.writer import (
     Compression,
     FileStats,
+    Prepared,
     RecorderFileError,
     RunWriter,
     default_path,
@@ -33,10 +39,12 @@ from services.runtime.config import ConfigError
 from services.runtime.node import Node, RawSubscription
 from services.runtime.service import load_all, standard_parser
 
+log = logging.getLogger("footpath.recorder")
+
 PositiveF = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegF = Annotated[float, msgspec.Meta(ge=0.0)]
 
-_TICK_EVERY: int = 2048  # samples between flush-period checks inside a long drain
+_TICK_EVERY: int = 256  # samples between flush-period checks inside a long backlog
 
 
 class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -52,8 +60,95 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     rotate_duration_s: NonNegF = 0.0  # start a new file after this long (0 = never)
     max_queue: Annotated[int, msgspec.Meta(ge=1)] = 1_000_000  # samples buffered before loss
     summary: Literal["text", "json", "none"] = "text"  # what to print at exit
+    file_thread: bool = True  # append to the file on a second thread (see FileThread)
     exclude: tuple[str, ...] = ()  # key expressions not to record (default: record everything)
     linger_s: NonNegF = 0.3  # keep receiving this long after SIGINT/SIGTERM (samples in flight)
+
+
+class FileThread:
+    """Appends prepared samples to the run's files on its own thread.
+
+    The node's loop decodes and JSON-encodes; this thread builds MCAP records, and while it
+    compresses a chunk or writes to disk (both release the GIL) the loop goes on decoding, so
+    the two overlap on a second core. It also closes chunks on time and rotates files.
+    """
+
+    def __init__(self, writer: RunWriter) -> None:
+        self.writer = writer
+        self.queue: deque[Prepared] = deque()
+        self.written = 0
+        self.last_written_ns = 0  # wall time the last sample was appended
+        self.error: BaseException | None = None
+        self._wake = threading.Event()
+        self._stopping = False
+        self._thread = threading.Thread(target=self._run, name="recorder file", daemon=True)
+        self._thread.start()
+
+    def put(self, item: Prepared) -> None:
+        self.queue.append(item)
+        if not self._wake.is_set():
+            self._wake.set()
+
+    def _run(self) -> None:
+        q, w = self.queue, self.writer
+        n = 0
+        try:
+            while True:
+                try:
+                    item = q.popleft()
+                except IndexError:
+                    w.tick()
+                    if self._stopping and not q:
+                        return
+                    self._wake.clear()
+                    if not q:
+                        self._wake.wait(0.05)
+                    continue
+                w.append(item)
+                n += 1
+                self.written = n
+                self.last_written_ns = time.time_ns()
+                if n % _TICK_EVERY == 0:  # a long backlog must still close chunks in time
+                    w.tick()
+        except BaseException as exc:  # a failing disk: reported by the node, not swallowed
+            self.error = exc
+            log.exception("recorder: writing %s failed", w.path)
+
+    def alive(self) -> bool:
+        return self._thread.is_alive()
+
+    def finish(self) -> None:
+        """Append everything queued, then stop the thread."""
+        self._stopping = True
+        self._wake.set()
+        self._thread.join()
+
+
+class SyncFiles:
+    """The same interface as `FileThread`, appending on the caller's thread (no overlap)."""
+
+    def __init__(self, writer: RunWriter) -> None:
+        self.writer = writer
+        self.queue: deque[Prepared] = deque()  # always empty
+        self.written = 0
+        self.last_written_ns = 0
+        self.error: BaseException | None = None
+
+    def put(self, item: Prepared) -> None:
+        self.writer.append(item)
+        self.written += 1
+        self.last_written_ns = time.time_ns()
+        if self.written % _TICK_EVERY == 0:
+            self.writer.tick()
+
+    def tick(self) -> None:
+        self.writer.tick()
+
+    def alive(self) -> bool:
+        return True
+
+    def finish(self) -> None:
+        self.writer.tick()
 
 
 class Recorder:
@@ -77,7 +172,6 @@ class Recorder:
         self.max_backlog = 0
         self.started_wall_ns = time.time_ns()
         self.first_log_ns = 0  # receive time of the first sample
-        self.last_written_ns = 0  # wall time the last sample was written
         self._since_tick = 0
         self.excluded = 0
         try:  # a KeyFilter that matches the excluded keys
@@ -87,6 +181,9 @@ class Recorder:
         key_expr = keys.everything("*" if cfg.all_robots else node.robot)
         self.sub: RawSubscription = node.subscribe_raw(
             key_expr, self._on_sample, depth=cfg.max_queue
+        )
+        self.files: FileThread | SyncFiles = (
+            FileThread(self.writer) if cfg.file_thread else SyncFiles(self.writer)
         )
         node.every(0.1, self._on_timer, wall=True)
         print(f"recorder: writing {self.writer.path} ({key_expr})", flush=True)
@@ -98,24 +195,30 @@ class Recorder:
         if self.received == 0:
             self.first_log_ns = log_ns
         self.received += 1
-        if not self.writer.write(key, payload, log_ns):
+        item = self.writer.prepare(key, payload, log_ns)
+        if type(item) is not tuple:
             self.quarantined += 1
-        self.last_written_ns = time.time_ns()
+        self.files.put(item)
         self._since_tick += 1
-        if self._since_tick >= _TICK_EVERY:  # a long drain must still close chunks in time
+        if self._since_tick >= _TICK_EVERY:
             self._since_tick = 0
             self.backlog_check()
-            self.writer.tick()
 
     def backlog_check(self) -> None:
-        backlog = len(self.sub._buf)  # samples received but not yet written
+        # Samples received but not yet in the file: in the intake queue or the file queue.
+        backlog = len(self.sub._buf) + len(self.files.queue)
         self.max_backlog = max(self.max_backlog, backlog)
 
     def _on_timer(self, now_ns: int) -> None:
         self.backlog_check()
-        self.writer.tick()
+        if isinstance(self.files, SyncFiles):
+            self.files.tick()
+        if not self.files.alive():
+            self.node.level = "error"
+            self.node.status_message = f"writing failed: {self.files.error}"
+            self.node.stop()
         v = self.node.values
-        v["messages"] = float(self.received)  # written to the file (or its quarantine)
+        v["messages"] = float(self.files.written)  # in the file (or its quarantine)
         v["excluded"] = float(self.excluded)
         v["quarantined"] = float(self.quarantined)
         v["lost"] = float(self.sub.overflow)
@@ -133,6 +236,7 @@ class Recorder:
             self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
         self.sub.undeclare()
         self.sub._drain()
+        self.files.finish()
         files = self.writer.close()
         if self.cfg.summary != "none":
             print(self.summary_text(files) if self.cfg.summary == "text" else
@@ -158,7 +262,7 @@ class Recorder:
             "excluded": self.excluded,
             "max_backlog": self.max_backlog,
             "first_received_ns": self.first_log_ns,
-            "last_written_ns": self.last_written_ns,  # wall time, for throughput figures
+            "last_written_ns": self.files.last_written_ns,  # wall time, for throughput figures
         }
 
     def summary_text(self, files: list[FileStats]) -> str:

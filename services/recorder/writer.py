@@ -226,6 +226,20 @@ class _Route:
     schema_name: str
 
 
+@dataclass(frozen=True)
+class Quarantine:
+    """A sample bound for the quarantine channel, and why."""
+
+    key: str
+    payload: bytes
+    log_time_ns: int
+    reason: str
+
+
+# A sample ready for the file: (key, log ns, publish ns, seq, JSON, route), or a quarantine.
+Prepared = tuple[str, int, int, int, bytes, _Route] | Quarantine
+
+
 def _reason(tp: type[Message], payload: bytes, key: str) -> str:
     """The codec's own wording of why `payload` is not a valid `tp`."""
     try:
@@ -307,33 +321,45 @@ class RunWriter:
         return route  # type: ignore[return-value]
 
     def write(self, key: str, payload: bytes, log_time_ns: int) -> bool:
-        """Record one sample; returns False if it went to quarantine.
+        """Record one sample; returns False if it went to quarantine."""
+        return self.append(self.prepare(key, payload, log_time_ns))
+
+    def prepare(self, key: str, payload: bytes, log_time_ns: int) -> Prepared:
+        """Decode and JSON-encode one sample (no file access, so it may run on another thread
+        than `append`): a `(key, log ns, publish ns, seq, json, route)` tuple, or a
+        `Quarantine` when the sample does not decode under its key's type.
+        """
+        route = self._routes.get(key) or self._route(key)
+        if route is None:
+            return Quarantine(key, payload, log_time_ns, "no message type is registered for key")
+        try:
+            # The same strict decoder `codec.decode_as` uses, minus its per-call lookups.
+            msg = route.decoder.decode(payload)
+        except (msgspec.DecodeError, ValueError, TypeError):
+            return Quarantine(key, payload, log_time_ns, _reason(route.type, payload, key))
+        header = getattr(msg, "header", None)
+        if header is not None:
+            return (key, log_time_ns, header.stamp_ns, header.seq & _U32, _json_encode(msg), route)
+        return (key, log_time_ns, log_time_ns, 0, _json_encode(msg), route)
+
+    def append(self, item: Prepared) -> bool:
+        """Add a prepared sample to the file; returns False if it went to quarantine.
 
         This is the recorder's per-sample hot path, hence the inlined bookkeeping.
         """
         f = self._file
         if f is None:
             raise RecorderFileError("the run is closed")
-        route = self._routes.get(key) or self._route(key)
-        if route is None:
-            self._quarantine(key, payload, log_time_ns, "no message type is registered for key")
+        if type(item) is not tuple:
+            assert isinstance(item, Quarantine)
+            self._quarantine(item.key, item.payload, item.log_time_ns, item.reason)
             return False
-        try:
-            # The same strict decoder `codec.decode_as` uses, minus its per-call lookups.
-            msg = route.decoder.decode(payload)
-        except (msgspec.DecodeError, ValueError, TypeError):
-            self._quarantine(key, payload, log_time_ns, _reason(route.type, payload, key))
-            return False
-        header = getattr(msg, "header", None)
-        if header is not None:
-            pub_ns, seq = header.stamp_ns, header.seq & _U32
-        else:
-            pub_ns, seq = log_time_ns, 0
+        key, log_time_ns, pub_ns, seq, data, route = item
         ch = f.channels.get(key)
         if ch is None:
             tp = route.type
             ch = f.channel(key, route.schema_name, lambda: codec.json_schema_bytes(tp))
-        f.writer.add_message(ch, log_time_ns, _json_encode(msg), pub_ns, seq)
+        f.writer.add_message(ch, log_time_ns, data, pub_ns, seq)
         if not f.dirty:
             f.mark_dirty()
         cs = f.stats.channels.get(key)

@@ -28,13 +28,14 @@ from proto import codec, keys
 from proto.arrays import Array
 from proto.messages import Diagnostics, Header, OccupancyGrid
 from services.recorder import loadgen
+from services.recorder.node import FileThread
 from services.recorder.reader import iter_raw
 from services.recorder.writer import RunWriter
 from services.runtime.node import open_session
 from tests import support
 from tests.bench.harness import Report, Stats
 
-N_SCANS = 250_000
+N_SCANS = 150_000
 OFFERED_HZ = 50_000
 N_GRIDS = 40
 
@@ -74,21 +75,30 @@ class _Watch:
         self.session.close()
 
 
-def _recorder_run(endpoint: str, out: Path, profile: str, count: int, rate_hz: float) -> dict:
+def _recorder_run(
+    endpoint: str, out: Path, profile: str, count: int, rate_hz: float, *settings: str
+) -> dict:
     watch = _Watch(endpoint)
     try:
-        return _recorder_run_watched(endpoint, out, profile, count, rate_hz, watch)
+        return _recorder_run_watched(endpoint, out, profile, count, rate_hz, watch, settings)
     finally:
         watch.close()
 
 
 def _recorder_run_watched(
-    endpoint: str, out: Path, profile: str, count: int, rate_hz: float, watch: _Watch
+    endpoint: str,
+    out: Path,
+    profile: str,
+    count: int,
+    rate_hz: float,
+    watch: _Watch,
+    settings: tuple[str, ...],
 ) -> dict:
+    extra = [a for st in settings for a in ("--set", st)]
     rec = support.python_process(
         ["-m", "services.recorder", "--connect", endpoint, "--set", f'path="{out}"',
          "--set", 'summary="json"', "--set", "runtime.diagnostics_period_s=0.25",
-         "--set", 'exclude=["footpath/*/recorder/diagnostics"]']
+         "--set", 'exclude=["footpath/*/recorder/diagnostics"]', *extra]
     )  # fmt: skip
     assert rec.stdout is not None
     first = rec.stdout.readline().decode()
@@ -171,6 +181,10 @@ def run(report: Report) -> None:
         raw1 = raw_rate()
         flat = _recorder_run(endpoint, tmp / "flat.mcap", "scan", N_SCANS, 0)
         raw2 = raw_rate()
+        flat_sync = _recorder_run(
+            endpoint, tmp / "flat_sync.mcap", "scan", N_SCANS, 0, "file_thread=false"
+        )
+        raw3 = raw_rate()
         grids_e2e = _recorder_run(endpoint, tmp / "grids.mcap", "grid", N_GRIDS, 0)
 
     report.heading("Sustained 1 KB throughput, zero loss (recorder process vs raw mcap Writer)")
@@ -178,6 +192,7 @@ def run(report: Report) -> None:
     for name, r, peer_rate in (
         ("offered 50 000 msg/s", paced, (raw0 + raw1) / 2),
         ("offered flat out", flat, (raw1 + raw2) / 2),
+        ("offered flat out, file_thread=false", flat_sync, (raw2 + raw3) / 2),
     ):
         rows.append([
             name, f"{r['send_rate']:,.0f}", f"{r['sent']:,}", f"{r['recorded']:,}", r["lost"],
@@ -210,14 +225,26 @@ def run(report: Report) -> None:
     def peer_small() -> None:
         _raw_writer_rate(scan_json, n_small, tmp / "raw_small.mcap")
 
+    def ours_threaded() -> None:
+        w = RunWriter(tmp / f"small_{next(counter)}.mcap")
+        files = FileThread(w)
+        for i in range(n_small):
+            files.put(w.prepare(keys.SCAN.key(), scan_packed[i % 1000], 1 + i))
+        files.finish()
+        w.close()
+
     s_ours, s_peer = _alternate(ours_small, peer_small, 3)
+    s_thr, s_peer2 = _alternate(ours_threaded, peer_small, 3)
     report.heading("1 KB messages in-process: the recorder's writer vs the raw mcap Writer")
     report.table(
         ["path", "msg/s", "µs per message", "ours vs raw"],
         [
-            ["ours: RunWriter.write (decode + JSON + MCAP + fsync)",
+            ["ours: RunWriter.write (decode + JSON + MCAP + fsync), one thread",
              f"{n_small / s_ours.median:,.0f}", f"{s_ours.median / n_small * 1e6:.2f}",
              f"{s_peer.median / s_ours.median:.2f}×"],
+            ["ours: prepare on this thread, append on a FileThread",
+             f"{n_small / s_thr.median:,.0f}", f"{s_thr.median / n_small * 1e6:.2f}",
+             f"{s_peer2.median / s_thr.median:.2f}×"],
             ["raw mcap Writer, JSON pre-encoded (+ fsync)", f"{n_small / s_peer.median:,.0f}",
              f"{s_peer.median / n_small * 1e6:.2f}", "1.00×"],
         ],
