@@ -195,11 +195,15 @@ def test_kill_9_loses_at_most_the_last_second_and_a_new_run_gets_a_new_file(
     assert path.stat().st_size == size_after_kill, "the killed run's file is left alone"
 
 
+@pytest.mark.parametrize("file_thread", ["true", "false"])
 def test_garbage_is_quarantined_and_counted_while_recording_goes_on(
-    router_endpoint: str, runtime: RuntimeConfig, tmp_path: Path, diag: DiagWatch
+    router_endpoint: str, runtime: RuntimeConfig, tmp_path: Path, diag: DiagWatch, file_thread: str
 ) -> None:
     rec, path = start_recorder(
-        router_endpoint, f'path="{tmp_path / "q.mcap"}"', 'exclude=["footpath/*/recorder/**"]'
+        router_endpoint,
+        f'path="{tmp_path / "q.mcap"}"',
+        'exclude=["footpath/*/recorder/**"]',
+        f"file_thread={file_thread}",
     )
     garbage = [
         (keys.POSE.key(), b"\xc1\xc1 not msgpack"),
