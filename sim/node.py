@@ -19,8 +19,8 @@ waits up to `lockstep_timeout_s` (wall) for a command with T <= `header.stamp_ns
 (the period's answer; an older one is late, a later one is on a foreign clock); it then
 simulates [T, T + period) with that command. If none arrives in time it counts a missed
 deadline (`lockstep_missed` in diagnostics, and a log line) and simulates the period with zero
-velocity. Until the first command ever arrives, it waits up to `lockstep_start_timeout_s` per
-period, so a slow start costs wall time but not simulated time. While a `goto` walk is active
+velocity. Until a first period has been answered it waits up to `lockstep_start_timeout_s`
+per period, so a slow start costs wall time but not simulated time. While a `goto` walk is active
 the walker drives and lockstep does not wait. Simulated time starts at `start_time_s` (1 s).
 """
 
@@ -78,7 +78,7 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     cloud_enabled: bool = False
     cloud_rate_hz: Pos = 5.0
     lockstep_timeout_s: Pos = 1.0  # wall seconds to wait for each period's command
-    lockstep_start_timeout_s: Pos = 10.0  # the same, before the first command ever arrived
+    lockstep_start_timeout_s: Pos = 10.0  # the same, until a first period has been answered
     goto_speed_mps: Pos = 0.5
     goto_turn_rate_radps: Pos = 0.6
 
@@ -123,6 +123,7 @@ class SimNode:
         self.goto_pub = node.publisher(keys.GOTO_STATUS, latched=True)
         self.last_cmd: VelocityCommand | None = None
         self.commands = 0
+        self.answered = 0  # lockstep periods that got their command in time
         self.missed = 0
         self.contacts = 0
         self._contact_period = -1
@@ -264,18 +265,19 @@ class SimNode:
     def _drive_walker(self) -> None:
         if not self.walker.active:
             return
-        was_active = True
         cmd = self.walker.update(self.sim.pose(), self.sim.time_ns)
         if cmd is not None:
             self.sim.set_command(*cmd)
-        if was_active and not self.walker.active:
+        if not self.walker.active:
             log.info("goto %s: %s", self.walker.state, self.walker.message)
             self._publish_goto()
 
     def _await_command(self, period_start_ns: int) -> None:
         """Lockstep: wait for this period's command, then apply it (or zero on timeout)."""
         node = self.node
-        first = self.commands == 0
+        # Until a period has been answered the controller may still be starting (commands
+        # it sends before it follows the simulator's clock carry wall stamps and never count).
+        first = self.answered == 0
         timeout = self.cfg.lockstep_start_timeout_s if first else self.cfg.lockstep_timeout_s
         deadline = time.monotonic() + timeout
 
@@ -298,6 +300,7 @@ class SimNode:
         if ready():
             c = self.last_cmd
             assert c is not None
+            self.answered += 1
             self.sim.set_command(c.vx, c.vy, c.wz)
         elif first:
             self.sim.set_command(0.0, 0.0, 0.0)

@@ -167,16 +167,25 @@ def test_goto_walks_to_the_target_and_reports_reached_with_the_3d_lidar_on(
 
 
 def _lockstep_run(
-    endpoint: str, robot: str, periods: int, delays: dict[int, float]
+    endpoint: str, robot: str, periods: int, delays: dict[int, float], warmup_s: float = 0.0
 ) -> tuple[list[tuple[Any, ...]], list[bytes]]:
     """Drive a lockstep sim: answer each Clock with a command that depends only on its step;
-    sleep `delays[step]` wall seconds before answering some of them (a loaded machine)."""
+    sleep `delays[step]` wall seconds before answering some of them (a loaded machine). For
+    the first `warmup_s` wall seconds, send wall-stamped commands instead (a controller that
+    does not follow the simulator's clock yet)."""
     rt = runtime_for(endpoint, robot=robot)
     with Node("probe", rt) as node:
         probe = Probe(node)
         cmd_pub = node.publisher(keys.CMD_VEL, express=True)
+        first_clock: list[float] = []
+        pending: list[Clock] = []
 
-        def answer(clock: Clock, key: str) -> None:
+        def warming() -> bool:
+            return warmup_s > 0 and (
+                not first_clock or time.monotonic() - first_clock[0] < warmup_s
+            )
+
+        def answer(clock: Clock) -> None:
             k = clock.step
             if k in delays:
                 time.sleep(delays[k])
@@ -189,7 +198,23 @@ def _lockstep_run(
                 )
             )
 
-        node.subscribe(keys.CLOCK, answer, mode="queue")
+        def on_clock(clock: Clock, key: str) -> None:
+            if not first_clock:
+                first_clock.append(time.monotonic())
+            pending.append(clock)
+            if not warming():
+                while pending:
+                    answer(pending.pop(0))
+
+        def tick(now_ns: int) -> None:
+            if warming():  # commands on the wall clock, from before the simulator starts
+                cmd_pub.put(VelocityCommand(header=Header(stamp_ns=time.time_ns()), vx=0.3))
+            else:
+                while pending:
+                    answer(pending.pop(0))
+
+        node.every(0.05, tick, wall=True)
+        node.subscribe(keys.CLOCK, on_clock, mode="queue")
         end = T0_NS + periods * 50_000_000
         with sim_process(
             endpoint,
@@ -220,10 +245,14 @@ def _lockstep_run(
 def test_lockstep_runs_are_bit_for_bit_repeatable(router_endpoint: str) -> None:
     periods = 80  # 4 s of simulated time
     poses_a, scans_a = _lockstep_run(router_endpoint, "ls_a", periods, {})
-    poses_b, scans_b = _lockstep_run(router_endpoint, "ls_b", periods, {5: 0.3, 30: 0.5, 31: 0.2})
+    # Run b answers late several times, and its "controller" starts on the wall clock for
+    # longer than the 2 s lockstep timeout: neither may change a single bit.
+    poses_b, scans_b = _lockstep_run(
+        router_endpoint, "ls_b", periods, {5: 0.3, 30: 0.5, 31: 0.2}, warmup_s=2.5
+    )
     assert len(poses_a) == periods * 5 + 1  # 100 Hz poses, from t = 0
     assert [p[0] for p in poses_a] == [T0_NS + k * 10_000_000 for k in range(periods * 5 + 1)]
-    assert poses_a == poses_b  # exact floats, although run b answered late several times
+    assert poses_a == poses_b  # exact floats
     assert scans_a == scans_b
     travelled = math.hypot(poses_a[-1][1] - poses_a[0][1], poses_a[-1][2] - poses_a[0][2])
     assert travelled > 1.0  # the commands really moved the robot
