@@ -40,6 +40,29 @@ class PlanResult:
     min_clearance_m: float  # least distance from the path to an obstacle edge
 
 
+MAX_GRID_CELLS = 100_000_000  # 10 km x 10 km at 1 m, or 500 m x 500 m at 5 cm
+
+
+def usable_grid(msg: CostGrid) -> bool:
+    """A cost grid the planner can use: 2-D uint8 with at least one cell, not absurdly large."""
+    shape = msg.data.shape
+    return (
+        msg.data.dtype == "|u1"
+        and len(shape) == 2
+        and min(shape) > 0
+        and shape[0] * shape[1] <= MAX_GRID_CELLS
+    )
+
+
+def usable_circles(msg: CircleSet) -> bool:
+    """Centres (N, 2) and radii (N,) of one N, all finite, radii non-negative."""
+    c, r = msg.centers.shape, msg.radii.shape
+    if len(c) != 2 or c[1] != 2 or r != (c[0],):
+        return False
+    centers, radii = circle_arrays(msg)
+    return bool(np.isfinite(centers).all() and np.isfinite(radii).all() and (radii >= 0).all())
+
+
 class GridFrame:
     """World <-> cell conversion for a grid message (origin = corner of cell (0, 0))."""
 

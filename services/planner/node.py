@@ -1,24 +1,22 @@
-"""Planner node: goals in, strictly safe paths out, replanning when the map makes a path unsafe.
+"""Planner node: plans on goals, keeps the path safe as the map changes, answers plan requests.
 
-    python -m services.planner --connect tcp/127.0.0.1:7447
+    python -m services.planner [--config STACK.toml] [--set key=value] [--connect EP]
 
-On a `PositionGoal` it plans from the latest pose on the latest map with the goal's planner:
-A* on the mapper's cost grid, or an OMPL planner among the mapper's circles. The `Path` is
-published (latched, so a controller that restarts gets it at once) with its statistics and a
-status; failures are paths too (`goal_in_collision`, `no_path`, ...) with a clear message. On
-every map update the remaining part of the path is checked against the new map and replanned
-only when it has become unsafe; a controller reporting `blocked` also triggers a replan. The
-`plan` queryable answers `PlanRequest`s from other clients on the same latest map.
+- On a `PositionGoal` (keys.GOAL) it plans from the latest pose (keys.POSE) with the goal's
+  planner: A* (`astar`, `astar_thesis`) on the latest cost grid (keys.COSTMAP) or an OMPL
+  planner among the latest circles (keys.CIRCLES). The goal waits until a pose and the map it
+  needs have arrived. The result, success or failure, is published on keys.PATH (latched)
+  with its statistics, status and message.
+- On each map update the part of the current path still ahead of the robot is re-checked;
+  the node replans only when it has become unsafe (and every `replan_period_s` if set).
+- A controller status `blocked` for the current goal triggers a replan; `reached` ends it.
+- keys.PLAN answers `PlanRequest`s on the latest maps without touching the current goal.
 """
 
 from __future__ import annotations
 
 import logging
-import math
-import sys
-import time
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import msgspec
 import numpy as np
@@ -36,244 +34,301 @@ from proto.messages import (
     PlanRequest,
     PositionGoal,
 )
-from services.planner import core, sampling
-from services.planner.errors import PlanningError
+from services.planner.astar import AStarGrid, AStarOptions
+from services.planner.errors import InvalidRequest, PlanningError
+from services.planner.plan import (
+    GRID_PLANNERS,
+    GridFrame,
+    PlanOutcome,
+    circle_path_safe,
+    grid_path_safe,
+    plan_astar,
+    plan_circles,
+    remaining_path,
+)
+from services.planner.sampling import CircleIndex, SamplingOptions
 from services.runtime.node import Node
 from services.runtime.service import service_main
 
 log = logging.getLogger("footpath.planner")
 
+CLEARANCE_CAP_M = 1.0e6  # reported when a world has no obstacles (messages carry finite floats)
+
 
 class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Settings of the `[planner]` table."""
+    """Settings of the planner node (`[planner]` table)."""
 
-    margin_m: float = 0.35  # sampling planners: least distance from path to any circle edge
-    astar_weight: float = 3.0  # graded-cost weight of A* (0 = shortest path)
-    unknown_cost: int = -1  # cost of unknown cells for A*: -1 impassable, 0..252 graded
-    time_limit_s: float = 1.0  # sampling planners' budget per plan
-    max_iterations: int = 0  # 0 = time budget only
-    seed: int = 1
-    range_m: float = 1.0  # RRT-family step
-    replan_period_s: float = 0.0  # also replan every period while following (0 = only when unsafe)
-    blocked_replan_s: float = 2.0  # least stack time between replans caused by `blocked`
-    check_step_m: float = 0.05  # spacing of the remaining-path safety check
+    weight: float = 3.0  # A*: graded-cost weight (step cost = length × (1 + weight·c/252))
+    unknown_cost: int = -1  # A*: cost given to unknown cells, -1 = impassable
+    margin_m: float = -1.0  # sampling margin, m; -1 = the CircleSet's own margin_m
+    time_limit_s: float = 0.5  # sampling time budget per plan
+    max_iterations: int = 0  # sampling iteration budget (0 = time only)
+    range_m: float = 2.0  # RRT-family steering step, m
+    seed: int = 0
+    replan_period_s: float = 0.0  # replan the active goal this often (0 = only when unsafe)
+    check_on_map_update: bool = True  # re-check the remaining path on every map update
 
 
-@dataclass
-class _Active:
-    goal: PositionGoal
-    waypoints: npt.NDArray[np.float64]  # (N, 2)
-    planner: str
-    planned_ns: int
-    index: int = 0  # segment the robot is on
+class _Maps:
+    """The latest maps, with their prepared planning structures (built lazily, once each)."""
+
+    def __init__(self, cfg: PlannerConfig) -> None:
+        self.cfg = cfg
+        self.costmap: CostGrid | None = None
+        self.circles: CircleSet | None = None
+        self._grid: dict[str, AStarGrid] = {}
+        self._index: dict[float, CircleIndex] = {}
+
+    def set_costmap(self, msg: CostGrid) -> None:
+        self.costmap, self._grid = msg, {}
+
+    def set_circles(self, msg: CircleSet) -> None:
+        self.circles, self._index = msg, {}
+
+    def frame(self) -> GridFrame:
+        m = self._need_costmap()
+        h, w = m.data.shape
+        return GridFrame(m.resolution_m, m.origin.x, m.origin.y, m.origin.yaw, w, h)
+
+    def costs(self) -> npt.NDArray[np.uint8]:
+        return self._need_costmap().data.to_numpy((None, None)).astype(np.uint8)
+
+    def _need_costmap(self) -> CostGrid:
+        if self.costmap is None:
+            raise InvalidRequest("no cost grid received yet (keys.COSTMAP)")
+        return self.costmap
+
+    def grid(self, planner: str) -> AStarGrid:
+        if planner not in self._grid:
+            unknown = None if self.cfg.unknown_cost < 0 else self.cfg.unknown_cost
+            opts = AStarOptions(
+                weight=self.cfg.weight,
+                unknown_cost=unknown,
+                variant="thesis" if planner == "astar_thesis" else "strict",
+            )
+            self._grid[planner] = AStarGrid(self.costs(), opts)
+        return self._grid[planner]
+
+    def margin(self, requested: float | None) -> float:
+        if requested is not None:
+            return requested
+        if self.cfg.margin_m >= 0:
+            return self.cfg.margin_m
+        return self._need_circles().margin_m
+
+    def _need_circles(self) -> CircleSet:
+        if self.circles is None:
+            raise InvalidRequest("no circle set received yet (keys.CIRCLES)")
+        return self.circles
+
+    def index(self, margin_m: float) -> CircleIndex:
+        if margin_m not in self._index:
+            c = self._need_circles()
+            centers = c.centers.to_numpy((None, 2))
+            radii = c.radii.to_numpy((None,))
+            self._index[margin_m] = CircleIndex(centers, radii, margin_m, _bounds(c))
+        return self._index[margin_m]
+
+    def has_map_for(self, planner: str) -> bool:
+        return (self.costmap if planner in GRID_PLANNERS else self.circles) is not None
+
+
+def _bounds(c: CircleSet) -> tuple[float, float, float, float]:
+    xmin, ymin, xmax, ymax = c.bounds
+    if xmax > xmin and ymax > ymin:
+        return c.bounds
+    centers = c.centers.to_numpy((None, 2))
+    radii = c.radii.to_numpy((None,))
+    if len(centers) == 0:
+        raise InvalidRequest("circle set has neither circles nor bounds")
+    pad = float(np.max(radii)) + 1.0
+    lo = centers.min(axis=0) - pad
+    hi = centers.max(axis=0) + pad
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def plan_once(
+    maps: _Maps,
+    planner: str,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    *,
+    margin_m: float | None = None,
+    seed: int | None = None,
+    time_limit_s: float | None = None,
+    max_iterations: int | None = None,
+) -> PlanOutcome:
+    """Plan on the latest maps; raises a PlanningError (InvalidRequest when a map is missing)."""
+    cfg = maps.cfg
+    if planner in GRID_PLANNERS:
+        return plan_astar(
+            maps.costs(), maps.frame(), start, goal, grid=maps.grid(planner), planner=planner
+        )
+    margin = maps.margin(margin_m)
+    opts = SamplingOptions(
+        planner=planner,
+        margin_m=margin,
+        seed=cfg.seed if seed is None else seed,
+        time_limit_s=cfg.time_limit_s if time_limit_s is None else time_limit_s,
+        max_iterations=cfg.max_iterations if max_iterations is None else max_iterations,
+        range_m=cfg.range_m,
+    )
+    return plan_circles(maps.index(margin), start, goal, opts)
+
+
+def outcome_to_path(outcome: PlanOutcome, goal_id: str) -> Path:
+    return Path(
+        goal_id=goal_id,
+        status="ok",
+        planner=outcome.planner,
+        waypoints=Array.from_numpy(outcome.waypoints, dtype="<f8"),
+        cost=outcome.cost,
+        length_m=outcome.length_m,
+        planning_time_ms=outcome.planning_time_ms,
+        iterations=outcome.iterations,
+        min_clearance_m=min(outcome.min_clearance_m, CLEARANCE_CAP_M),
+    )
+
+
+def failure_to_path(exc: PlanningError, planner: str, goal_id: str) -> Path:
+    return Path(
+        goal_id=goal_id,
+        status=exc.status,
+        message=str(exc),
+        planner=planner,
+        waypoints=Array.from_numpy(np.zeros((0, 2)), dtype="<f8"),
+    )
 
 
 class PlannerNode:
-    """The planner's state and handlers (bus-free logic lives in `services.planner.core`)."""
+    """The planner's state machine on one Node (all handlers run on the node's loop)."""
 
     def __init__(self, node: Node, cfg: PlannerConfig) -> None:
-        self.node = node
-        self.cfg = cfg
+        self.node, self.cfg = node, cfg
+        self.maps = _Maps(cfg)
+        self.goal: PositionGoal | None = None
+        self.pending = False  # a goal waits for a pose or a map
+        self.path: Path | None = None  # the latest successful path for the active goal
         self.pose: Odometry | None = None
-        self.costmap: CostGrid | None = None
-        self.circles: CircleSet | None = None
-        self.pending: PositionGoal | None = None
-        self.active: _Active | None = None
-        self.last_blocked_replan_ns = 0
-        self.paths = node.publisher(keys.PATH, latched=True)
-        self._grid: core.GridPlanner | None = None
-        self._circles: core.CirclePlanner | None = None
+        self.plans = 0
+        self.pub = node.publisher(keys.PATH, latched=True)
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.CIRCLES, self.on_circles, mode="latest", fetch_latest=True)
         node.subscribe(keys.GOAL, self.on_goal, mode="queue")
-        node.subscribe(keys.CONTROLLER_STATUS, self.on_status, mode="latest")
-        node.serve(keys.PLAN, self.on_request)
+        node.subscribe(keys.CONTROLLER_STATUS, self.on_status, mode="queue")
+        node.serve(keys.PLAN, self.on_plan_request)
         if cfg.replan_period_s > 0:
             node.every(cfg.replan_period_s, self.on_period)
-        node.values.update(plans=0.0, replans=0.0, failures=0.0)
 
     # ------------------------------------------------------------------ inputs
     def on_pose(self, msg: Odometry, key: str) -> None:
         self.pose = msg
-        if self.active is not None:
-            self.active.index = core.progress_index(
-                self.active.waypoints, (msg.x, msg.y), self.active.index
-            )
-        self._try_pending()
+        if self.pending:
+            self.replan("pose")
+
+    def on_goal(self, msg: PositionGoal, key: str) -> None:
+        self.goal, self.path, self.pending = msg, None, True
+        self.replan("goal")
 
     def on_costmap(self, msg: CostGrid, key: str) -> None:
-        self.costmap = msg
-        self._grid = None  # rebuilt lazily for the next A* query
-        self._check_active("costmap")
-        self._try_pending()
+        self.maps.set_costmap(msg)
+        self._map_updated(grid=True)
 
     def on_circles(self, msg: CircleSet, key: str) -> None:
-        self.circles = msg
-        self._circles = None
-        self._check_active("circles")
-        self._try_pending()
-
-    def on_goal(self, goal: PositionGoal, key: str) -> None:
-        # The current goal stays active until the new one has a path: a goal that cannot be
-        # planned (inside an obstacle, off the map, unreachable) is refused with its status
-        # and leaves the robot on its way, as an action server refuses a bad goal.
-        self.pending = goal
-        self._try_pending()
+        self.maps.set_circles(msg)
+        self._map_updated(grid=False)
 
     def on_status(self, msg: ControllerStatus, key: str) -> None:
-        a = self.active
-        if a is None or msg.goal_id != a.goal.goal_id:
+        if self.goal is None or (msg.goal_id and msg.goal_id != self.goal.goal_id):
             return
-        if msg.state == "reached":
-            self.active = None
-        elif msg.state == "blocked":
-            now = self.node.clock.now_ns()
-            if now - self.last_blocked_replan_ns >= self.cfg.blocked_replan_s * 1e9:
-                self.last_blocked_replan_ns = now
-                self._replan("the controller reported blocked")
+        if msg.state == "blocked":
+            self.replan("blocked")
+        elif msg.state == "reached":
+            self.goal, self.pending = None, False
 
     def on_period(self, now_ns: int) -> None:
-        if self.active is not None:
-            self._replan("periodic replan")
+        if self.goal is not None:
+            self.replan("period")
 
-    def on_request(self, req: PlanRequest) -> PlanReply:
-        goal = PositionGoal(goal_id=req.request_id, x=req.goal.x, y=req.goal.y, planner=req.planner)
-        margin = req.margin_m if req.margin_m is not None else self.cfg.margin_m
-        path = self._plan(
-            goal,
-            (req.start.x, req.start.y),
-            margin=margin,
-            seed=req.seed,
-            time_limit_s=req.time_limit_s,
-            max_iterations=req.max_iterations,
-        )
+    def on_plan_request(self, req: PlanRequest) -> PlanReply:
+        start, goal = (req.start.x, req.start.y), (req.goal.x, req.goal.y)
+        try:
+            outcome = plan_once(
+                self.maps,
+                req.planner,
+                start,
+                goal,
+                margin_m=req.margin_m,
+                seed=req.seed,
+                time_limit_s=req.time_limit_s,
+                max_iterations=req.max_iterations,
+            )
+            path = outcome_to_path(outcome, req.request_id)
+        except PlanningError as exc:
+            path = failure_to_path(exc, req.planner, req.request_id)
         return PlanReply(request_id=req.request_id, path=path)
 
-    # ------------------------------------------------------------------ planning
-    def _ready_for(self, planner: str) -> bool:
-        if self.pose is None:
-            return False
-        return (self.costmap if core.is_grid_planner(planner) else self.circles) is not None
-
-    def _try_pending(self) -> None:
-        goal = self.pending
-        if goal is None or not self._ready_for(goal.planner):
+    # ------------------------------------------------------------------ logic
+    def _map_updated(self, grid: bool) -> None:
+        goal = self.goal
+        if goal is None:
             return
-        self.pending = None
-        self._plan_and_publish(goal)
-
-    def _plan_and_publish(self, goal: PositionGoal, replan: bool = False) -> None:
-        assert self.pose is not None
-        path = self._plan(goal, (self.pose.x, self.pose.y))
-        self.node.values["plans"] += 1
-        if replan:
-            self.node.values["replans"] += 1
-        if path.status == "ok":
-            self.active = _Active(
-                goal,
-                path.waypoints.to_numpy((None, 2)).copy(),
-                path.planner,
-                self.node.clock.now_ns(),
-            )
-        else:
-            self.node.values["failures"] += 1
-            if replan:  # the goal being followed can no longer be reached safely
-                self.active = None
-            log.warning("goal %s: %s: %s", goal.goal_id, path.status, path.message)
-        self.paths.put(path)
-
-    def _replan(self, why: str) -> None:
-        a = self.active
-        if a is None or self.pose is None:
+        uses_grid = goal.planner in GRID_PLANNERS
+        if uses_grid != grid:
             return
-        log.info("goal %s: replanning (%s)", a.goal.goal_id, why)
-        self._plan_and_publish(a.goal, replan=True)
-
-    def _check_active(self, source: str) -> None:
-        a = self.active
-        if a is None or self.pose is None:
+        if self.pending:
+            self.replan("map")
             return
-        remaining = np.vstack([[self.pose.x, self.pose.y], a.waypoints[a.index + 1 :]])
-        if core.is_grid_planner(a.planner):
-            if (
-                source == "costmap"
-                and self.costmap is not None
-                and not core.grid_path_safe(self.costmap, remaining, self.cfg.check_step_m)
-            ):
-                self._replan("the new costmap blocks the remaining path")
-        elif (
-            source == "circles"
-            and self.circles is not None
-            and not core.circles_path_safe(self.circles, remaining, self.cfg.margin_m)
-        ):
-            self._replan("the new circles cut the remaining path")
+        if self.cfg.check_on_map_update and not self.path_safe():
+            self.replan("unsafe")
 
-    def _plan(
-        self,
-        goal: PositionGoal,
-        start_xy: tuple[float, float],
-        *,
-        margin: float | None = None,
-        seed: int | None = None,
-        time_limit_s: float | None = None,
-        max_iterations: int | None = None,
-    ) -> Path:
-        t0 = time.perf_counter()
+    def path_safe(self) -> bool:
+        """Whether the rest of the current path is still safe on the latest map."""
+        if self.path is None or self.goal is None:
+            return True
+        wp = self.path.waypoints.to_numpy((None, 2))
+        if self.pose is not None:
+            wp = remaining_path(wp, (self.pose.x, self.pose.y))
         try:
-            if core.is_grid_planner(goal.planner):
-                if self.costmap is None:
-                    raise core.InvalidRequest("no cost grid from the mapper yet")
-                if self._grid is None:
-                    self._grid = core.GridPlanner(
-                        self.costmap,
-                        weight=self.cfg.astar_weight,
-                        unknown_cost=None if self.cfg.unknown_cost < 0 else self.cfg.unknown_cost,
-                    )
-                result = self._grid.plan(
-                    start_xy,
-                    (goal.x, goal.y),
-                    variant="thesis" if goal.planner == "astar_thesis" else "strict",
+            if self.goal.planner in GRID_PLANNERS:
+                return grid_path_safe(
+                    self.maps.costs(), self.maps.frame(), wp, self.cfg.unknown_cost >= 0
                 )
-            else:
-                if self.circles is None:
-                    raise core.InvalidRequest("no circle set from the mapper yet")
-                if self._circles is None:
-                    self._circles = core.CirclePlanner(self.circles)
-                options = sampling.SamplingOptions(
-                    planner=goal.planner,
-                    margin_m=self.cfg.margin_m if margin is None else margin,
-                    seed=self.cfg.seed if seed is None else seed,
-                    time_limit_s=self.cfg.time_limit_s if time_limit_s is None else time_limit_s,
-                    max_iterations=self.cfg.max_iterations
-                    if max_iterations is None
-                    else max_iterations,
-                    range_m=self.cfg.range_m,
-                )
-                result = self._circles.plan(start_xy, (goal.x, goal.y), options)
+            return circle_path_safe(self.maps.index(self.maps.margin(None)), wp)
+        except PlanningError:
+            return False
+
+    def replan(self, reason: str) -> None:
+        goal = self.goal
+        if goal is None:
+            return
+        if self.pose is None or not self.maps.has_map_for(goal.planner):
+            self.pending = True  # planned as soon as the pose and the map are in
+            return
+        self.pending = False
+        start = (self.pose.x, self.pose.y)
+        try:
+            outcome = plan_once(self.maps, goal.planner, start, (goal.x, goal.y))
+            msg = outcome_to_path(outcome, goal.goal_id)
+            self.path = msg
         except PlanningError as exc:
-            return Path(
-                goal_id=goal.goal_id,
-                status=exc.status,
-                message=str(exc),
-                planner=goal.planner,
-                waypoints=Array.from_numpy(np.zeros((0, 2)), "<f8"),
-                planning_time_ms=(time.perf_counter() - t0) * 1e3,
-            )
-        elapsed_ms = (time.perf_counter() - t0) * 1e3
-        wp = result.waypoints
-        return Path(
-            goal_id=goal.goal_id,
-            status="ok",
-            planner=goal.planner,
-            waypoints=Array.from_numpy(wp, "<f8"),
-            cost=float(result.cost),
-            length_m=float(np.sum(np.hypot(*np.diff(wp, axis=0).T))) if len(wp) > 1 else 0.0,
-            planning_time_ms=elapsed_ms,
-            iterations=int(result.iterations),
-            min_clearance_m=float(result.min_clearance_m)
-            if math.isfinite(result.min_clearance_m)
-            else 0.0,
+            msg = failure_to_path(exc, goal.planner, goal.goal_id)
+            self.path = None
+            log.warning("goal %r (%s): %s", goal.goal_id, reason, exc)
+        self.plans += 1
+        self.node.values["plans"] = float(self.plans)
+        self.node.values["last_planning_ms"] = msg.planning_time_ms
+        self.pub.put(msg)
+        log.info(
+            "goal %r: %s by %s (%s): %d waypoints, %.2f m, %.1f ms",
+            goal.goal_id,
+            msg.status,
+            goal.planner,
+            reason,
+            msg.waypoints.shape[0],
+            msg.length_m,
+            msg.planning_time_ms,
         )
 
 
@@ -283,7 +338,3 @@ def setup(node: Node, cfg: PlannerConfig) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     return service_main("planner", PlannerConfig, setup, argv, description=__doc__)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,0 +1,410 @@
+"""Exact A* on a Nav2 cost grid (numba JIT): 8-connected, octile heuristic, no corner cutting.
+
+Cost model (cells are Nav2 costs, `proto.messages`: 0 free .. 252 graded, 253 inscribed,
+254 lethal, 255 unknown):
+
+- A cell is *passable* when its cost is at most 252. Inscribed (253) and lethal (254) cells are
+  impassable: the robot's centre there would put its body on an obstacle (strict safety).
+  Unknown (255) cells are impassable unless `unknown_cost` gives them a graded cost.
+- A step from a cell to one of its 8 neighbours costs `step_length × (1 + weight × c / 252)`,
+  where `step_length` is 1 (straight) or √2 (diagonal), in cells, and `c` is the cost of the
+  cell entered. With `weight = 0` the objective is the path length; the octile distance is an
+  admissible, consistent heuristic for any `weight ≥ 0` because every multiplier is ≥ 1.
+- A diagonal step needs both cells it squeezes between to be passable (no corner cutting), the
+  rule the Moving AI octile benchmarks use.
+- Escaping the start: when the robot already stands in the inscribed band (253, or unknown)
+  close to a wall, it must be able to walk out. The start cell is then passable, and so are
+  the non-lethal impassable cells no farther from the start than the nearest passable cell
+  (plus one cell), at the highest graded price. A lethal (254) start is `StartInCollision`.
+- A goal cell that is not passable is `GoalInCollision`; an unreachable goal is `NoPath`.
+- `variant="thesis"` reproduces the thesis's A* (section 3.2.1): obstacle and inscribed cells
+  are not removed from the graph but cost `MAX_OCC_COST` extra, so the search always "finds"
+  a path. A path that had to pay that price crosses an obstacle and is reported as `NoPath`.
+
+Ties between equal f values (rounded to 2^-24 cells) go to the larger g (the deeper node),
+which keeps the open list small on open maps without changing the optimal cost.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numba as nb
+import numpy as np
+import numpy.typing as npt
+
+from proto.messages import (
+    INSCRIBED_INFLATED_OBSTACLE,
+    LETHAL_OBSTACLE,
+    MAX_GRADED_COST,
+    NO_INFORMATION,
+)
+from services.planner.errors import GoalInCollision, InvalidRequest, NoPath, StartInCollision
+
+SQRT2 = math.sqrt(2.0)
+MAX_OCC_COST = 1.0e6  # the thesis's "arbitrarily large" occupancy cost, per step entering a cell
+# The open list orders nodes by f rounded to 2^-24 cells. Equal f values computed along
+# different step orders differ in their last bits; rounding makes such ties exact so they go
+# to the larger g, which keeps the search narrow on open ground. Distinct octile lengths
+# a + b√2 differ far more than 2^-24, so rounding never changes an optimal length.
+F_QUANTUM = float(2**24)
+
+Variant = Literal["strict", "thesis"]
+
+
+@dataclass(frozen=True)
+class AStarOptions:
+    """How the cost grid is turned into a search graph (see the module docstring)."""
+
+    weight: float = 3.0  # graded-cost weight: a 252 cell costs (1 + weight)× its length
+    unknown_cost: int | None = None  # None: unknown cells impassable; else their cost 0..252
+    variant: Variant = "strict"
+    max_occ_cost: float = MAX_OCC_COST  # thesis variant only
+    escape_start: bool = True  # let the search leave a start in the inscribed band
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.weight) and self.weight >= 0.0):
+            raise InvalidRequest(f"A* weight must be finite and >= 0, got {self.weight}")
+        if self.unknown_cost is not None and not 0 <= self.unknown_cost <= MAX_GRADED_COST:
+            raise InvalidRequest(f"unknown_cost must be 0..252 or None, got {self.unknown_cost}")
+        if self.variant not in ("strict", "thesis"):
+            raise InvalidRequest(f"A* variant must be 'strict' or 'thesis', got {self.variant!r}")
+        if not (math.isfinite(self.max_occ_cost) and self.max_occ_cost > 0.0):
+            raise InvalidRequest(f"max_occ_cost must be finite and > 0, got {self.max_occ_cost}")
+
+
+@dataclass(frozen=True)
+class GridPath:
+    """An optimal grid path; lengths and costs in cells."""
+
+    cells: npt.NDArray[np.int64]  # (N, 2) (ix, iy), start first, goal last
+    cost: float  # objective: Σ step length × multiplier of the cell entered
+    length: float  # geometric length: straight steps + √2 × diagonal steps
+    expansions: int  # nodes taken off the open list
+
+
+# ------------------------------------------------------------------------------------ kernel
+# One flat function: numba does not inline helper calls that take arrays as cheaply as plain
+# loops, and this loop is the planner's hot path.
+@nb.njit(cache=True, error_model="numpy")
+def _search(
+    mult: npt.NDArray[np.float32],
+    wp: int,
+    start: int,
+    goal: int,
+    g: npt.NDArray[np.float64],
+    parent: npt.NDArray[np.int32],
+    state: npt.NDArray[np.int32],
+    gen: int,
+    hf: npt.NDArray[np.float64],
+    hg: npt.NDArray[np.float64],
+    hn: npt.NDArray[np.int32],
+) -> tuple[int, int]:
+    """A* over the padded grid `mult` (0 = impassable, else the step multiplier).
+
+    `state[i] == gen` marks a node with a valid `g[i]` (open), `gen + 1` an expanded one, any
+    other value an untouched one, so the per-query reset is O(1). The open list is a binary
+    heap in (hf, hg, hn): rounded f, g, node. Returns (status, expansions) with status 1 =
+    found, 0 = unreachable, -1 = the heap arrays are too small (the caller grows and retries).
+    """
+    offs = np.array([1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1])
+    ddx = np.array([1, -1, 0, 0, 1, -1, 1, -1])
+    ddy = np.array([0, 0, 1, -1, 1, 1, -1, -1])
+    cap = hf.size
+    gx = goal % wp
+    gy = goal // wp
+    g[start] = 0.0
+    state[start] = gen
+    parent[start] = -1
+    hf[0] = 0.0
+    hg[0] = 0.0
+    hn[0] = start
+    size = 1
+    expansions = 0
+    closed = gen + 1
+    while size > 0:
+        cur = hn[0]
+        gcur = hg[0]
+        size -= 1
+        if size > 0:  # move the last entry to the root and sift it down
+            f = hf[size]
+            gg = hg[size]
+            nn = hn[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and (
+                    hf[c + 1] < hf[c] or (hf[c + 1] == hf[c] and hg[c + 1] > hg[c])
+                ):
+                    c += 1
+                if hf[c] < f or (hf[c] == f and hg[c] > gg):
+                    hf[i] = hf[c]
+                    hg[i] = hg[c]
+                    hn[i] = hn[c]
+                    i = c
+                else:
+                    break
+            hf[i] = f
+            hg[i] = gg
+            hn[i] = nn
+        if state[cur] == closed or gcur > g[cur]:
+            continue  # stale duplicate
+        state[cur] = closed
+        expansions += 1
+        if cur == goal:
+            return 1, expansions
+        if size + 8 > cap:
+            return -1, expansions
+        cx = cur % wp
+        cy = cur // wp
+        for k in range(8):
+            nxt = cur + offs[k]
+            m = mult[nxt]
+            if m <= 0.0:
+                continue
+            if k >= 4:  # diagonal: both side cells must be passable (no corner cutting)
+                if mult[cur + ddx[k]] <= 0.0 or mult[cur + ddy[k] * wp] <= 0.0:
+                    continue
+                step = SQRT2
+            else:
+                step = 1.0
+            st = state[nxt]
+            if st == closed:
+                continue
+            gn = gcur + step * m
+            if st != gen or gn < g[nxt]:
+                g[nxt] = gn
+                state[nxt] = gen
+                parent[nxt] = cur
+                dx = abs(cx + ddx[k] - gx)
+                dy = abs(cy + ddy[k] - gy)
+                f = math.floor((gn + (dx + dy) + (SQRT2 - 2.0) * min(dx, dy)) * F_QUANTUM + 0.5)
+                i = size
+                size += 1
+                while i > 0:  # sift up
+                    p = (i - 1) >> 1
+                    if f < hf[p] or (f == hf[p] and gn > hg[p]):
+                        hf[i] = hf[p]
+                        hg[i] = hg[p]
+                        hn[i] = hn[p]
+                        i = p
+                    else:
+                        break
+                hf[i] = f
+                hg[i] = gn
+                hn[i] = nxt
+    return 0, expansions
+
+
+@nb.njit(cache=True)
+def _trace(parent: npt.NDArray[np.int32], goal: int, wp: int) -> npt.NDArray[np.int64]:
+    n = 0
+    cur = goal
+    while cur != -1:
+        n += 1
+        cur = parent[cur]
+    out = np.empty((n, 2), np.int64)
+    cur = goal
+    for i in range(n - 1, -1, -1):
+        out[i, 0] = cur % wp - 1
+        out[i, 1] = cur // wp - 1
+        cur = parent[cur]
+    return out
+
+
+# ------------------------------------------------------------------------------------ public
+def step_multipliers(
+    costs: npt.NDArray[np.uint8], options: AStarOptions
+) -> npt.NDArray[np.float32]:
+    """Per-cell step multiplier (H, W), float32: 1 + weight·c/252 if passable, 0 if not.
+
+    The search uses exactly these float32 values (widened to float64 when summed), so an
+    independent check of the optimal cost should use them too.
+    """
+    c = costs.astype(np.float64)
+    mult = 1.0 + options.weight * np.minimum(c, MAX_GRADED_COST) / MAX_GRADED_COST
+    blocked = costs > MAX_GRADED_COST
+    if options.unknown_cost is not None:
+        unknown = costs == NO_INFORMATION
+        mult[unknown] = 1.0 + options.weight * options.unknown_cost / MAX_GRADED_COST
+        blocked &= ~unknown
+    if options.variant == "thesis":
+        mult[blocked] = 1.0 + options.weight + options.max_occ_cost
+    else:
+        mult[blocked] = 0.0
+    return mult.astype(np.float32)
+
+
+class AStarGrid:
+    """A cost grid prepared for repeated A* queries (work arrays are reused between queries)."""
+
+    def __init__(self, costs: npt.ArrayLike, options: AStarOptions | None = None) -> None:
+        arr = np.asarray(costs)
+        if arr.ndim != 2 or arr.dtype != np.uint8:
+            raise InvalidRequest(
+                f"cost grid must be a 2-D uint8 array, got {arr.dtype} of shape {arr.shape}"
+            )
+        if arr.shape[0] < 1 or arr.shape[1] < 1:
+            raise InvalidRequest(f"cost grid is empty: shape {arr.shape}")
+        self.options = options or AStarOptions()
+        self.costs = arr
+        self.height, self.width = arr.shape
+        self._wp = self.width + 2
+        padded = np.zeros((self.height + 2, self._wp), np.float32)  # border = impassable
+        padded[1:-1, 1:-1] = step_multipliers(arr, self.options)
+        self._mult = padded.ravel()
+        n = self._mult.size
+        self._g = np.empty(n, np.float64)
+        self._parent = np.empty(n, np.int32)
+        self._heap_cap = n + 8  # grown on demand (lazy duplicates can exceed the cell count)
+        self._hf = np.empty(0, np.float64)
+        self._hg = np.empty(0, np.float64)
+        self._hn = np.empty(0, np.int32)
+        self._state = np.zeros(n, np.int32)
+        self._gen = 0  # even; `gen` marks open nodes of the current query, `gen + 1` closed
+
+    def _index(self, cell: tuple[int, int], what: str) -> int:
+        ix, iy = int(cell[0]), int(cell[1])
+        if not (0 <= ix < self.width and 0 <= iy < self.height):
+            raise InvalidRequest(
+                f"{what} cell ({ix}, {iy}) is outside the {self.width}x{self.height} grid"
+            )
+        return (iy + 1) * self._wp + (ix + 1)
+
+    def passable(self, cell: tuple[int, int]) -> bool:
+        """Whether the search may enter `cell` (strict variant: cost ≤ 252 or allowed unknown)."""
+        i = self._index(cell, "query")
+        return bool(self._mult[i] > 0.0) and not self._thesis_blocked(i)
+
+    def _thesis_blocked(self, i: int) -> bool:
+        return self.options.variant == "thesis" and self._mult[i] > self.options.max_occ_cost
+
+    def _escape_cells(self, start: tuple[int, int]) -> npt.NDArray[np.int64]:
+        """Padded indices of the impassable, non-lethal cells the start may walk out through."""
+        ix, iy = start
+        open_cells = self._mult[self._wp :].reshape(-1, self._wp)[: self.height, 1:-1] > 0.0
+        if self.options.variant == "thesis":
+            return np.empty(0, np.int64)
+        yy, xx = np.nonzero(open_cells)
+        if yy.size == 0:
+            return np.empty(0, np.int64)
+        reach2 = float(np.min((xx - ix) ** 2 + (yy - iy) ** 2))
+        radius = math.sqrt(reach2) + 1.0
+        r = math.ceil(radius)
+        x0, x1 = max(ix - r, 0), min(ix + r, self.width - 1)
+        y0, y1 = max(iy - r, 0), min(iy + r, self.height - 1)
+        wy, wx = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+        window = self.costs[y0 : y1 + 1, x0 : x1 + 1]
+        sel = (
+            ((wx - ix) ** 2 + (wy - iy) ** 2 <= radius * radius)
+            & (window != LETHAL_OBSTACLE)
+            & ~open_cells[y0 : y1 + 1, x0 : x1 + 1]
+        )
+        return ((wy[sel] + 1) * self._wp + (wx[sel] + 1)).astype(np.int64)
+
+    def plan(self, start: tuple[int, int], goal: tuple[int, int]) -> GridPath:
+        """The least-cost path from `start` to `goal` (cells (ix, iy)); raises a PlanningError."""
+        s = self._index(start, "start")
+        t = self._index(goal, "goal")
+        sx, sy = int(start[0]), int(start[1])
+        gx, gy = int(goal[0]), int(goal[1])
+        if self.costs[sy, sx] == LETHAL_OBSTACLE:
+            raise StartInCollision(f"start cell ({sx}, {sy}) is a lethal obstacle cell")
+        if self._mult[t] <= 0.0 or self._thesis_blocked(t):
+            raise GoalInCollision(
+                f"goal cell ({gx}, {gy}) has cost {int(self.costs[gy, gx])}: "
+                f"inside an obstacle or its inscribed band"
+            )
+        restore: npt.NDArray[np.int64] = np.empty(0, np.int64)
+        if self._mult[s] <= 0.0:
+            if not self.options.escape_start:
+                raise StartInCollision(
+                    f"start cell ({sx}, {sy}) has cost {int(self.costs[sy, sx])} "
+                    f"(inscribed or unknown) and escaping is disabled"
+                )
+            restore = np.unique(np.append(self._escape_cells((sx, sy)), s))
+            self._mult[restore] = np.float32(1.0 + self.options.weight)
+        try:
+            while True:
+                if self._hf.size < self._heap_cap:
+                    self._hf = np.empty(self._heap_cap, np.float64)
+                    self._hg = np.empty(self._heap_cap, np.float64)
+                    self._hn = np.empty(self._heap_cap, np.int32)
+                self._gen += 2
+                if self._gen >= np.iinfo(np.int32).max - 2:
+                    self._state[:] = 0
+                    self._gen = 2
+                status, expansions = _search(
+                    self._mult,
+                    self._wp,
+                    s,
+                    t,
+                    self._g,
+                    self._parent,
+                    self._state,
+                    self._gen,
+                    self._hf,
+                    self._hg,
+                    self._hn,
+                )
+                if status >= 0:
+                    break
+                self._heap_cap *= 4
+        finally:
+            self._mult[restore] = 0.0
+        if status == 0:
+            raise NoPath(
+                f"no path from cell ({sx}, {sy}) to cell ({gx}, {gy}): "
+                f"the goal is not reachable through passable cells ({expansions} expanded)"
+            )
+        cells = _trace(self._parent, t, self._wp)
+        cost = float(self._g[t])
+        if self.options.variant == "thesis" and cost >= self.options.max_occ_cost:
+            raise NoPath(
+                f"the thesis A* reached cell ({gx}, {gy}) only through obstacle cells "
+                f"(cost {cost:.3g} >= MAX_OCC_COST)"
+            )
+        return GridPath(
+            cells=cells, cost=cost, length=path_length_cells(cells), expansions=int(expansions)
+        )
+
+
+def path_length_cells(cells: npt.NDArray[np.int64]) -> float:
+    """Geometric length of a chain of 8-connected cells: straight steps + √2 × diagonals."""
+    if len(cells) < 2:
+        return 0.0
+    d = np.abs(np.diff(cells, axis=0))
+    diag = int(np.count_nonzero((d[:, 0] == 1) & (d[:, 1] == 1)))
+    return float(len(d) - diag) + SQRT2 * diag
+
+
+def astar(
+    costs: npt.ArrayLike,
+    start: tuple[int, int],
+    goal: tuple[int, int],
+    options: AStarOptions | None = None,
+) -> GridPath:
+    """One-off query: prepare `costs` and plan from `start` to `goal` (cells (ix, iy))."""
+    return AStarGrid(costs, options).plan(start, goal)
+
+
+def occupancy_to_costs(blocked: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """A bool obstacle mask as a cost grid with no inflation: 254 where blocked, 0 elsewhere."""
+    return np.where(np.asarray(blocked, dtype=bool), LETHAL_OBSTACLE, 0).astype(np.uint8)
+
+
+__all__ = [
+    "INSCRIBED_INFLATED_OBSTACLE",
+    "MAX_OCC_COST",
+    "AStarGrid",
+    "AStarOptions",
+    "GridPath",
+    "astar",
+    "occupancy_to_costs",
+    "path_length_cells",
+    "step_multipliers",
+]

@@ -1,0 +1,251 @@
+"""One front for both planners: metric start/goal in, a metric path and its statistics out.
+
+- `GridFrame` places a cost grid in the map frame (cell size, origin pose of cell (0, 0)'s
+  corner, row 0 at the bottom). A* waypoints are cell centres, except that the first is the
+  exact start and the last the exact goal; collinear interior cells are dropped (lossless).
+- `plan_astar` runs A* (strict or thesis variant) and measures the clearance of the result
+  from the lethal cells; `plan_circles` runs an OMPL planner among circles.
+- `grid_path_safe` / `circle_path_safe` re-check a path against a newer map, which is how the
+  node decides whether a map update forces a replan.
+
+Pure numpy + the two cores; no I/O, no messages.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from proto.messages import LETHAL_OBSTACLE, MAX_GRADED_COST, NO_INFORMATION
+from services.planner.astar import AStarGrid, AStarOptions
+from services.planner.errors import InvalidRequest
+from services.planner.sampling import (
+    CircleIndex,
+    SamplingOptions,
+    plan_among_circles,
+    polyline_length,
+)
+
+GRID_PLANNERS = ("astar", "astar_thesis")
+
+
+@dataclass(frozen=True)
+class PlanOutcome:
+    """A successful plan: waypoints (N, 2) in metres, map frame, start first, goal last."""
+
+    planner: str
+    waypoints: npt.NDArray[np.float64]
+    cost: float  # the planner's objective (A*: cost-weighted metres; sampling: metres)
+    length_m: float
+    planning_time_ms: float
+    iterations: int  # A*: nodes expanded; sampling: planner iterations
+    min_clearance_m: float  # least distance from the path to an obstacle edge
+
+
+@dataclass(frozen=True)
+class GridFrame:
+    """Where a grid lies in the map frame."""
+
+    resolution_m: float
+    origin_x: float
+    origin_y: float
+    origin_yaw: float
+    width: int
+    height: int
+
+    def world_to_cell(self, x: float, y: float) -> tuple[int, int]:
+        c, s = math.cos(self.origin_yaw), math.sin(self.origin_yaw)
+        dx, dy = x - self.origin_x, y - self.origin_y
+        gx, gy = c * dx + s * dy, -s * dx + c * dy
+        return math.floor(gx / self.resolution_m), math.floor(gy / self.resolution_m)
+
+    def cell_centers(self, cells: npt.NDArray[np.int64]) -> npt.NDArray[np.float64]:
+        """Map-frame centres of cells (N, 2) given as (ix, iy)."""
+        c, s = math.cos(self.origin_yaw), math.sin(self.origin_yaw)
+        g = (np.asarray(cells, np.float64) + 0.5) * self.resolution_m
+        x = self.origin_x + c * g[:, 0] - s * g[:, 1]
+        y = self.origin_y + s * g[:, 0] + c * g[:, 1]
+        return np.column_stack([x, y])
+
+    def contains(self, ix: int, iy: int) -> bool:
+        return 0 <= ix < self.width and 0 <= iy < self.height
+
+
+def _drop_collinear(cells: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+    if len(cells) <= 2:
+        return cells
+    d = np.diff(cells, axis=0)
+    turn = np.any(d[1:] != d[:-1], axis=1)
+    keep = np.concatenate([[True], turn, [True]])
+    return cells[keep]
+
+
+def lethal_distance_cells(costs: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
+    """Euclidean distance (cells) from each cell centre to the nearest lethal cell centre."""
+    free = (costs != LETHAL_OBSTACLE).astype(np.uint8)
+    if free.all():
+        return np.full(costs.shape, np.inf, np.float32)
+    return cv2.distanceTransform(free, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
+def _densify_cells(frame: GridFrame, waypoints: npt.NDArray[np.float64]) -> npt.NDArray[np.int64]:
+    """The cells under a polyline, sampled every half cell (in order, duplicates kept)."""
+    pts = [waypoints[:1]]
+    for a, b in itertools.pairwise(waypoints):
+        n = max(1, math.ceil(float(np.linalg.norm(b - a)) / (0.5 * frame.resolution_m)))
+        t = np.linspace(0.0, 1.0, n + 1)[1:, None]
+        pts.append(a + t * (b - a))
+    p = np.vstack(pts)
+    cells = np.array([frame.world_to_cell(float(x), float(y)) for x, y in p], np.int64)
+    return cells.reshape(-1, 2)
+
+
+def grid_clearance_m(
+    costs: npt.NDArray[np.uint8],
+    frame: GridFrame,
+    waypoints: npt.NDArray[np.float64],
+    distance: npt.NDArray[np.float32] | None = None,
+) -> float:
+    """Least distance from the path to a lethal cell's edge, m (cell-centre EDT − ½ cell)."""
+    dist = lethal_distance_cells(costs) if distance is None else distance
+    cells = _densify_cells(frame, waypoints)
+    inside = (
+        (cells[:, 0] >= 0)
+        & (cells[:, 0] < frame.width)
+        & (cells[:, 1] >= 0)
+        & (cells[:, 1] < frame.height)
+    )
+    cells = cells[inside]
+    if len(cells) == 0:
+        return 0.0
+    d = float(np.min(dist[cells[:, 1], cells[:, 0]]))
+    if not math.isfinite(d):
+        return math.inf
+    return max(0.0, (d - 0.5) * frame.resolution_m)
+
+
+def plan_astar(
+    costs: npt.NDArray[np.uint8],
+    frame: GridFrame,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    options: AStarOptions | None = None,
+    grid: AStarGrid | None = None,
+    planner: str = "astar",
+) -> PlanOutcome:
+    """A* between two map-frame points on a cost grid; raises a PlanningError."""
+    t0 = time.perf_counter()
+    opt = options or AStarOptions(variant="thesis" if planner == "astar_thesis" else "strict")
+    prepared = grid if grid is not None else AStarGrid(costs, opt)
+    s = frame.world_to_cell(*start)
+    g = frame.world_to_cell(*goal)
+    for name, (ix, iy), p in (("start", s, start), ("goal", g, goal)):
+        if not frame.contains(ix, iy):
+            raise InvalidRequest(
+                f"{name} ({p[0]:.3f}, {p[1]:.3f}) m is outside the "
+                f"{frame.width}x{frame.height} grid"
+            )
+    path = prepared.plan(s, g)
+    cells = _drop_collinear(path.cells)
+    wp = frame.cell_centers(cells)
+    wp[0] = start
+    if len(wp) == 1:
+        wp = np.vstack([wp, wp])
+    wp[-1] = goal
+    elapsed = (time.perf_counter() - t0) * 1e3
+    return PlanOutcome(
+        planner=planner,
+        waypoints=wp,
+        cost=path.cost * frame.resolution_m,
+        length_m=polyline_length(wp),
+        planning_time_ms=elapsed,
+        iterations=path.expansions,
+        min_clearance_m=grid_clearance_m(costs, frame, wp),
+    )
+
+
+def plan_circles(
+    index: CircleIndex,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    options: SamplingOptions,
+) -> PlanOutcome:
+    """An OMPL planner among circles; raises a PlanningError."""
+    r = plan_among_circles(index, start, goal, options)
+    return PlanOutcome(
+        planner=options.planner,
+        waypoints=r.waypoints,
+        cost=r.length_m,
+        length_m=r.length_m,
+        planning_time_ms=r.total_time_ms,
+        iterations=r.iterations,
+        min_clearance_m=r.min_clearance_m,
+    )
+
+
+def remaining_path(
+    waypoints: npt.NDArray[np.float64], position: tuple[float, float]
+) -> npt.NDArray[np.float64]:
+    """The part of a path still ahead of `position`: position, then the rest after the
+    closest segment."""
+    p = np.asarray(waypoints, np.float64)
+    if len(p) < 2:
+        return np.vstack([np.asarray(position, np.float64), p])
+    a, b = p[:-1], p[1:]
+    d = b - a
+    dd = np.maximum(np.einsum("ij,ij->i", d, d), 1e-18)
+    t = np.clip(np.einsum("ij,ij->i", np.asarray(position) - a, d) / dd, 0.0, 1.0)
+    dist = np.linalg.norm(a + t[:, None] * d - np.asarray(position), axis=1)
+    k = int(np.argmin(dist))
+    return np.vstack([np.asarray(position, np.float64), p[k + 1 :]])
+
+
+def grid_path_safe(
+    costs: npt.NDArray[np.uint8],
+    frame: GridFrame,
+    waypoints: npt.NDArray[np.float64],
+    unknown_passable: bool = False,
+) -> bool:
+    """Whether a path still avoids lethal, inscribed (and unknown) cells on `costs`.
+
+    Leading cells in the inscribed band are allowed (the robot may be walking out of it, as
+    the planner allows at the start); a lethal cell anywhere makes the path unsafe.
+    """
+    cells = _densify_cells(frame, waypoints)
+    inside = (
+        (cells[:, 0] >= 0)
+        & (cells[:, 0] < frame.width)
+        & (cells[:, 1] >= 0)
+        & (cells[:, 1] < frame.height)
+    )
+    if not inside.all():
+        return False
+    c = costs[cells[:, 1], cells[:, 0]]
+    if np.any(c == LETHAL_OBSTACLE):
+        return False
+    bad = c > MAX_GRADED_COST
+    if unknown_passable:
+        bad &= c != NO_INFORMATION
+    if not bad.any():
+        return True
+    first_ok = int(np.argmin(bad))  # skip the leading escape from the inscribed band
+    if bad[first_ok]:
+        return False  # never leaves the band
+    return not bad[first_ok:].any()
+
+
+def circle_path_safe(index: CircleIndex, waypoints: npt.NDArray[np.float64]) -> bool:
+    """Whether every segment still keeps the margin (the first may start inside it)."""
+    p = np.asarray(waypoints, np.float64)
+    for i in range(len(p) - 1):
+        if i == 0 and not index.point_free(p[0, 0], p[0, 1]):
+            continue  # the robot drifted into the margin; the plan leads it out
+        if not index.segment_free(p[i, 0], p[i, 1], p[i + 1, 0], p[i + 1, 1]):
+            return False
+    return True
