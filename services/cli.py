@@ -22,6 +22,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "services.stack.mission",
     "services.replay.cli",
     "services.mapper.cli",
+    "services.planner.cli",
     "sim.cli",
 )
 
