@@ -42,8 +42,12 @@ class NonFiniteError(ValueError):
     """A float field that must be finite holds NaN or inf."""
 
 
-class Message(msgspec.Struct, kw_only=True, frozen=True):
-    """Base of every footpath message: all float fields are checked to be finite."""
+class Message(msgspec.Struct, kw_only=True, frozen=True, forbid_unknown_fields=True):
+    """Base of every footpath message: all float fields are checked to be finite.
+
+    Unknown fields are refused, so a sample of another type (or a made-up map) never decodes
+    as a message full of defaults; fields a message needs to mean anything have no default.
+    """
 
     def __post_init__(self) -> None:
         for name in self.__struct_fields__:
@@ -117,8 +121,8 @@ class PositionGoal(Message, frozen=True, kw_only=True):
 
     header: Header = msgspec.field(default_factory=Header)
     goal_id: str = ""  # chosen by the sender; echoed in paths and statuses
-    x: float = 0.0  # m, map frame
-    y: float = 0.0  # m, map frame
+    x: float  # m, map frame
+    y: float  # m, map frame
     yaw: float | None = None  # rad; None = any final heading
     position_tolerance_m: Positive = 0.25
     yaw_tolerance_rad: Positive = 0.25

@@ -93,9 +93,9 @@ class CostLookup:
         origin_yaw: float = 0.0,
     ) -> None:
         grid = np.asarray(data)
-        if grid.ndim != 2 or grid.dtype != np.uint8:
+        if grid.ndim != 2 or grid.dtype != np.uint8 or grid.size == 0:
             raise GridError(
-                f"cost grid must be uint8 (height, width), got {grid.dtype} {grid.shape}"
+                f"cost grid must be non-empty uint8 (height, width), got {grid.dtype} {grid.shape}"
             )
         if not resolution_m > 0.0:
             raise GridError(f"cost grid resolution must be positive, got {resolution_m}")

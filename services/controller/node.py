@@ -99,6 +99,7 @@ class ControllerNode:
         node.subscribe(keys.CLOCK, self.on_clock, mode="latest")
         self._sim_started = False
         self._last_state = "idle"
+        self._refused_costmap = False
         node.every(1.0 / cfg.rate_hz, self.on_tick)
         node.every(0.005, self.on_wall, wall=True)
 
@@ -166,7 +167,10 @@ class ControllerNode:
                 CostLookup(grid, msg.resolution_m, msg.origin.x, msg.origin.y, msg.origin.yaw)
             )
         except ValueError as exc:
-            log.warning("ignoring cost grid: %s", exc)
+            self.node.values["refused_inputs"] = self.node.values.get("refused_inputs", 0.0) + 1
+            if not self._refused_costmap:  # a flood of bad grids must not flood the log
+                self._refused_costmap = True
+                log.warning("ignoring cost grid: %s (further ones are only counted)", exc)
 
     # ------------------------------------------------------------------ ticks
     def on_tick(self, now_ns: int) -> None:

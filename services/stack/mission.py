@@ -15,7 +15,9 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -111,8 +113,13 @@ def run_mission(
     stack_path: Path = DEFAULT_STACK,
     run_dir: Path | None = None,
     convert_rrd: bool = True,
+    during: Callable[[Stack], object] | None = None,
 ) -> MissionReport:
-    """Run one mission and return its report (never raises for a failed mission)."""
+    """Run one mission and return its report (never raises for a failed mission).
+
+    `during(stack)`, if given, runs in a thread from the moment the goal is sent (fault
+    injection in tests); the mission waits for it before stopping the stack.
+    """
     stack = load_stack(stack_path)
     stack = launch.on_free_port(stack)
     run_dir = run_dir or launch.new_run_dir(stack, "mission")
@@ -152,12 +159,17 @@ def run_mission(
             launch.publish_goal_when_ready(node, goal)
             watch.t_goal_ns = node.clock.now_ns()
             t_goal_wall = time.monotonic()
+            side = threading.Thread(target=during, args=(running,), daemon=True) if during else None
+            if side is not None:
+                side.start()
             node.spin(until=lambda: watch.outcome is not None, timeout_s=timeout_s)
             if watch.outcome is None:
                 watch.outcome = (False, f"timeout: goal not reached within {timeout_s:.0f} s")
                 watch.t_end_ns = node.clock.now_ns()
             node.spin(timeout_s=0.3)  # collect the last poses and contacts
             report.wall_time_s = time.monotonic() - t_goal_wall
+            if side is not None:
+                side.join(timeout_s)
     _fill(report, watch, the_world)
     if convert_rrd:
         report.rrd = launch.convert_to_rrd(Path(report.mcap), report.notes)

@@ -100,7 +100,7 @@ def test_bad_samples_are_counted_and_the_node_keeps_handling_good_ones(
     goal_key = keys.GOAL.key(runtime.robot)
     bad = [
         b"\x00garbage\xff",
-        codec.encode(PositionGoal(x=1.0))[:-2],
+        codec.encode(PositionGoal(x=1.0, y=0.0))[:-2],
         msgspec.msgpack.encode({"x": "north"}),
         msgspec.msgpack.encode({"x": float("nan")}),
         msgspec.msgpack.encode({"position_tolerance_m": -1.0}),
@@ -114,7 +114,7 @@ def test_bad_samples_are_counted_and_the_node_keeps_handling_good_ones(
         wait_alive(node, "echo")
         for payload in bad:
             node.session.put(goal_key, payload)
-        node.publisher(keys.GOAL).put(PositionGoal(goal_id="after", x=7.0))
+        node.publisher(keys.GOAL).put(PositionGoal(goal_id="after", x=7.0, y=0.0))
         assert node.spin(until=lambda: any(p.goal_id == "after" for p in paths), timeout_s=10)
 
         def counted() -> bool:
@@ -151,7 +151,7 @@ def test_closing_a_node_leaves_no_thread_behind(runtime: RuntimeConfig) -> None:
     before = {t.ident for t in threading.enumerate()}
     with Node("tester", runtime) as node:
         node.subscribe(keys.POSE, lambda m, k: None)
-        node.publisher(keys.GOAL, latched=True).put(PositionGoal())
+        node.publisher(keys.GOAL, latched=True).put(PositionGoal(x=0.0, y=0.0))
         node.spin(timeout_s=0.3)
     support.wait_for(
         lambda: {t.ident for t in threading.enumerate() if not t.daemon} <= before,

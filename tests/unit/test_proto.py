@@ -129,6 +129,8 @@ SCAN_KEY = keys.SCAN.key()
         (POSE_KEY, msgspec.msgpack.encode({"x": "east"}), "Expected `float`"),
         (POSE_KEY, msgspec.msgpack.encode({"x": math.nan}), "must be finite"),
         (POSE_KEY, msgspec.msgpack.encode({"header": {"seq": -1}}), ">= 0"),
+        (POSE_KEY, msgspec.msgpack.encode({"resolution_m": 0.05, "data": b""}), "unknown field"),
+        (keys.GOAL.key(), msgspec.msgpack.encode({"goal_id": "g"}), "missing required field `x`"),
         (
             SCAN_KEY,
             msgspec.msgpack.encode({"ranges": {"dtype": "<f4", "shape": [10], "data": b"\0" * 39}}),
@@ -148,6 +150,8 @@ SCAN_KEY = keys.SCAN.key()
         "wrong-type",
         "nan",
         "negative-seq",
+        "unknown-field",
+        "goal-without-x",
         "array-size",
         "big-endian",
         "array-not-object",
@@ -165,7 +169,7 @@ def test_bad_payloads_raise_the_typed_error_naming_key_and_reason(
 
 def test_non_finite_values_are_refused_at_construction_too() -> None:
     with pytest.raises(ValueError, match="finite"):
-        PositionGoal(x=math.inf)
+        PositionGoal(x=math.inf, y=0.0)
 
 
 def test_array_helpers_round_trip_numpy_and_reject_wrong_sizes() -> None:
