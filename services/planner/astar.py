@@ -20,6 +20,8 @@ Cost model (cells are Nav2 costs, `proto.messages`: 0 free .. 252 graded, 253 in
 - `variant="thesis"` reproduces the thesis's A* (section 3.2.1): obstacle and inscribed cells
   are not removed from the graph but cost `MAX_OCC_COST` extra, so the search always "finds"
   a path. A path that had to pay that price crosses an obstacle and is reported as `NoPath`.
+  As every cell is in that graph, its diagonals may slip past an obstacle's corner, as the
+  thesis's did.
 
 Ties between equal f values (rounded to 2^-24 cells) go to the larger g (the deeper node),
 which keeps the open list small on open maps without changing the optimal cost.
@@ -31,6 +33,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+import cv2
 import numba as nb
 import numpy as np
 import numpy.typing as npt
@@ -101,8 +104,16 @@ def _search(
     hf: npt.NDArray[np.float64],
     hg: npt.NDArray[np.float64],
     hn: npt.NDArray[np.int32],
+    hscale: float,
+    lm: npt.NDArray[np.float64],
+    lm_goal: npt.NDArray[np.float64],
+    symmetric: bool,
 ) -> tuple[int, int]:
     """A* over the padded grid `mult` (0 = impassable, else the step multiplier).
+
+    h = hscale × max(octile, landmark bounds): `lm[i, j]` is the distance from landmark j to
+    cell i and `lm_goal[j]` the goal's, so d(i, goal) ≥ lm_goal[j] - lm[i, j] (and, on a
+    symmetric graph, ≥ lm[i, j] - lm_goal[j]). hscale = 0 with goal = -1 is a full Dijkstra.
 
     `state[i] == gen` marks a node with a valid `g[i]` (open), `gen + 1` an expanded one, any
     other value an untouched one, so the per-query reset is O(1). The open list is a binary
@@ -110,6 +121,7 @@ def _search(
     found, 0 = unreachable, -1 = the heap arrays are too small (the caller grows and retries).
     """
     offs = np.array([1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1])
+    nlm = lm_goal.size
     ddx = np.array([1, -1, 0, 0, 1, -1, 1, -1])
     ddy = np.array([0, 0, 1, -1, 1, 1, -1, -1])
     cap = hf.size
@@ -182,7 +194,13 @@ def _search(
                 parent[nxt] = cur
                 dx = abs(cx + ddx[k] - gx)
                 dy = abs(cy + ddy[k] - gy)
-                f = math.floor((gn + (dx + dy) + (SQRT2 - 2.0) * min(dx, dy)) * F_QUANTUM + 0.5)
+                h = (dx + dy) + (SQRT2 - 2.0) * min(dx, dy)
+                for j in range(nlm):
+                    a = lm_goal[j] - lm[nxt, j]
+                    if symmetric:
+                        a = max(a, lm[nxt, j] - lm_goal[j])
+                    h = max(h, a)
+                f = math.floor((gn + hscale * h) * F_QUANTUM + 0.5)
                 i = size
                 size += 1
                 while i > 0:  # sift up
@@ -265,7 +283,73 @@ class AStarGrid:
         self._hg = np.empty(0, np.float64)
         self._hn = np.empty(0, np.int32)
         self._state = np.zeros(n, np.int32)
+        self._lm = np.zeros((1, 0), np.float64)  # (cells, landmarks) distances, see add_landmarks
+        self._no_lm = np.zeros(0, np.float64)
+        passable = self._mult[self._mult > 0.0]
+        self._symmetric = bool(passable.size == 0 or np.all(passable == passable[0]))
         self._gen = 0  # even; `gen` marks open nodes of the current query, `gen + 1` closed
+
+    def _run(
+        self, s: int, t: int, hscale: float, lm_goal: npt.NDArray[np.float64]
+    ) -> tuple[int, int]:
+        if self._hf.size < self._heap_cap:
+            self._hf = np.empty(self._heap_cap, np.float64)
+            self._hg = np.empty(self._heap_cap, np.float64)
+            self._hn = np.empty(self._heap_cap, np.int32)
+        self._gen += 2
+        if self._gen >= np.iinfo(np.int32).max - 2:
+            self._state[:] = 0
+            self._gen = 2
+        lm = self._lm if lm_goal.size else np.zeros((1, 0), np.float64)
+        status, expansions = _search(
+            self._mult, self._wp, s, t, self._g, self._parent, self._state, self._gen,
+            self._hf, self._hg, self._hn, hscale, lm, lm_goal, self._symmetric,
+        )  # fmt: skip
+        return int(status), int(expansions)
+
+    def distances_from(self, cell: tuple[int, int]) -> npt.NDArray[np.float64]:
+        """Least cost from `cell` to every cell (H, W) (inf = unreachable): a full Dijkstra."""
+        s = self._index(cell, "source")
+        while True:
+            status, _ = self._run(s, -1, 0.0, self._no_lm)
+            if status >= 0:
+                break
+            self._heap_cap *= 4
+        reached = (self._state == self._gen) | (self._state == self._gen + 1)
+        d = np.where(reached, self._g, np.inf)
+        return d.reshape(self.height + 2, self._wp)[1:-1, 1:-1].copy()
+
+    def add_landmarks(self, count: int = 8) -> None:
+        """Speed up repeated queries on this grid with ALT landmark bounds (exact, admissible).
+
+        Landmarks are chosen farthest-first among passable cells (one full Dijkstra each).
+        Queries then take max(octile, landmark bounds) as their heuristic, which is still
+        consistent, so paths stay optimal while far fewer nodes are expanded on mazes and rooms.
+        """
+        grid_mult = self._mult.reshape(self.height + 2, self._wp)[1:-1, 1:-1]
+        if count <= 0 or not np.any(grid_mult > 0.0):
+            return
+        columns: list[npt.NDArray[np.float64]] = []
+        best = np.full(grid_mult.shape, np.inf)
+        # probe from the largest 8-connected passable region, so landmarks do not end up in
+        # an isolated pocket
+        _, labels, stats, _ = cv2.connectedComponentsWithStats(
+            (grid_mult > 0.0).astype(np.uint8), connectivity=8
+        )
+        big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        py, px = np.nonzero(labels == big)
+        probe = (int(px[0]), int(py[0]))
+        d0 = self.distances_from(probe)
+        score = np.where(np.isfinite(d0), d0, -1.0)
+        for _ in range(count):
+            iy, ix = np.unravel_index(int(np.argmax(score)), score.shape)
+            d = self.distances_from((int(ix), int(iy)))
+            padded = np.full((self.height + 2, self._wp), np.inf)
+            padded[1:-1, 1:-1] = d
+            columns.append(padded.ravel())
+            best = np.minimum(best, d)
+            score = np.where(np.isfinite(best), best, -1.0)
+        self._lm = np.ascontiguousarray(np.column_stack(columns))
 
     def _index(self, cell: tuple[int, int], what: str) -> int:
         ix, iy = int(cell[0]), int(cell[1])
@@ -330,27 +414,10 @@ class AStarGrid:
             self._mult[restore] = np.float32(1.0 + self.options.weight)
         try:
             while True:
-                if self._hf.size < self._heap_cap:
-                    self._hf = np.empty(self._heap_cap, np.float64)
-                    self._hg = np.empty(self._heap_cap, np.float64)
-                    self._hn = np.empty(self._heap_cap, np.int32)
-                self._gen += 2
-                if self._gen >= np.iinfo(np.int32).max - 2:
-                    self._state[:] = 0
-                    self._gen = 2
-                status, expansions = _search(
-                    self._mult,
-                    self._wp,
-                    s,
-                    t,
-                    self._g,
-                    self._parent,
-                    self._state,
-                    self._gen,
-                    self._hf,
-                    self._hg,
-                    self._hn,
-                )
+                # escape cells change the graph, which would void the landmark bounds
+                use_lm = self._lm.shape[1] > 0 and restore.size == 0
+                lm_goal = self._lm[t] if use_lm else self._no_lm
+                status, expansions = self._run(s, t, 1.0, lm_goal)
                 if status >= 0:
                     break
                 self._heap_cap *= 4

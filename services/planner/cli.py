@@ -13,9 +13,11 @@ plan still prints its status and message and exits 1.
 
 `--scen FILE.scen` (map: `--map`, or FILE without `.scen`): A* with no inflation and weight 0
 on the Moving AI grid for every scenario, compared with the listed optimal length to the
-file's printed precision (one unit in the last digit: the files truncate). `--json` prints
+file's printed precision (one unit in the last digit, as the files truncate, plus 1e-8
+relative, as some were written with √2 rounded to 8 digits). `--json` prints
 `scenarios`, `matched`, `max_abs_error`, `median_ms`, `mean_ms`, `total_s`, `mismatches`
-(first 20); times are per query, in-process, after a JIT warm-up.
+(first 20), `landmarks`, `preprocess_s`; times are per query, in-process, after a JIT
+warm-up and the one-off landmark preparation.
 """
 
 from __future__ import annotations
@@ -75,6 +77,9 @@ def register(sub: Any) -> None:
     p.add_argument("--max-iterations", type=int, default=0, help="sampling budget (0 = time)")
     p.add_argument("--range", type=float, default=2.0, help="RRT-family step, m (2)")
     p.add_argument("--scen", type=Path, help="Moving AI .scen file: run every scenario")
+    p.add_argument(
+        "--landmarks", type=int, default=12, help="--scen: ALT landmarks per map (12; 0 = off)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--png", type=Path, help="write a picture of the map and path")
     p.set_defaults(run=run)
@@ -235,14 +240,23 @@ def read_scen(path: Path) -> list[Scenario]:
         except ValueError:
             raise InvalidRequest(f"{path}:{n}: malformed scenario line {line!r}") from None
         decimals = len(f[8].split(".")[1]) if "." in f[8] else 0
-        out.append(Scenario((sx, sy), (gx, gy), opt, 10.0**-decimals + 1e-9))
+        # one unit in the last printed digit (the files truncate), plus 1e-8 relative: some
+        # files were written with √2 rounded to 8 digits
+        out.append(Scenario((sx, sy), (gx, gy), opt, 10.0**-decimals + 1e-8 * opt + 1e-9))
     return out
 
 
-def run_scenarios(grid: GridMap, scens: list[Scenario]) -> dict[str, Any]:
-    """A* (no inflation, weight 0) on every scenario; matches, errors and per-query times."""
+def run_scenarios(grid: GridMap, scens: list[Scenario], landmarks: int = 12) -> dict[str, Any]:
+    """A* (no inflation, weight 0) on every scenario; matches, errors and per-query times.
+
+    With `landmarks` > 0 the grid is prepared once with ALT landmark bounds (exact; timed
+    separately as `preprocess_s`), which is what makes thousands of queries per map cheap.
+    """
     h = grid.occupancy.shape[0]
     planner = AStarGrid(occupancy_to_costs(grid.occupied()), AStarOptions(weight=0.0))
+    t_pre = time.perf_counter()
+    planner.add_landmarks(landmarks)
+    preprocess_s = time.perf_counter() - t_pre
     if scens:  # JIT warm-up, not timed
         s0 = scens[0]
         with contextlib.suppress(PlanningError):
@@ -275,6 +289,8 @@ def run_scenarios(grid: GridMap, scens: list[Scenario]) -> dict[str, Any]:
         "median_ms": statistics.median(times) if times else 0.0,
         "mean_ms": statistics.fmean(times) if times else 0.0,
         "total_s": time.perf_counter() - t_all,
+        "landmarks": landmarks,
+        "preprocess_s": preprocess_s,
         "mismatches": mismatches,
     }
 
@@ -283,7 +299,7 @@ def _run_scen(args: argparse.Namespace) -> int:
     scen: Path = args.scen
     map_path = args.map or scen.with_suffix("")
     grid = load_map(map_path, args.resolution or 1.0)
-    report = run_scenarios(grid, read_scen(scen))
+    report = run_scenarios(grid, read_scen(scen), args.landmarks)
     report["map"] = str(map_path)
     if args.json:
         print(json.dumps(report))

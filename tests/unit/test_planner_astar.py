@@ -1,0 +1,195 @@
+"""A* core: Moving AI optimal lengths, equality with scipy's Dijkstra on cost grids, failures."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from services.mapper.maps import load_map
+from services.planner.astar import (
+    AStarGrid,
+    AStarOptions,
+    astar,
+    occupancy_to_costs,
+    path_length_cells,
+    step_multipliers,
+)
+from services.planner.cli import read_scen, run_scenarios
+from services.planner.errors import GoalInCollision, NoPath, StartInCollision
+
+SQ2 = math.sqrt(2.0)
+
+
+def _scipy_costs(costs: np.ndarray, opts: AStarOptions, start: tuple[int, int]) -> np.ndarray:
+    """Independent reference: Dijkstra over the same 8-connected no-corner-cutting graph."""
+    h, w = costs.shape
+    mult = step_multipliers(costs, opts).astype(np.float64)
+    ok = mult > 0
+    rows, cols, vals = [], [], []
+    for dy in (-1, 0, 1):
+        for dx in (-1, 0, 1):
+            if dx == dy == 0:
+                continue
+            for y in range(h):
+                for x in range(w):
+                    nx, ny = x + dx, y + dy
+                    if not (0 <= nx < w and 0 <= ny < h) or not (ok[y, x] and ok[ny, nx]):
+                        continue
+                    if dx and dy and not (ok[y, nx] and ok[ny, x]):
+                        continue
+                    rows.append(y * w + x)
+                    cols.append(ny * w + nx)
+                    vals.append((SQ2 if dx and dy else 1.0) * mult[ny, nx])
+    graph = csr_matrix((vals, (rows, cols)), shape=(h * w, h * w))
+    return dijkstra(graph, indices=start[1] * w + start[0]).reshape(h, w)
+
+
+def _check_path(cells: np.ndarray, costs: np.ndarray, opts: AStarOptions) -> float:
+    """The path is 8-connected, passable, never cuts a corner; returns its cost."""
+    mult = step_multipliers(costs, opts).astype(np.float64)
+    total = 0.0
+    for (x0, y0), (x1, y1) in zip(cells[:-1], cells[1:], strict=True):
+        dx, dy = x1 - x0, y1 - y0
+        assert max(abs(dx), abs(dy)) == 1
+        assert mult[y1, x1] > 0
+        if dx and dy:
+            assert mult[y0, x1] > 0 and mult[y1, x0] > 0, "corner cut"
+        total += (SQ2 if dx and dy else 1.0) * mult[y1, x1]
+    return total
+
+
+def test_every_movingai_scenario_matches_its_optimal_length(shared_data: Path) -> None:
+    files = sorted((shared_data / "movingai").glob("*.scen"))
+    assert len(files) >= 20
+    total = 0
+    for scen in files:
+        report = run_scenarios(load_map(scen.with_suffix(""), 1.0), read_scen(scen))
+        total += report["scenarios"]
+        assert report["matched"] == report["scenarios"], (scen.name, report["mismatches"][:3])
+    assert total > 30_000
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_astar_cost_equals_scipy_dijkstra_on_random_cost_grids(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    h, w = 23, 31
+    costs = rng.integers(0, 253, (h, w)).astype(np.uint8)
+    costs[rng.random((h, w)) < 0.2] = 254
+    costs[rng.random((h, w)) < 0.05] = 253
+    opts = AStarOptions(weight=float(rng.uniform(0.0, 10.0)))
+    free = np.argwhere(step_multipliers(costs, opts) > 0)
+    grid = AStarGrid(costs, opts)
+    sy, sx = free[rng.integers(len(free))]
+    ref = _scipy_costs(costs, opts, (int(sx), int(sy)))
+    for _ in range(15):
+        gy, gx = free[rng.integers(len(free))]
+        if math.isinf(ref[gy, gx]):
+            with pytest.raises(NoPath):
+                grid.plan((int(sx), int(sy)), (int(gx), int(gy)))
+            continue
+        path = grid.plan((int(sx), int(sy)), (int(gx), int(gy)))
+        assert path.cost == pytest.approx(ref[gy, gx], rel=1e-9, abs=1e-9)
+        assert _check_path(path.cells, costs, opts) == pytest.approx(path.cost, rel=1e-9)
+        assert tuple(path.cells[0]) == (sx, sy) and tuple(path.cells[-1]) == (gx, gy)
+
+
+def test_landmarks_keep_costs_optimal_on_random_grids() -> None:
+    rng = np.random.default_rng(7)
+    costs = np.where(rng.random((40, 60)) < 0.3, 254, 0).astype(np.uint8)
+    plain, alt = AStarGrid(costs, AStarOptions(weight=0.0)), AStarGrid(costs, AStarOptions(0.0))
+    alt.add_landmarks(6)
+    free = np.argwhere(costs == 0)
+    for _ in range(60):
+        (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
+        try:
+            a = plain.plan((sx, sy), (gx, gy))
+        except NoPath:
+            with pytest.raises(NoPath):
+                alt.plan((sx, sy), (gx, gy))
+            continue
+        b = alt.plan((sx, sy), (gx, gy))
+        assert b.cost == pytest.approx(a.cost, abs=1e-9)
+        assert b.expansions <= a.expansions
+
+
+def test_no_corner_cutting_between_diagonal_obstacles() -> None:
+    costs = np.zeros((3, 3), np.uint8)
+    costs[1, 0] = costs[0, 1] = 254  # (0,0) touches (1,1) only through a corner
+    with pytest.raises(NoPath):
+        astar(costs, (0, 0), (1, 1))
+
+
+def test_straight_and_diagonal_lengths() -> None:
+    path = astar(np.zeros((10, 10), np.uint8), (0, 0), (9, 4), AStarOptions(weight=0.0))
+    assert path.length == pytest.approx(5 + 4 * SQ2)
+    assert path_length_cells(path.cells) == pytest.approx(path.length)
+
+
+def test_typed_failures() -> None:
+    costs = np.zeros((9, 9), np.uint8)
+    costs[:, 4] = 254  # a wall splits the grid
+    costs[2, 6] = 253
+    with pytest.raises(StartInCollision):
+        astar(costs, (4, 4), (0, 0))
+    with pytest.raises(GoalInCollision, match="inscribed"):
+        astar(costs, (7, 7), (6, 2))
+    with pytest.raises(GoalInCollision):
+        astar(costs, (7, 7), (4, 0))
+    with pytest.raises(NoPath, match="not reachable"):
+        astar(costs, (0, 0), (8, 8))
+    assert NoPath.status == "no_path" and StartInCollision.status == "start_in_collision"
+
+
+def test_start_in_inscribed_band_escapes_but_never_crosses_lethal() -> None:
+    costs = np.zeros((12, 12), np.uint8)
+    costs[:, 5] = 254
+    costs[:, 4] = costs[:, 6] = 253  # inscribed band on both sides of the wall
+    path = astar(costs, (4, 3), (0, 10))
+    assert tuple(path.cells[0]) == (4, 3)
+    assert all(costs[y, x] < 253 for x, y in path.cells[1:])
+    with pytest.raises(NoPath):
+        astar(costs, (4, 3), (10, 3))  # escaping does not open the wall
+    with pytest.raises(StartInCollision):
+        astar(costs, (4, 3), (0, 10), AStarOptions(escape_start=False))
+
+
+def test_unknown_cells_configurable() -> None:
+    costs = np.zeros((5, 9), np.uint8)
+    costs[:, 4] = 255
+    with pytest.raises(NoPath):
+        astar(costs, (0, 2), (8, 2))
+    path = astar(costs, (0, 2), (8, 2), AStarOptions(unknown_cost=100))
+    assert path.length == pytest.approx(8.0)
+
+
+def test_graded_costs_bend_the_path_and_weight_zero_ignores_them() -> None:
+    costs = np.zeros((9, 21), np.uint8)
+    costs[2:7, 8:13] = 252  # an expensive patch in the way
+    straight = astar(costs, (0, 4), (20, 4), AStarOptions(weight=0.0))
+    assert straight.length == pytest.approx(20.0)
+    around = astar(costs, (0, 4), (20, 4), AStarOptions(weight=5.0))
+    assert around.length > 20.0
+    assert all(costs[y, x] == 0 for x, y in around.cells)
+
+
+def test_thesis_variant_pays_max_occ_cost_and_reports_crossing_as_no_path() -> None:
+    costs = np.zeros((7, 7), np.uint8)
+    costs[3, 1:] = 254
+    opts = AStarOptions(weight=0.0, variant="thesis")
+    path = astar(costs, (6, 0), (6, 6), opts)  # goes round the wall's open end
+    assert all(costs[y, x] == 0 for x, y in path.cells)
+    # every cell is in the thesis graph, so diagonals may slip past a wall's corner
+    assert path.length <= astar(costs, (6, 0), (6, 6), AStarOptions(0.0)).length
+    costs[3, 0] = 254
+    with pytest.raises(NoPath, match="MAX_OCC_COST"):
+        astar(costs, (6, 0), (6, 6), opts)
+
+
+def test_occupancy_to_costs() -> None:
+    c = occupancy_to_costs(np.array([[True, False]]))
+    assert c.dtype == np.uint8 and c.tolist() == [[254, 0]]
