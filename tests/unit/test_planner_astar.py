@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from pathlib import Path
 
@@ -53,7 +54,7 @@ def _check_path(cells: np.ndarray, costs: np.ndarray, opts: AStarOptions) -> flo
     """The path is 8-connected, passable, never cuts a corner; returns its cost."""
     mult = step_multipliers(costs, opts).astype(np.float64)
     total = 0.0
-    for (x0, y0), (x1, y1) in zip(cells[:-1], cells[1:], strict=True):
+    for (x0, y0), (x1, y1) in itertools.pairwise(cells):
         dx, dy = x1 - x0, y1 - y0
         assert max(abs(dx), abs(dy)) == 1
         assert mult[y1, x1] > 0

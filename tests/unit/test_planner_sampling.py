@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -32,7 +33,7 @@ def _world(seed: int, n: int = 70, size: float = 12.0) -> tuple[np.ndarray, np.n
 def _brute_clearance(wp: np.ndarray, c: np.ndarray, r: np.ndarray) -> float:
     """Independent check: each segment densely sampled (1 mm) plus its exact endpoints."""
     best = math.inf
-    for a, b in zip(wp[:-1], wp[1:], strict=True):
+    for a, b in itertools.pairwise(wp):
         n = max(2, int(np.linalg.norm(b - a) / 0.001) + 1)
         pts = a + np.linspace(0, 1, n)[:, None] * (b - a)
         for k in range(0, len(pts), 4000):
