@@ -2,8 +2,9 @@
 
     python -m services.recorder [--set path=runs/x.mcap] [--set rotate_size_mb=512] ...
 
-Samples are taken off the Zenoh threads by the node's raw subscription (copied payload plus
-receive wall time, in arrival order), decoded strictly and JSON-encoded on the node's loop
+Samples are taken off the Zenoh threads by the recorder's own subscription (`Intake`: copied
+payload plus receive wall time, in arrival order), decoded strictly and JSON-encoded on the
+node's loop
 (`RunWriter.prepare`; a sample that does not decode is bound for quarantine), then appended to
 the MCAP file by a file thread (`RunWriter.append`), so chunk compression and disk writes
 overlap with decoding. Chunks are closed at least every `flush_period_s`; SIGINT/SIGTERM keep
@@ -21,7 +22,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
@@ -36,7 +37,7 @@ from services.recorder.writer import (
     default_path,
 )
 from services.runtime.config import ConfigError
-from services.runtime.node import Node, RawSubscription
+from services.runtime.node import Node
 from services.runtime.service import load_all, standard_parser
 
 log = logging.getLogger("footpath.recorder")
@@ -44,6 +45,7 @@ log = logging.getLogger("footpath.recorder")
 PositiveF = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegF = Annotated[float, msgspec.Meta(ge=0.0)]
 
+INTAKE_PERIOD_S: float = 0.002  # how often the loop drains the intake queue
 _TICK_EVERY: int = 256  # samples between flush-period checks inside a long backlog
 
 
@@ -63,6 +65,33 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     file_thread: bool = True  # append to the file on a second thread (see FileThread)
     exclude: tuple[str, ...] = ()  # key expressions not to record (default: record everything)
     linger_s: NonNegF = 0.3  # keep receiving this long after SIGINT/SIGTERM (samples in flight)
+
+
+class Intake:
+    """The recorder's own Zenoh subscription: receive time and payload copied into a queue.
+
+    `Node.subscribe_raw` does the same and also wakes the node's loop for every sample; at
+    50 000 samples/s that wake-up and the per-sample handler call measured 2-3 µs of CPU per
+    sample (about a tenth of the recorder's budget), so the recorder keeps its own callback,
+    as short as possible, and drains the queue from a 2 ms wall timer on the node's loop.
+    """
+
+    def __init__(self, session: Any, key_expr: str, max_queue: int) -> None:
+        self.buf: deque[tuple[str, bytes, int]] = deque()
+        self.max_queue = max_queue
+        self.overflow = 0  # samples refused because the queue was full (counted, reported)
+        self._sub: Any = session.declare_subscriber(key_expr, self._on)
+
+    def _on(self, sample: Any) -> None:  # Zenoh thread: copy and queue, nothing else
+        if len(self.buf) < self.max_queue:
+            self.buf.append((str(sample.key_expr), sample.payload.to_bytes(), time.time_ns()))
+        else:
+            self.overflow += 1
+
+    def undeclare(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+            self._sub = None
 
 
 class FileThread:
@@ -173,27 +202,34 @@ class Recorder:
         self.started_wall_ns = time.time_ns()
         self.first_log_ns = 0  # receive time of the first sample
         self._since_tick = 0
+        self.first_cpu_s = 0.0
+        self.busy_cpu_s = 0.0
         self.excluded = 0
         try:  # a KeyFilter that matches the excluded keys
             self._skip = KeyFilter(cfg.exclude) if cfg.exclude else None
         except ValueError as exc:
             raise ConfigError(f"recorder.exclude: {exc}") from None
         key_expr = keys.everything("*" if cfg.all_robots else node.robot)
-        self.sub: RawSubscription = node.subscribe_raw(
-            key_expr, self._on_sample, depth=cfg.max_queue
-        )
         self.files: FileThread | SyncFiles = (
             FileThread(self.writer) if cfg.file_thread else SyncFiles(self.writer)
         )
+        self.sub = Intake(node.session, key_expr, cfg.max_queue)
+        node.every(INTAKE_PERIOD_S, self._drain, wall=True)
         node.every(0.1, self._on_timer, wall=True)
         print(f"recorder: writing {self.writer.path} ({key_expr})", flush=True)
 
-    def _on_sample(self, key: str, payload: bytes, encoding: str, log_ns: int) -> None:
+    def _drain(self, now_ns: int = 0) -> None:
+        buf, on_sample = self.sub.buf, self._on_sample
+        while buf:
+            on_sample(*buf.popleft())
+
+    def _on_sample(self, key: str, payload: bytes, log_ns: int) -> None:
         if self._skip is not None and self._skip(key):
             self.excluded += 1
             return
         if self.received == 0:
             self.first_log_ns = log_ns
+            self.first_cpu_s = time.process_time()
         self.received += 1
         item = self.writer.prepare(key, payload, log_ns)
         if type(item) is not tuple:
@@ -206,7 +242,7 @@ class Recorder:
 
     def backlog_check(self) -> None:
         # Samples received but not yet in the file: in the intake queue or the file queue.
-        backlog = len(self.sub._buf) + len(self.files.queue)
+        backlog = len(self.sub.buf) + len(self.files.queue)
         self.max_backlog = max(self.max_backlog, backlog)
 
     def _on_timer(self, now_ns: int) -> None:
@@ -235,8 +271,9 @@ class Recorder:
         while time.monotonic() < deadline:
             self.node.spin_once(min(0.05, max(0.0, deadline - time.monotonic())))
         self.sub.undeclare()
-        self.sub._drain()
+        self._drain()
         self.files.finish()
+        self.busy_cpu_s = time.process_time() - self.first_cpu_s if self.received else 0.0
         files = self.writer.close()
         if self.cfg.summary != "none":
             print(self.summary_text(files) if self.cfg.summary == "text" else
@@ -262,6 +299,8 @@ class Recorder:
             "excluded": self.excluded,
             "max_backlog": self.max_backlog,
             "first_received_ns": self.first_log_ns,
+            # CPU time of all the recorder's threads from the first sample to the end
+            "busy_cpu_s": self.busy_cpu_s,
             "last_written_ns": self.files.last_written_ns,  # wall time, for throughput figures
         }
 

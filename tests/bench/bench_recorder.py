@@ -127,6 +127,7 @@ def _recorder_run_watched(
         "lost": summary["lost"] + sent["sent"][key] - len(times),
         "max_backlog": summary["max_backlog"],
         "rate": len(times) / span_s,
+        "cpu_us": summary["busy_cpu_s"] / max(1, len(times)) * 1e6,
         "send_rate": sent["sent"][key] / sent["seconds"],
         "mb": out.stat().st_size / 1e6,
     }
@@ -145,18 +146,29 @@ def _grid_like(i: int, side: int = 1000) -> np.ndarray:
     return g
 
 
+CPU: dict[int, list[float]] = {}  # id(fn) -> CPU seconds of each timed call
+
+
 def _alternate(a: Callable[[], None], b: Callable[[], None], repeat: int) -> tuple[Stats, Stats]:
-    """Time `a` and `b` in turns (after one warm-up each), so load changes hit both alike."""
+    """Time `a` and `b` in turns (after one warm-up each), so load changes hit both alike.
+
+    Wall times are returned; CPU times (this process, all threads) land in `CPU`.
+    """
     a()
     b()
     ta: list[float] = []
     tb: list[float] = []
     for _ in range(repeat):
         for fn, out in ((a, ta), (b, tb)):
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             fn()
             out.append(time.perf_counter() - t0)
+            CPU.setdefault(id(fn), []).append(time.process_time() - c0)
     return Stats(tuple(ta)), Stats(tuple(tb))
+
+
+def _cpu_us(fn: Callable[[], None], n: int) -> str:
+    return f"{Stats(tuple(CPU[id(fn)])).median / n * 1e6:.2f}"
 
 
 def run(report: Report) -> None:
@@ -196,12 +208,12 @@ def run(report: Report) -> None:
     ):
         rows.append([
             name, f"{r['send_rate']:,.0f}", f"{r['sent']:,}", f"{r['recorded']:,}", r["lost"],
-            f"{r['max_backlog']:,}", f"{r['rate']:,.0f}", f"{peer_rate:,.0f}",
-            f"{r['rate'] / peer_rate:.2f}",
+            f"{r['max_backlog']:,}", f"{r['rate']:,.0f}", f"{r['cpu_us']:.1f}",
+            f"{1e6 / r['cpu_us']:,.0f}", f"{peer_rate:,.0f}", f"{r['rate'] / peer_rate:.2f}",
         ])  # fmt: skip
     report.table(
         ["run", "sent msg/s", "sent", "in file", "lost", "max backlog", "recorded msg/s",
-         "raw mcap Writer msg/s", "ours / raw"],
+         "recorder CPU µs/msg", "msg/s per CPU-s", "raw mcap Writer msg/s", "ours / raw"],
         rows,
     )  # fmt: skip
     ok = paced["lost"] == 0 and flat["lost"] == 0 and flat["rate"] >= 50_000
@@ -209,7 +221,10 @@ def run(report: Report) -> None:
         f"Goal ≥ 50 000 msg/s recorded with no loss: **{'met' if ok else 'NOT met'}** in this run "
         f"(flat out: {flat['rate']:,.0f} msg/s, {flat['lost']} lost). `max backlog` = most "
         "samples queued in the recorder at once: small when the recorder keeps up with the "
-        "offered rate, about the whole run when it does not."
+        "offered rate, about the whole run when it does not. `recorder CPU µs/msg` is the CPU "
+        "time of all the recorder's threads from its first sample to its exit, per message: "
+        "unlike wall-clock rates it does not depend on what else the shared machine runs, and "
+        "`msg/s per CPU-s` is the rate one free core would give."
     )
 
     # The recorder's per-sample work without Zenoh: msgpack in -> strict decode -> JSON -> MCAP.
@@ -237,16 +252,16 @@ def run(report: Report) -> None:
     s_thr, s_peer2 = _alternate(ours_threaded, peer_small, 3)
     report.heading("1 KB messages in-process: the recorder's writer vs the raw mcap Writer")
     report.table(
-        ["path", "msg/s", "µs per message", "ours vs raw"],
+        ["path", "msg/s", "µs per message", "CPU µs per message", "ours vs raw (wall)"],
         [
             ["ours: RunWriter.write (decode + JSON + MCAP + fsync), one thread",
              f"{n_small / s_ours.median:,.0f}", f"{s_ours.median / n_small * 1e6:.2f}",
-             f"{s_peer.median / s_ours.median:.2f}×"],
+             _cpu_us(ours_small, n_small), f"{s_peer.median / s_ours.median:.2f}×"],
             ["ours: prepare on this thread, append on a FileThread",
              f"{n_small / s_thr.median:,.0f}", f"{s_thr.median / n_small * 1e6:.2f}",
-             f"{s_peer2.median / s_thr.median:.2f}×"],
+             _cpu_us(ours_threaded, n_small), f"{s_peer2.median / s_thr.median:.2f}×"],
             ["raw mcap Writer, JSON pre-encoded (+ fsync)", f"{n_small / s_peer.median:,.0f}",
-             f"{s_peer.median / n_small * 1e6:.2f}", "1.00×"],
+             f"{s_peer.median / n_small * 1e6:.2f}", _cpu_us(peer_small, n_small), "1.00×"],
         ],
     )  # fmt: skip
 
@@ -276,16 +291,19 @@ def run(report: Report) -> None:
     report.heading("1 MB occupancy grids: MCAP write rate")
     per = N_GRIDS
     report.table(
-        ["path", "grids/s", "MB/s (msgpack in)", "ms per grid", "ours vs raw"],
+        ["path", "grids/s", "MB/s (msgpack in)", "ms per grid", "CPU ms per grid",
+         "ours vs raw (wall)"],
         [
             ["ours: RunWriter.write (decode + JSON + MCAP + fsync)", f"{per / g_ours.median:.0f}",
              f"{per * mb / g_ours.median:.0f}", f"{g_ours.median / per * 1e3:.2f}",
-             f"{g_peer.median / g_ours.median:.2f}×"],
+             f"{float(_cpu_us(ours, per)) / 1e3:.2f}", f"{g_peer.median / g_ours.median:.2f}×"],
             ["raw mcap Writer, JSON pre-encoded (+ fsync)", f"{per / g_peer.median:.0f}",
-             f"{per * mb / g_peer.median:.0f}", f"{g_peer.median / per * 1e3:.2f}", "1.00×"],
+             f"{per * mb / g_peer.median:.0f}", f"{g_peer.median / per * 1e3:.2f}",
+             f"{float(_cpu_us(peer, per)) / 1e3:.2f}", "1.00×"],
             ["ours end to end: recorder process, loadgen flat out",
              f"{grids_e2e['rate']:.0f}", f"{grids_e2e['rate'] * mb:.0f}",
-             f"{1e3 / grids_e2e['rate']:.2f}", f"lost {grids_e2e['lost']}"],
+             f"{1e3 / grids_e2e['rate']:.2f}", f"{grids_e2e['cpu_us'] / 1e3:.2f}",
+             f"lost {grids_e2e['lost']}"],
         ],
     )  # fmt: skip
     report.note(
