@@ -1,0 +1,146 @@
+"""The planner node as a real process: goals, failures, plan requests, replanning on map updates."""
+
+from __future__ import annotations
+
+import subprocess
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+
+from proto import keys
+from proto.arrays import Array
+from proto.messages import (
+    CircleSet,
+    ControllerStatus,
+    CostGrid,
+    Odometry,
+    Path,
+    PlanReply,
+    PlanRequest,
+    Pose2D,
+    PositionGoal,
+)
+from services.planner.sampling import path_clearance
+from services.runtime.config import RuntimeConfig
+from services.runtime.node import Node
+from tests import support
+
+RES = 0.1  # m per cell, a 10 m x 10 m world
+WALL_X, WALL_TOP = 5.0, 6.0  # a wall along x = 5 m from y = 0 to 6 m
+
+
+def _costmap() -> CostGrid:
+    costs = np.zeros((100, 100), np.uint8)
+    costs[:60, 48:53] = 253
+    costs[:58, 50] = 254
+    return CostGrid(resolution_m=RES, data=Array.from_numpy(costs))
+
+
+def _circles(extra: list[tuple[float, float, float]] = ()) -> CircleSet:  # type: ignore[assignment]
+    ys = np.arange(0.1, WALL_TOP, 0.2)
+    centers = [(WALL_X, y) for y in ys] + [(x, y) for x, y, _ in extra]
+    radii = [0.1] * len(ys) + [r for _, _, r in extra]
+    return CircleSet(
+        centers=Array.from_numpy(np.array(centers), dtype="<f8"),
+        radii=Array.from_numpy(np.array(radii), dtype="<f8"),
+        margin_m=0.35,
+        bounds=(0.0, 0.0, 10.0, 10.0),
+    )
+
+
+@pytest.fixture
+def planner(router_endpoint: str) -> Iterator[subprocess.Popen[bytes]]:
+    proc = support.python_process(
+        ["-m", "services.planner", "--connect", router_endpoint, "--set", "time_limit_s=0.3"]
+    )
+    yield proc
+    assert support.stop_process(proc) == 0
+
+
+def _alive(node: Node) -> bool:
+    key = keys.alive_key(node.robot, "planner")
+    return any(r.ok is not None for r in node.session.liveliness().get(key, timeout=0.5))
+
+
+def test_planner_node_end_to_end(runtime: RuntimeConfig, planner: subprocess.Popen[bytes]) -> None:
+    paths: list[Path] = []
+    with Node("tester", runtime) as node:
+        node.subscribe(keys.PATH, lambda m, k: paths.append(m), mode="queue")
+        costmap = node.publisher(keys.COSTMAP, latched=True)
+        circles = node.publisher(keys.CIRCLES, latched=True)
+        pose = node.publisher(keys.POSE)
+        goals = node.publisher(keys.GOAL)
+        status = node.publisher(keys.CONTROLLER_STATUS)
+        support.wait_for(lambda: _alive(node), 30, "planner liveliness")
+        costmap.put(_costmap())
+        circles.put(_circles())
+        pose.put(Odometry(x=1.0, y=1.0))
+
+        def next_path(goal_id: str, n_before: int) -> Path:
+            def arrived() -> bool:
+                return any(p.goal_id == goal_id for p in paths[n_before:])
+
+            assert node.spin(until=arrived, timeout_s=30), f"no path for {goal_id}"
+            return next(p for p in paths[n_before:] if p.goal_id == goal_id)
+
+        # A* around the wall
+        goals.put(PositionGoal(goal_id="g1", x=9.0, y=1.0, planner="astar"))
+        p1 = next_path("g1", 0)
+        assert p1.status == "ok", p1.message
+        wp = p1.waypoints.to_numpy((None, 2))
+        assert wp[0].tolist() == [1.0, 1.0] and wp[-1].tolist() == [9.0, 1.0]
+        assert wp[:, 1].max() > WALL_TOP and p1.min_clearance_m > 0.0
+        assert p1.planner == "astar" and p1.iterations > 0 and p1.length_m > 8.0
+
+        # a goal inside the wall is a typed failure, published as such
+        n = len(paths)
+        goals.put(PositionGoal(goal_id="g2", x=WALL_X, y=3.0, planner="astar"))
+        p2 = next_path("g2", n)
+        assert p2.status == "goal_in_collision" and "goal" in p2.message
+        assert p2.waypoints.shape == (0, 2)
+
+        # RRT* among the circles keeps the margin exactly
+        n = len(paths)
+        goals.put(PositionGoal(goal_id="g3", x=9.0, y=1.0, planner="rrtstar"))
+        p3 = next_path("g3", n)
+        assert p3.status == "ok", p3.message
+        c = _circles()
+        centers, radii = c.centers.to_numpy((None, 2)), c.radii.to_numpy((None,))
+        assert path_clearance(p3.waypoints.to_numpy((None, 2)), centers, radii) >= 0.35
+        assert p3.min_clearance_m >= 0.35
+
+        # plan requests are answered without disturbing the active goal
+        reply: PlanReply = node.request(
+            keys.PLAN,
+            PlanRequest(
+                request_id="q1", start=Pose2D(x=1, y=1), goal=Pose2D(x=9, y=9), planner="astar"
+            ),
+            timeout_s=20,
+        )
+        assert reply.request_id == "q1" and reply.path.status == "ok"
+        assert reply.path.waypoints.to_numpy((None, 2))[-1].tolist() == [9.0, 9.0]
+
+        # a map update that leaves the path safe does not replan...
+        n = len(paths)
+        circles.put(_circles([(9.5, 9.5, 0.1)]))
+        node.request(keys.PLAN, PlanRequest(planner="astar", goal=Pose2D(x=2, y=1)), 20)
+        node.spin(timeout_s=0.5)
+        assert len(paths) == n
+        # ...one that puts an obstacle on it does, and the new path avoids it
+        wp3 = p3.waypoints.to_numpy((None, 2))
+        k = int(np.argmax(np.linalg.norm(np.diff(wp3, axis=0), axis=1)))
+        block = (wp3[k] + wp3[k + 1]) / 2
+        circles.put(_circles([(9.5, 9.5, 0.1), (float(block[0]), float(block[1]), 0.3)]))
+        p4 = next_path("g3", n)
+        assert p4.status == "ok", p4.message
+        c4 = _circles([(9.5, 9.5, 0.1), (float(block[0]), float(block[1]), 0.3)])
+        wp4 = p4.waypoints.to_numpy((None, 2))
+        assert (
+            path_clearance(wp4, c4.centers.to_numpy((None, 2)), c4.radii.to_numpy((None,))) >= 0.35
+        )
+
+        # the controller reporting "blocked" triggers a replan
+        n = len(paths)
+        status.put(ControllerStatus(state="blocked", goal_id="g3"))
+        assert next_path("g3", n).status == "ok"
