@@ -320,6 +320,7 @@ class RayCaster:
         )
         # With few obstacles one full-range call is cheaper than the staging arithmetic.
         self.stage_threshold = 150
+        self.cull_from = 1  # first stage whose rays get azimuth culling
         self.calls = 0
 
     def cast(
@@ -342,9 +343,12 @@ class RayCaster:
             if len(todo) == 0:
                 break
             tile = self._full if field is None else field.tile(origin)
-            if k == 0:  # every ray is still to do: no culling to gain
-                d, g = self._multi(tile.model, tile.data, origin, dirs, cutoff, tile.exclude_body)
+            if k < self.cull_from:  # most rays still to do: culling would not pay
                 rays = todo
+                sub_dirs = dirs if len(rays) == n else dirs[rays]
+                d, g = self._multi(
+                    tile.model, tile.data, origin, sub_dirs, cutoff, tile.exclude_body
+                )
             else:
                 if bins is None:
                     bins = self._arc_bins(origin)

@@ -30,7 +30,7 @@ from sim.core import RayCaster, SimConfig, Simulator
 from sim.walker import GotoTarget, GotoWalker
 from sim.world import load_world
 from tests import support
-from tests.bench.harness import Report, Stats, measure, ratio
+from tests.bench.harness import Report, Stats, ratio
 
 TARGET_X = 50.0
 TRAIL = [(7.0, 11.0), (15.0, 7.0), (21.0, 19.0), (13.0, 24.0), (28.5, 28.5)]
@@ -43,19 +43,30 @@ POSES = {
 def _cast_stats(
     sim: Simulator, caster: RayCaster, cloud: bool, repeat: int
 ) -> tuple[Stats, Stats, bool]:
-    """(ours, peer, same ranges) for one sensor of `sim` at its current pose."""
+    """(ours, peer, same ranges) for one sensor of `sim` at its current pose, timed in
+    alternation so that bursts of load from other processes hit both alike."""
     site = sim._cloud_site if cloud else sim._lidar_site
     origin = sim._sensor_origin(site)
     dirs = sim._world_dirs(sim._cloud_dirs_body if cloud else sim._scan_dirs_body)
-    caster.cast(sim.data, origin, dirs)  # builds the near-field tile once
-    ours = measure(lambda: caster.cast(sim.data, origin, dirs), repeat=repeat, warmup=2)
-    peer = measure(
-        lambda: caster.cast(sim.data, origin, dirs, staged=False), repeat=repeat, warmup=2
-    )
+    caster.cast(sim.data, origin, dirs)  # builds the near-field tiles once
+    ours: list[float] = []
+    peer: list[float] = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        caster.cast(sim.data, origin, dirs)
+        t1 = time.perf_counter()
+        caster.cast(sim.data, origin, dirs, staged=False)
+        t2 = time.perf_counter()
+        ours.append(t1 - t0)
+        peer.append(t2 - t1)
     same = np.array_equal(
         caster.cast(sim.data, origin, dirs)[0], caster.cast(sim.data, origin, dirs, staged=False)[0]
     )
-    return ours, peer, same
+    return Stats(tuple(ours)), Stats(tuple(peer)), same
+
+
+def _ms(st: Stats) -> str:
+    return f"{st.min * 1e3:.3f} / {st.median * 1e3:.3f}"
 
 
 def _ray_costs(report: Report) -> None:
@@ -64,22 +75,26 @@ def _ray_costs(report: Report) -> None:
         world = load_world(name)
         for pose in poses:
             sim = Simulator(world, SimConfig(), start=pose)
-            ours, peer, same = _cast_stats(sim, sim.scan_caster, False, 60)
-            c_ours, c_peer, c_same = _cast_stats(sim, sim.cloud_caster, True, 10)
+            ours, peer, same = _cast_stats(sim, sim.scan_caster, False, 80)
+            c_ours, c_peer, c_same = _cast_stats(sim, sim.cloud_caster, True, 12)
             rows.append(
                 [
                     f"{name} ({world.obstacle_count} obstacles)",
                     f"({pose[0]:g}, {pose[1]:g})",
-                    ours.ms(),
-                    peer.ms(),
-                    ratio(ours, peer),
+                    _ms(ours),
+                    _ms(peer),
+                    f"{peer.min / ours.min:.2f}× / {ratio(ours, peer)}",
                     "yes" if same and c_same else "NO",
-                    c_ours.ms(),
-                    c_peer.ms(),
-                    ratio(c_ours, c_peer),
+                    _ms(c_ours),
+                    _ms(c_peer),
+                    f"{c_peer.min / c_ours.min:.2f}× / {ratio(c_ours, c_peer)}",
                 ]
             )
     report.heading("Ray casting cost per scan (2D: 360 beams, 20 m; 3D: 16 x 360 beams, 20 m)")
+    report.note(
+        "Times are min / median ms over alternating runs; on a loaded machine the min is the "
+        "closer estimate of the uncontended cost. Ratios: peer ÷ ours, by min / by median."
+    )
     report.table(
         [
             "world",
