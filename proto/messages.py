@@ -87,9 +87,9 @@ class Odometry(Message, frozen=True, kw_only=True):
     """The robot's pose in `map` and its velocity in `base` (ground truth in simulation)."""
 
     header: Header = msgspec.field(default_factory=Header)
-    x: float = 0.0  # m, map frame
-    y: float = 0.0  # m, map frame
-    yaw: float = 0.0  # rad, map frame
+    x: float  # m, map frame
+    y: float  # m, map frame
+    yaw: float  # rad, map frame
     vx: float = 0.0  # m/s, base frame (forward)
     vy: float = 0.0  # m/s, base frame (left)
     wz: float = 0.0  # rad/s, yaw rate

@@ -75,7 +75,7 @@ def test_planner_node_end_to_end(runtime: RuntimeConfig, planner: subprocess.Pop
         support.wait_for(lambda: _alive(node), 30, "planner liveliness")
         costmap.put(_costmap())
         circles.put(_circles())
-        pose.put(Odometry(x=1.0, y=1.0))
+        pose.put(Odometry(x=1.0, y=1.0, yaw=0.0))
 
         def next_path(goal_id: str, n_before: int) -> Path:
             def arrived() -> bool:

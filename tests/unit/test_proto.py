@@ -125,9 +125,9 @@ SCAN_KEY = keys.SCAN.key()
     ("key", "payload", "fragment"),
     [
         (POSE_KEY, b"\xc1\xc1 not msgpack", "malformed"),
-        (POSE_KEY, codec.encode(Odometry(x=1.0))[:-3], "truncated"),
+        (POSE_KEY, codec.encode(Odometry(x=1.0, y=0.0, yaw=0.0))[:-3], "truncated"),
         (POSE_KEY, msgspec.msgpack.encode({"x": "east"}), "Expected `float`"),
-        (POSE_KEY, msgspec.msgpack.encode({"x": math.nan}), "must be finite"),
+        (POSE_KEY, msgspec.msgpack.encode({"x": math.nan, "y": 0.0, "yaw": 0.0}), "must be finite"),
         (POSE_KEY, msgspec.msgpack.encode({"header": {"seq": -1}}), ">= 0"),
         (POSE_KEY, msgspec.msgpack.encode({"resolution_m": 0.05, "data": b""}), "unknown field"),
         (keys.GOAL.key(), msgspec.msgpack.encode({"goal_id": "g"}), "missing required field `x`"),
@@ -142,7 +142,7 @@ SCAN_KEY = keys.SCAN.key()
             "dtype",
         ),
         (SCAN_KEY, msgspec.msgpack.encode([1, 2, 3]), "Expected `object`"),
-        ("footpath/digit/nobody/knows", codec.encode(Odometry()), "no message type"),
+        ("footpath/digit/nobody/knows", codec.encode(Odometry(x=0.0, y=0.0, yaw=0.0)), "no message type"),
     ],
     ids=[
         "garbage",
