@@ -219,8 +219,14 @@ def _process(report: Report) -> None:
                 lambda m, k: clocks.append((time.monotonic(), m.header.stamp_ns)),
                 mode="queue",
             )
-            node.subscribe(keys.POSE, lambda m, k: poses.__setitem__(0, poses[0] + 1), mode="queue")
-            node.subscribe(keys.SCAN, lambda m, k: scans.__setitem__(0, scans[0] + 1), mode="queue")
+            # Poses and scans are only counted, undecoded: the probe shares the two cores with
+            # the simulator and the router, and decoding thousands of samples would slow both.
+            node.subscribe_raw(
+                keys.POSE.key("bench"), lambda *a: poses.__setitem__(0, poses[0] + 1)
+            )
+            node.subscribe_raw(
+                keys.SCAN.key("bench"), lambda *a: scans.__setitem__(0, scans[0] + 1)
+            )
             t_start = time.monotonic()
             proc = support.python_process(
                 [
