@@ -115,7 +115,14 @@ def _recorder_run_watched(
     n_sent = sum(sent["sent"].values())
     # The recorder's diagnostics count what it has written (its own diagnostics are left out
     # of the file here, so the count is the load generator's samples only).
-    support.wait_for(lambda: watch.messages >= n_sent, 300, "the recorder to write everything")
+    try:
+        support.wait_for(lambda: watch.messages >= n_sent, 300, "the recorder to write all")
+    except AssertionError:
+        support.stop_process(rec, timeout_s=30)
+        tail = rec.stdout.read().decode(errors="replace")[-1500:]
+        raise RuntimeError(
+            f"{profile}: the recorder wrote {watch.messages:.0f} of {n_sent}; it said: {tail}"
+        ) from None
     support.stop_process(rec, timeout_s=300)
     summary = json.loads(rec.stdout.read().decode().strip().splitlines()[-1])
     key = next(iter(sent["sent"]))

@@ -210,7 +210,10 @@ def test_garbage_is_quarantined_and_counted_while_recording_goes_on(
         ("footpath/digit/nobody/here", codec.encode(Odometry(x=0.0, y=0.0, yaw=0.0))),
         (keys.POSE.key(), msgspec.msgpack.encode({"header": {}, "x": math.inf})),
     ]
-    good = [Odometry(header=Header(stamp_ns=100 + i, seq=i), x=float(i), y=0.0, yaw=0.0) for i in range(20)]
+    good = [
+        Odometry(header=Header(stamp_ns=100 + i, seq=i), x=float(i), y=0.0, yaw=0.0)
+        for i in range(20)
+    ]
     try:
         with open_session(runtime) as session:
             pub: Any = session.declare_publisher(keys.POSE.key())

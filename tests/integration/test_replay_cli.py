@@ -50,7 +50,10 @@ def _recording(
             key = keys.GRID.key()
             msg = OccupancyGrid(header=Header(stamp_ns=t, seq=i), data=Array.from_numpy(cells))
         else:
-            key, msg = keys.POSE.key(), Odometry(header=Header(stamp_ns=t, seq=i), x=0.01 * i, y=0.0, yaw=0.0)
+            key, msg = (
+                keys.POSE.key(),
+                Odometry(header=Header(stamp_ns=t, seq=i), x=0.01 * i, y=0.0, yaw=0.0),
+            )
         out.append((key, msg, t))
     w = RunWriter(path)
     for j, (key, msg, t) in enumerate(out):
@@ -179,7 +182,10 @@ def test_truncated_file_is_replayed_up_to_its_last_chunk(
     router_endpoint: str, tmp_path: Path, received: Received
 ) -> None:
     path = tmp_path / "k.mcap"
-    msgs = [Odometry(header=Header(stamp_ns=i + 1, seq=i), x=float(i), y=0.0, yaw=0.0) for i in range(300)]
+    msgs = [
+        Odometry(header=Header(stamp_ns=i + 1, seq=i), x=float(i), y=0.0, yaw=0.0)
+        for i in range(300)
+    ]
     w = RunWriter(path, flush_period_s=1e-9)
     for i, m in enumerate(msgs):
         w.write(keys.POSE.key(), codec.encode(m), T0_NS + i * 1_000_000)
@@ -201,7 +207,10 @@ def test_loop_repeats_until_interrupted_and_exits_0(
     router_endpoint: str, tmp_path: Path, received: Received
 ) -> None:
     path = tmp_path / "l.mcap"
-    msgs = [Odometry(header=Header(stamp_ns=i + 1, seq=i), x=float(i), y=0.0, yaw=0.0) for i in range(10)]
+    msgs = [
+        Odometry(header=Header(stamp_ns=i + 1, seq=i), x=float(i), y=0.0, yaw=0.0)
+        for i in range(10)
+    ]
     w = RunWriter(path)
     for i, m in enumerate(msgs):
         w.write(keys.POSE.key(), codec.encode(m), T0_NS + i * 5_000_000)

@@ -70,7 +70,9 @@ def _write(path: Path, samples: list[tuple[str, Message, int]], **kw: object) ->
 def test_layout_round_trip_and_independent_reader(tmp_path: Path) -> None:
     samples = _samples(200)
     w = _write(tmp_path / "run.mcap", samples)
-    nan_odom = msgspec.msgpack.encode({"header": {"stamp_ns": 1}, "x": math.nan, "y": 0.0, "yaw": 0.0})
+    nan_odom = msgspec.msgpack.encode(
+        {"header": {"stamp_ns": 1}, "x": math.nan, "y": 0.0, "yaw": 0.0}
+    )
     bad = [
         (keys.POSE.key(), b"\xc1garbage", 5),
         (keys.POSE.key(), msgspec.msgpack.encode({"x": "north"}), 6),  # wrong field type
