@@ -21,6 +21,7 @@ import io
 import logging
 import os
 import struct
+import zlib
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -289,6 +290,57 @@ def iter_quarantine(
         yield Quarantined(q.key, raw.log_time_ns, q.reason, base64.b64decode(q.payload_base64))
 
 
+_FOOTER: Final = struct.Struct("<BQQQI")  # opcode, length, summary start, offsets start, CRC
+_DATA_END_SIZE: Final = 1 + 8 + 4  # opcode, length, data section CRC
+
+
+def check_integrity(path: str | Path) -> list[str]:
+    """Problems with a finished file's CRCs (empty = every CRC present checks out).
+
+    Checks every chunk's CRC, the data section CRC stored in DataEnd (when written), and the
+    summary CRC stored in the footer, the way `mcap doctor` does.
+    """
+    p = Path(path)
+    scan = Scan(p)
+    for _ in _walk(p, scan):  # chunk CRCs are validated on the way
+        pass
+    if scan.truncated is not None:
+        return [str(scan.truncated)]
+    return _check_tail_crcs(p, scan.size)
+
+
+def _check_tail_crcs(p: Path, size: int) -> list[str]:
+    """The data section and summary CRCs of a file whose footer is in place."""
+    problems: list[str] = []
+    with open(p, "rb") as f:
+        footer_at = size - len(MAGIC) - _FOOTER.size
+        f.seek(footer_at)
+        opcode, _, summary_start, summary_offsets, summary_crc = _FOOTER.unpack(
+            f.read(_FOOTER.size)
+        )
+        data_end_at = (summary_start or footer_at) - _DATA_END_SIZE
+        f.seek(data_end_at)
+        de = f.read(_DATA_END_SIZE)
+        if de[0] != Opcode.DATA_END:
+            return [f"{p}: no DataEnd record where the footer says the data section ends"]
+        (data_crc,) = struct.unpack("<I", de[9:])
+        if data_crc:
+            f.seek(0)
+            crc, left = 0, data_end_at
+            while left:
+                block = f.read(min(left, 1 << 20))
+                crc, left = zlib.crc32(block, crc), left - len(block)
+            if crc != data_crc:
+                problems.append(f"{p}: data section CRC {crc:#010x} != stored {data_crc:#010x}")
+        if summary_crc and summary_start:
+            f.seek(summary_start)
+            crc = zlib.crc32(f.read(footer_at - summary_start))
+            crc = zlib.crc32(struct.pack("<BQQQ", opcode, 20, summary_start, summary_offsets), crc)
+            if crc != summary_crc:
+                problems.append(f"{p}: summary CRC {crc:#010x} != stored {summary_crc:#010x}")
+    return problems
+
+
 @dataclass
 class ChannelInfo:
     topic: str
@@ -318,6 +370,7 @@ class RecordingInfo:
     last_log_ns: int
     channels: list[ChannelInfo]
     quarantined: list[Quarantined]
+    crc_problems: list[str]  # empty when every CRC checks out (chunks always; tail if complete)
 
     @property
     def messages(self) -> int:
@@ -334,6 +387,7 @@ class RecordingInfo:
             "complete": self.complete,
             "truncated": self.truncated,
             "chunks": self.chunks,
+            "crc_problems": self.crc_problems,
             "library": self.library,
             "messages": self.messages,
             "start_ns": self.first_log_ns,
@@ -397,4 +451,5 @@ def read_info(path: str | Path, *, max_quarantined: int = 1000) -> RecordingInfo
         last_log_ns=last,
         channels=sorted(by_topic.values(), key=lambda c: c.topic),
         quarantined=quarantined,
+        crc_problems=_check_tail_crcs(p, scan.size) if scan.complete else [],
     )

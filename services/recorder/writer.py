@@ -143,7 +143,10 @@ class _File:
             raise RecorderFileError(f"cannot create recording {path}: {exc}") from None
         self.path = path
         self.writer = Writer(
-            self.stream, chunk_size=chunk_size, compression=_COMPRESSION[compression]
+            self.stream,
+            chunk_size=chunk_size,
+            compression=_COMPRESSION[compression],
+            enable_data_crcs=True,  # the data section's CRC in DataEnd: whole-file integrity
         )
         self.writer.start(profile="", library=LIBRARY)
         if metadata:

@@ -123,6 +123,7 @@ def format_info(info: RecordingInfo) -> str:
         f"{_fmt_time(info.last_log_ns)} UTC)",
         f"messages:    {info.messages} on {len(info.channels)} channels, "
         f"{len(info.quarantined)} quarantined",
+        "integrity:   " + ("; ".join(info.crc_problems) if info.crc_problems else "CRCs check out"),
         "channels:",
     ]
     w = max([len(c.topic) for c in info.channels] + [5])

@@ -21,13 +21,14 @@ from typing import Any
 
 import msgspec
 import pytest
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 
 from proto import codec, keys
 from proto.messages import Diagnostics, Header, Message, Odometry
 from services.recorder import loadgen
 from services.recorder.reader import (
     TruncatedRecording,
+    check_integrity,
     iter_quarantine,
     iter_records,
     read_info,
@@ -156,8 +157,13 @@ def test_records_every_message_of_five_1khz_publishers_and_1mb_grids(
         assert {k: counts[k] for k in sent} == sent
         n_read = sum(1 for _ in reader.iter_messages(log_time_order=False))
         assert n_read == summary.statistics.message_count
+    # ... and its streaming reader, which also checks the data section CRC in DataEnd.
+    with open(path, "rb") as f:
+        streamed = sum(1 for _ in NonSeekingReader(f, validate_crcs=True).iter_messages())
+    assert streamed == n_read
+    assert check_integrity(path) == [], "chunk, data section and summary CRCs"
     info = read_info(path)
-    assert info.complete and not info.quarantined
+    assert info.complete and not info.quarantined and not info.crc_problems
 
 
 def test_kill_9_loses_at_most_the_last_second_and_a_new_run_gets_a_new_file(

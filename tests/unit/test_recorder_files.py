@@ -26,6 +26,7 @@ from proto.messages import Path as PathMsg
 from services.recorder.reader import (
     RecordingError,
     TruncatedRecording,
+    check_integrity,
     iter_quarantine,
     iter_raw,
     iter_records,
@@ -135,6 +136,26 @@ def test_layout_round_trip_and_independent_reader(tmp_path: Path) -> None:
                 validators[schema.name].validate(doc)
             n += 1
         assert n == 253
+
+
+def test_integrity_check_finds_flipped_bytes(tmp_path: Path) -> None:
+    path = tmp_path / "crc.mcap"
+    _write(path, _samples(60), compression="none").close()
+    assert check_integrity(path) == [] and read_info(path).crc_problems == []
+    data = path.read_bytes()
+    marker = codec.to_json(_odom(30))
+    at = data.index(marker)  # inside the only chunk: its CRC and the data section CRC break
+    bad = tmp_path / "bad_chunk.mcap"
+    bad.write_bytes(data[:at] + b"X" + data[at + 1 :])
+    assert any("corrupt chunk" in p for p in check_integrity(bad))
+    footer_at = len(data) - 8 - 29  # the footer record sits before the closing magic
+    summary_start = int.from_bytes(data[footer_at + 9 : footer_at + 17], "little")
+    assert summary_start > 0
+    worse = tmp_path / "bad_summary.mcap"
+    flipped = bytes([data[summary_start + 20] ^ 0xFF])
+    worse.write_bytes(data[: summary_start + 20] + flipped + data[summary_start + 21 :])
+    problems = check_integrity(worse)
+    assert any("summary CRC" in p for p in problems), problems
 
 
 def test_iter_records_filters_by_key_expression(tmp_path: Path) -> None:
