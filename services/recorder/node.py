@@ -199,7 +199,6 @@ class Recorder:
         self.received = 0
         self.quarantined = 0
         self.max_backlog = 0
-        self.started_wall_ns = time.time_ns()
         self.first_log_ns = 0  # receive time of the first sample
         self._since_tick = 0
         self.first_cpu_s = 0.0
