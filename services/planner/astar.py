@@ -23,7 +23,7 @@ Cost model (cells are Nav2 costs, `proto.messages`: 0 free .. 252 graded, 253 in
   As every cell is in that graph, its diagonals may slip past an obstacle's corner, as the
   thesis's did.
 
-Ties between equal f values (rounded to 2^-24 cells) go to the larger g (the deeper node),
+Ties between equal f values (rounded to 2^-20 cells) go to the larger g (the deeper node),
 which keeps the open list small on open maps without changing the optimal cost.
 """
 
@@ -48,11 +48,13 @@ from services.planner.errors import GoalInCollision, InvalidRequest, NoPath, Sta
 
 SQRT2 = math.sqrt(2.0)
 MAX_OCC_COST = 1.0e6  # the thesis's "arbitrarily large" occupancy cost, per step entering a cell
-# The open list orders nodes by f rounded to 2^-24 cells. Equal f values computed along
+# The open list orders nodes by f rounded to 2^-20 cells. Equal f values computed along
 # different step orders differ in their last bits; rounding makes such ties exact so they go
 # to the larger g, which keeps the search narrow on open ground. Distinct octile lengths
-# a + b√2 differ far more than 2^-24, so rounding never changes an optimal length.
-F_QUANTUM = float(2**24)
+# a + b√2 differ far more than 2^-20, so rounding never changes an optimal length; with
+# graded costs the result is optimal to within ~2^-19 cells.
+F_QUANTUM = float(2**20)
+KEY_F_MAX = 2**46  # larger f values (only past MAX_OCC_COST steps) share the last key
 
 Variant = Literal["strict", "thesis"]
 
@@ -91,6 +93,14 @@ class GridPath:
 # ------------------------------------------------------------------------------------ kernel
 # One flat function: numba does not inline helper calls that take arrays as cheaply as plain
 # loops, and this loop is the planner's hot path.
+@nb.njit(cache=True, inline="always")
+def _key(f: float, g: float) -> int:
+    """Open-list key: f rounded to 2^-20 cells in the high bits, larger g first on ties."""
+    fq = min(math.floor(f * F_QUANTUM + 0.5), KEY_F_MAX)
+    gq = min(int(g), 0xFFFF)
+    return (fq << 16) | (0xFFFF - gq)
+
+
 @nb.njit(cache=True, error_model="numpy")
 def _search(
     mult: npt.NDArray[np.float32],
@@ -101,8 +111,7 @@ def _search(
     parent: npt.NDArray[np.int32],
     state: npt.NDArray[np.int32],
     gen: int,
-    hf: npt.NDArray[np.float64],
-    hg: npt.NDArray[np.float64],
+    hk: npt.NDArray[np.int64],
     hn: npt.NDArray[np.int32],
     hscale: float,
     lm: npt.NDArray[np.float64],
@@ -117,60 +126,55 @@ def _search(
 
     `state[i] == gen` marks a node with a valid `g[i]` (open), `gen + 1` an expanded one, any
     other value an untouched one, so the per-query reset is O(1). The open list is a binary
-    heap in (hf, hg, hn): rounded f, g, node. Returns (status, expansions) with status 1 =
-    found, 0 = unreachable, -1 = the heap arrays are too small (the caller grows and retries).
+    heap of (key, node) with lazy deletion: with a consistent heuristic a node's first pop
+    carries its least g, later copies are skipped. Returns (status, expansions) with status
+    1 = found, 0 = unreachable, -1 = the heap arrays are too small (the caller grows them).
     """
     offs = np.array([1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1])
     nlm = lm_goal.size
     ddx = np.array([1, -1, 0, 0, 1, -1, 1, -1])
     ddy = np.array([0, 0, 1, -1, 1, 1, -1, -1])
-    cap = hf.size
+    cap = hk.size
     gx = goal % wp
     gy = goal // wp
     g[start] = 0.0
     state[start] = gen
     parent[start] = -1
-    hf[0] = 0.0
-    hg[0] = 0.0
+    hk[0] = 0
     hn[0] = start
     size = 1
     expansions = 0
     closed = gen + 1
     while size > 0:
         cur = hn[0]
-        gcur = hg[0]
         size -= 1
         if size > 0:  # move the last entry to the root and sift it down
-            f = hf[size]
-            gg = hg[size]
+            key = hk[size]
             nn = hn[size]
             i = 0
             while True:
                 c = 2 * i + 1
                 if c >= size:
                     break
-                if c + 1 < size and (
-                    hf[c + 1] < hf[c] or (hf[c + 1] == hf[c] and hg[c + 1] > hg[c])
-                ):
+                if c + 1 < size and hk[c + 1] < hk[c]:
                     c += 1
-                if hf[c] < f or (hf[c] == f and hg[c] > gg):
-                    hf[i] = hf[c]
-                    hg[i] = hg[c]
+                if hk[c] < key:
+                    hk[i] = hk[c]
                     hn[i] = hn[c]
                     i = c
                 else:
                     break
-            hf[i] = f
-            hg[i] = gg
+            hk[i] = key
             hn[i] = nn
-        if state[cur] == closed or gcur > g[cur]:
-            continue  # stale duplicate
+        if state[cur] == closed:
+            continue  # a stale copy
         state[cur] = closed
         expansions += 1
         if cur == goal:
             return 1, expansions
         if size + 8 > cap:
             return -1, expansions
+        gcur = g[cur]
         cx = cur % wp
         cy = cur // wp
         for k in range(8):
@@ -200,20 +204,18 @@ def _search(
                     if symmetric:
                         a = max(a, lm[nxt, j] - lm_goal[j])
                     h = max(h, a)
-                f = math.floor((gn + hscale * h) * F_QUANTUM + 0.5)
+                key = _key(gn + hscale * h, gn)
                 i = size
                 size += 1
                 while i > 0:  # sift up
                     p = (i - 1) >> 1
-                    if f < hf[p] or (f == hf[p] and gn > hg[p]):
-                        hf[i] = hf[p]
-                        hg[i] = hg[p]
+                    if key < hk[p]:
+                        hk[i] = hk[p]
                         hn[i] = hn[p]
                         i = p
                     else:
                         break
-                hf[i] = f
-                hg[i] = gn
+                hk[i] = key
                 hn[i] = nxt
     return 0, expansions
 
@@ -279,8 +281,7 @@ class AStarGrid:
         self._g = np.empty(n, np.float64)
         self._parent = np.empty(n, np.int32)
         self._heap_cap = n + 8  # grown on demand (lazy duplicates can exceed the cell count)
-        self._hf = np.empty(0, np.float64)
-        self._hg = np.empty(0, np.float64)
+        self._hk = np.empty(0, np.int64)
         self._hn = np.empty(0, np.int32)
         self._state = np.zeros(n, np.int32)
         self._lm = np.zeros((1, 0), np.float64)  # (cells, landmarks) distances, see add_landmarks
@@ -292,9 +293,8 @@ class AStarGrid:
     def _run(
         self, s: int, t: int, hscale: float, lm_goal: npt.NDArray[np.float64]
     ) -> tuple[int, int]:
-        if self._hf.size < self._heap_cap:
-            self._hf = np.empty(self._heap_cap, np.float64)
-            self._hg = np.empty(self._heap_cap, np.float64)
+        if self._hk.size < self._heap_cap:
+            self._hk = np.empty(self._heap_cap, np.int64)
             self._hn = np.empty(self._heap_cap, np.int32)
         self._gen += 2
         if self._gen >= np.iinfo(np.int32).max - 2:
@@ -303,7 +303,7 @@ class AStarGrid:
         lm = self._lm if lm_goal.size else np.zeros((1, 0), np.float64)
         status, expansions = _search(
             self._mult, self._wp, s, t, self._g, self._parent, self._state, self._gen,
-            self._hf, self._hg, self._hn, hscale, lm, lm_goal, self._symmetric,
+            self._hk, self._hn, hscale, lm, lm_goal, self._symmetric,
         )  # fmt: skip
         return int(status), int(expansions)
 

@@ -75,7 +75,7 @@ def register(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--time-limit", type=float, default=1.0, help="sampling budget, s (1)")
     p.add_argument("--max-iterations", type=int, default=0, help="sampling budget (0 = time)")
-    p.add_argument("--range", type=float, default=2.0, help="RRT-family step, m (2)")
+    p.add_argument("--range", type=float, default=3.0, help="RRT-family step, m (3)")
     p.add_argument("--scen", type=Path, help="Moving AI .scen file: run every scenario")
     p.add_argument(
         "--landmarks", type=int, default=12, help="--scen: ALT landmarks per map (12; 0 = off)"

@@ -45,6 +45,8 @@ from services.planner.plan import (
     plan_astar,
     plan_circles,
     remaining_path,
+    usable_circles,
+    usable_grid,
 )
 from services.planner.sampling import CircleIndex, SamplingOptions
 from services.runtime.node import Node
@@ -61,9 +63,13 @@ class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     weight: float = 3.0  # A*: graded-cost weight (step cost = length × (1 + weight·c/252))
     unknown_cost: int = -1  # A*: cost given to unknown cells, -1 = impassable
     margin_m: float = -1.0  # sampling margin, m; -1 = the CircleSet's own margin_m
+    # Sampling paths are shortest paths, so they run along the margin's edge; this much more
+    # clearance leaves room for the walker's tracking error and sway (A* gets the same from
+    # the graded inflation costs). Plan requests from clients use their margin as given.
+    tracking_buffer_m: float = 0.05
     time_limit_s: float = 0.5  # sampling time budget per plan
     max_iterations: int = 0  # sampling iteration budget (0 = time only)
-    range_m: float = 2.0  # RRT-family steering step, m
+    range_m: float = 3.0  # RRT-family steering step, m
     seed: int = 0
     replan_period_s: float = 0.0  # replan the active goal this often (0 = only when unsafe)
     check_on_map_update: bool = True  # re-check the remaining path on every map update
@@ -113,8 +119,8 @@ class _Maps:
         if requested is not None:
             return requested
         if self.cfg.margin_m >= 0:
-            return self.cfg.margin_m
-        return self._need_circles().margin_m
+            return self.cfg.margin_m + self.cfg.tracking_buffer_m
+        return self._need_circles().margin_m + self.cfg.tracking_buffer_m
 
     def _need_circles(self) -> CircleSet:
         if self.circles is None:
@@ -211,6 +217,7 @@ class PlannerNode:
         self.path: Path | None = None  # the latest successful path for the active goal
         self.pose: Odometry | None = None
         self.plans = 0
+        self._refused_keys: set[str] = set()
         self.pub = node.publisher(keys.PATH, latched=True)
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
@@ -227,15 +234,33 @@ class PlannerNode:
         if self.pending:
             self.replan("pose")
 
+    def _refuse(self, key: str, what: str) -> None:
+        self.node.values["refused_inputs"] = self.node.values.get("refused_inputs", 0.0) + 1
+        if key not in self._refused_keys:
+            self._refused_keys.add(key)
+            log.warning("ignoring unusable %s on %s (further ones are only counted)", what, key)
+
     def on_goal(self, msg: PositionGoal, key: str) -> None:
+        # A new goal replaces the current one only once it has a path: a goal that cannot be
+        # planned (inside an obstacle, off the map, unreachable) is refused with its status
+        # and leaves the robot on its way, as an action server refuses a bad goal.
+        previous = (self.goal, self.path)
         self.goal, self.path, self.pending = msg, None, True
         self.replan("goal")
+        if self.path is None and not self.pending and previous[1] is not None:
+            self.goal, self.path = previous
 
     def on_costmap(self, msg: CostGrid, key: str) -> None:
+        if not usable_grid(msg):
+            self._refuse(key, f"cost grid of shape {msg.data.shape}, dtype {msg.data.dtype}")
+            return
         self.maps.set_costmap(msg)
         self._map_updated(grid=True)
 
     def on_circles(self, msg: CircleSet, key: str) -> None:
+        if not usable_circles(msg):
+            self._refuse(key, f"circles of shapes {msg.centers.shape} and {msg.radii.shape}")
+            return
         self.maps.set_circles(msg)
         self._map_updated(grid=False)
 
@@ -315,6 +340,7 @@ class PlannerNode:
         except PlanningError as exc:
             msg = failure_to_path(exc, goal.planner, goal.goal_id)
             self.path = None
+            self.node.values["failures"] = self.node.values.get("failures", 0.0) + 1
             log.warning("goal %r (%s): %s", goal.goal_id, reason, exc)
         self.plans += 1
         self.node.values["plans"] = float(self.plans)

@@ -22,12 +22,13 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from proto.messages import LETHAL_OBSTACLE, MAX_GRADED_COST, NO_INFORMATION
+from proto.messages import LETHAL_OBSTACLE, MAX_GRADED_COST, NO_INFORMATION, CircleSet, CostGrid
 from services.planner.astar import AStarGrid, AStarOptions
 from services.planner.errors import InvalidRequest
 from services.planner.sampling import (
     CircleIndex,
     SamplingOptions,
+    path_clearance,
     plan_among_circles,
     polyline_length,
 )
@@ -176,17 +177,69 @@ def plan_circles(
     goal: tuple[float, float],
     options: SamplingOptions,
 ) -> PlanOutcome:
-    """An OMPL planner among circles; raises a PlanningError."""
+    """An OMPL planner among circles; raises a PlanningError.
+
+    A start inside the margin but outside every circle (a robot that drifted close to an
+    obstacle) first walks straight out to the nearest strictly safe point, as A* escapes the
+    inscribed band; the reported clearance then covers that first segment too.
+    """
+    prefix = None
+    if not index.point_free(*start) and index.nearest_edge_m(*start) > 0.0:
+        exit_xy = escape_point(index, start)
+        if exit_xy is not None:
+            prefix, start = start, exit_xy
     r = plan_among_circles(index, start, goal, options)
+    waypoints, clearance = r.waypoints, r.min_clearance_m
+    if prefix is not None:
+        waypoints = np.vstack([np.array([prefix]), waypoints])
+        clearance = path_clearance(waypoints, index.centers, index.radii)
+    length = polyline_length(waypoints)
     return PlanOutcome(
         planner=options.planner,
-        waypoints=r.waypoints,
-        cost=r.length_m,
-        length_m=r.length_m,
+        waypoints=waypoints,
+        cost=length,
+        length_m=length,
         planning_time_ms=r.total_time_ms,
         iterations=r.iterations,
-        min_clearance_m=r.min_clearance_m,
+        min_clearance_m=clearance,
     )
+
+
+def escape_point(
+    index: CircleIndex, start: tuple[float, float], max_m: float = 1.0, step_m: float = 0.02
+) -> tuple[float, float] | None:
+    """The nearest strictly safe point within `max_m` of `start` (rings of 64 directions)."""
+    angles = np.linspace(0.0, 2 * math.pi, 64, endpoint=False)
+    for radius in np.arange(step_m, max_m + 1e-9, step_m):
+        for a in angles:
+            p = (start[0] + radius * math.cos(a), start[1] + radius * math.sin(a))
+            if index.inside_bounds(*p) and index.point_free(*p):
+                return p
+    return None
+
+
+MAX_GRID_CELLS = 100_000_000  # 10 km x 10 km at 1 m, or 500 m x 500 m at 5 cm
+
+
+def usable_grid(msg: CostGrid) -> bool:
+    """A cost grid the planner can use: 2-D uint8 with at least one cell, not absurdly large."""
+    shape = msg.data.shape
+    return (
+        msg.data.dtype == "|u1"
+        and len(shape) == 2
+        and min(shape) > 0
+        and shape[0] * shape[1] <= MAX_GRID_CELLS
+    )
+
+
+def usable_circles(msg: CircleSet) -> bool:
+    """Centres (N, 2) and radii (N,) of one N, all finite, radii non-negative."""
+    c, r = msg.centers.shape, msg.radii.shape
+    if len(c) != 2 or c[1] != 2 or r != (c[0],):
+        return False
+    centers = msg.centers.to_numpy((None, 2))
+    radii = msg.radii.to_numpy((None,))
+    return bool(np.isfinite(centers).all() and np.isfinite(radii).all() and (radii >= 0).all())
 
 
 def remaining_path(

@@ -348,7 +348,7 @@ class SamplingOptions:
     seed: int = 0
     time_limit_s: float = 1.0
     max_iterations: int = 0  # 0 = time budget only; >0 makes the result seed-determined
-    range_m: float = 2.0  # steering step of the RRT family (OMPL's default is far too long)
+    range_m: float = 3.0  # steering step of the RRT family (OMPL default 0.2 × extent)
     simplify: bool = True
     stop_at_first: bool = False  # stop at the first exact solution (RRT*, Informed RRT*, BIT*)
     connectivity_check: bool = True

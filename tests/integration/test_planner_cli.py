@@ -1,4 +1,4 @@
-"""`footpath plan` as a process: stable JSON names, seed determinism, scenarios, failures."""
+"""`footpath plan`: stable JSON names, seed determinism across processes, scenarios, failures."""
 
 from __future__ import annotations
 
@@ -9,8 +9,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
+from services import cli
 from tests.support import ROOT
+
+
+def _plan_here(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, dict[str, Any]]:
+    """The command in this process (cheap); `_plan` runs it as a separate process."""
+    code = cli.main(["plan", *args, "--json"])
+    return code, json.loads(capsys.readouterr().out)
 
 
 def _plan(*args: str) -> tuple[int, dict[str, Any]]:
@@ -33,15 +41,20 @@ def _map(tmp_path: Path) -> Path:
     return path
 
 
-def test_single_query_json_and_seed_determinism(tmp_path: Path) -> None:
+def test_single_query_json_and_seed_determinism(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     m = str(_map(tmp_path))
     common = ["--map", m, "--resolution", "0.1", "--start", "1,1", "--goal", "7,1"]
-    code, astar = _plan(*common, "--planner", "astar", "--png", str(tmp_path / "a.png"))
+    code, astar = _plan_here(
+        capsys, *common, "--planner", "astar", "--png", str(tmp_path / "a.png")
+    )
     assert code == 0 and astar["status"] == "ok"
     for name in ("cost", "length_m", "waypoints", "planning_time_ms", "iterations"):
         assert name in astar
     assert astar["waypoints"][0] == [1.0, 1.0] and astar["waypoints"][-1] == [7.0, 1.0]
     assert astar["min_clearance_m"] > 0.0 and (tmp_path / "a.png").stat().st_size > 0
+    # two separate processes with the same seed and iteration budget plan the same path
     runs = [
         _plan(
             *common,
@@ -61,14 +74,17 @@ def test_single_query_json_and_seed_determinism(tmp_path: Path) -> None:
     assert runs[0][1]["min_clearance_m"] >= 0.35
 
 
-def test_failure_prints_status_and_exits_nonzero(tmp_path: Path) -> None:
+def test_failure_prints_status_and_exits_nonzero(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     m = str(_map(tmp_path))
-    code, out = _plan("--map", m, "--resolution", "0.1", "--start", "1,1", "--goal", "4,1")
+    args = ("--map", m, "--resolution", "0.1", "--start", "1,1", "--goal", "4,1")
+    code, out = _plan_here(capsys, *args)
     assert code == 1 and out["status"] == "goal_in_collision" and out["message"]
 
 
-def test_scenarios_json(shared_data: Path) -> None:
-    code, out = _plan("--scen", str(shared_data / "movingai" / "arena.map.scen"))
+def test_scenarios_json(shared_data: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    code, out = _plan_here(capsys, "--scen", str(shared_data / "movingai" / "arena.map.scen"))
     assert code == 0
     assert out["scenarios"] == out["matched"] == 160
     assert out["max_abs_error"] < 1e-4 and out["median_ms"] > 0

@@ -1,0 +1,539 @@
+"""Planner benchmarks: A* against pyastar2d and tcod; Table 4.1 among 1055 circles vs OMPL.
+
+A. Grid A*, per query (median of repeats over a batch of far-apart queries), on Moving AI
+   512² maps, a 1024² map tiled from one, and inflated random grids 512² / 1024². Ours is the
+   exact octile, no-corner-cutting A* (prepared grid reused, as the node does per map).
+   pyastar2d charges every move the destination weight (diagonal = 1) and cuts corners, an
+   easier problem; tcod's Pathfinder + CustomGraph with condition-gated diagonals (costs
+   70/99) is the exact no-cut peer.
+B. Table 4.1 in the thesis's form: 11 runs (seeds) on a world of 1055 circles (walls of
+   overlapping circles, r 0.10–0.60 m, 30 m × 30 m, margin 0.35 m, (1, 1) → (29, 29)), for
+   every sampling planner, ours (exact edge checks behind a spatial index) beside OMPL with a
+   plain per-state numpy checker (5 cm motion resolution). Cost ÷ optimum uses a
+   visibility-graph optimum over circumscribed 32-gons, computed once (a feasible path whose
+   exact clearance is checked, so an upper bound within ~0.5 % of the true optimum).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import cv2
+import numba as nb
+import numpy as np
+import numpy.typing as npt
+import pyastar2d
+import tcod.path
+from ompl import base as ob
+from ompl import geometric as og
+from ompl import util as ou
+
+from services.mapper.maps import load_map
+from services.planner.astar import AStarGrid, AStarOptions, step_multipliers
+from services.planner.errors import PlanningError
+from services.planner.sampling import (
+    SAMPLING_PLANNERS,
+    CircleIndex,
+    SamplingOptions,
+    _segment_free,
+    path_clearance,
+    plan_among_circles,
+)
+from tests.bench.harness import Report, Stats, measure, ratio
+from tests.support import SHARED_DATA
+
+WEIGHT = 3.0
+MARGIN = 0.35
+RUNS = 11
+BUDGET_S = 0.25  # the bar: best planner within 5 % of optimal in <= 250 ms
+
+
+# ------------------------------------------------------------------------------ A. grids
+def _inflated_random(n: int, seed: int) -> npt.NDArray[np.uint8]:
+    """Random rectangles (~15 % blocked) with Nav2-style inflation: 254, 253 band, graded."""
+    rng = np.random.default_rng(seed)
+    occ = np.zeros((n, n), np.uint8)
+    while occ.mean() < 0.15:
+        x, y = rng.integers(0, n, 2)
+        w, h = rng.integers(2, n // 24, 2)
+        occ[y : y + h, x : x + w] = 1
+    d = cv2.distanceTransform((1 - occ).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    costs = np.where(d <= 3.0, 253, np.round(252 * np.exp(-0.5 * (d - 3.0)))).astype(np.uint8)
+    costs[occ == 1] = 254
+    return costs
+
+
+def _queries(costs: npt.NDArray[np.uint8], k: int, seed: int) -> list[tuple[Any, Any]]:
+    """k far-apart start/goal pairs in the largest passable region."""
+    ok = (costs <= 252).astype(np.uint8)
+    _, lab, stats, _ = cv2.connectedComponentsWithStats(ok, connectivity=4)
+    big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    cells = np.argwhere(lab == big)  # (iy, ix)
+    rng = np.random.default_rng(seed)
+    n = costs.shape[0]
+    out: list[tuple[Any, Any]] = []
+    while len(out) < k:
+        a, b = cells[rng.integers(len(cells), size=2)]
+        if np.abs(a - b).max() > 0.6 * n:
+            out.append(((int(a[1]), int(a[0])), (int(b[1]), int(b[0]))))
+    return out
+
+
+def _tcod_graph(mult: npt.NDArray[np.float32]) -> tcod.path.CustomGraph:
+    cost = np.where(mult > 0, np.round(100 * mult), 0).astype(np.int32)
+    ok = cost > 0
+    graph = tcod.path.CustomGraph(cost.shape)
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        graph.add_edge((dy, dx), 70, cost=cost)
+    h, w = cost.shape
+    for dy in (-1, 1):
+        for dx in (-1, 1):
+            ys = slice(max(0, -dy), h - max(0, dy))
+            xs = slice(max(0, -dx), w - max(0, dx))
+            side_y = np.zeros_like(ok)
+            side_x = np.zeros_like(ok)
+            side_y[ys, :] = ok[slice(max(0, dy), h + min(0, dy)), :]  # (y + dy, x)
+            side_x[:, xs] = ok[:, slice(max(0, dx), w + min(0, dx))]  # (y, x + dx)
+            cond = side_y & side_x
+            graph.add_edge((dy, dx), 99, cost=cost, condition=cond.astype(np.int8))
+    graph.set_heuristic(cardinal=70, diagonal=99)
+    return graph
+
+
+def _grid_section(report: Report) -> None:
+    maps: list[tuple[str, npt.NDArray[np.uint8]]] = []
+    movingai = SHARED_DATA / "movingai"
+    for name in ("random512-40-0", "8room_000"):
+        occ = load_map(movingai / f"{name}.map", 1.0).occupied()
+        maps.append((f"{name} (512²)", np.where(occ, 254, 0).astype(np.uint8)))
+        if name == "8room_000":
+            maps.append(("8room_000 tiled (1024²)", np.tile(maps[-1][1], (2, 2))))
+    maps.append(("inflated random 512²", _inflated_random(512, 1)))
+    maps.append(("inflated random 1024²", _inflated_random(1024, 2)))
+    rows = []
+    for label, costs in maps:
+        opts = AStarOptions(weight=WEIGHT)
+        t0 = time.perf_counter()
+        ours = AStarGrid(costs, opts)
+        prep_ms = (time.perf_counter() - t0) * 1e3
+        qs = _queries(costs, 8, 0)
+        mult = step_multipliers(costs, opts)
+        weights = np.where(mult > 0, mult, np.inf).astype(np.float32)
+        graph = _tcod_graph(mult)
+
+        def run_ours(grid: AStarGrid = ours, qs: list[Any] = qs) -> None:
+            for s, g in qs:
+                grid.plan(s, g)
+
+        def run_pyastar(w: npt.NDArray[np.float32] = weights, qs: list[Any] = qs) -> None:
+            for s, g in qs:
+                pyastar2d.astar_path(w, (s[1], s[0]), (g[1], g[0]), allow_diagonal=True)
+
+        def run_tcod(graph: Any = graph, qs: list[Any] = qs) -> None:
+            for s, g in qs:
+                pf = tcod.path.Pathfinder(graph)
+                pf.add_root((s[1], s[0]))
+                pf.path_to((g[1], g[0]))
+
+        st: dict[str, Stats] = {}
+        for name, fn in (("ours", run_ours), ("pyastar2d", run_pyastar), ("tcod", run_tcod)):
+            st[name] = measure(fn, repeat=5, warmup=1, max_seconds=20.0)
+        per_q = {k: Stats(tuple(x / len(qs) for x in v.samples)) for k, v in st.items()}
+        # agreement: our cost vs tcod's (same rules, integer-rounded costs)
+        s, g = qs[0]
+        ours_cost = ours.plan(s, g).cost
+        pf = tcod.path.Pathfinder(graph)
+        pf.add_root((s[1], s[0]))
+        tp = pf.path_to((g[1], g[0]))
+        steps = np.abs(np.diff(tp, axis=0)).sum(axis=1)
+        tcod_cost = float(
+            np.sum(np.where(steps == 2, math.sqrt(2), 1.0) * mult[tp[1:, 0], tp[1:, 1]])
+        )
+        rows.append(
+            [
+                label,
+                per_q["ours"].ms(),
+                per_q["pyastar2d"].ms(),
+                per_q["tcod"].ms(),
+                ratio(per_q["ours"], per_q["pyastar2d"]),
+                ratio(per_q["ours"], per_q["tcod"]),
+                f"{prep_ms:.1f}",
+                f"{tcod_cost / ours_cost:.5f}",
+            ]
+        )
+    report.heading("A. Grid A*: ms per query (median, min–max over repeats of 8 queries)")
+    report.note(
+        f"Step cost = length × (1 + {WEIGHT}·c/252) on inflated grids, length on Moving AI maps; "
+        "ratios = peer median ÷ ours (> 1: ours faster). `prep` = our one-off grid preparation "
+        "per map (not in the query time; the node caches it per map). `tcod ÷ ours cost` = "
+        "tcod's path under our exact costs ÷ our optimal cost (≥ 1; tcod rounds costs to "
+        "integers)."
+    )
+    report.table(
+        [
+            "map",
+            "ours",
+            "pyastar2d",
+            "tcod no-cut",
+            "vs pyastar2d",
+            "vs tcod",
+            "prep ms",
+            "tcod ÷ ours cost",
+        ],
+        rows,
+    )
+
+
+# ------------------------------------------------------------------------------ B. circles
+def circle_world(
+    n: int = 1055, size: float = 30.0, seed: int = 0
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Walls made of overlapping circles (r 0.10–0.60 m), start/goal corners kept clear."""
+    rng = np.random.default_rng(seed)
+    s, g = np.array([1.0, 1.0]), np.array([size - 1.0, size - 1.0])
+    cs: list[npt.NDArray[np.float64]] = []
+    rs: list[float] = []
+    while len(cs) < n:
+        p = rng.uniform(0, size, 2)
+        a = rng.uniform(0, math.pi)
+        length = rng.uniform(1.5, 7.0)
+        for t in np.linspace(0, length, max(2, int(length / 0.2))):
+            q = p + t * np.array([math.cos(a), math.sin(a)])
+            r = float(rng.uniform(0.10, 0.60))
+            if not (0 <= q[0] <= size and 0 <= q[1] <= size):
+                continue
+            if min(np.hypot(*(q - s)), np.hypot(*(q - g))) < r + MARGIN + 0.3:
+                continue
+            cs.append(q)
+            rs.append(r)
+    return np.array(cs[:n]), np.array(rs[:n])
+
+
+@nb.njit(cache=True)
+def _visibility_dijkstra(
+    pts: npt.NDArray[np.float64],
+    prev_pt: npt.NDArray[np.float64],
+    next_pt: npt.NDArray[np.float64],
+    is_poly: npt.NDArray[np.bool_],
+    data: npt.NDArray[np.float64],
+    first: npt.NDArray[np.int64],
+    items: npt.NDArray[np.int32],
+    meta: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.int64]]:
+    """O(V²) Dijkstra on the implicit visibility graph from node 0 (edges: bitangent + free)."""
+    n = pts.shape[0]
+    dist = np.full(n, np.inf)
+    parent = np.full(n, -1, np.int64)
+    done = np.zeros(n, np.bool_)
+    dist[0] = 0.0
+    for _ in range(n):
+        u = -1
+        best = np.inf
+        for i in range(n):
+            if not done[i] and dist[i] < best:
+                best = dist[i]
+                u = i
+        if u < 0:
+            break
+        done[u] = True
+        if u == 1:
+            break
+        ux, uy = pts[u, 0], pts[u, 1]
+        for v in range(n):
+            if done[v]:
+                continue
+            vx, vy = pts[v, 0], pts[v, 1]
+            dx, dy = vx - ux, vy - uy
+            d = math.sqrt(dx * dx + dy * dy)
+            if dist[u] + d >= dist[v]:
+                continue
+            # shortest paths leave/enter polygons tangentially: both polygon neighbours of an
+            # endpoint lie on the same side of the edge's line
+            ok = True
+            for w, px, py, qx, qy in (
+                (u, prev_pt[u, 0], prev_pt[u, 1], next_pt[u, 0], next_pt[u, 1]),
+                (v, prev_pt[v, 0], prev_pt[v, 1], next_pt[v, 0], next_pt[v, 1]),
+            ):
+                if is_poly[w]:
+                    c1 = dx * (py - uy) - dy * (px - ux)
+                    c2 = dx * (qy - uy) - dy * (qx - ux)
+                    if c1 * c2 < -1e-12:
+                        ok = False
+            if not ok:
+                continue
+            if _segment_free(ux, uy, vx, vy, data, first, items, meta):
+                dist[v] = dist[u] + d
+                parent[v] = u
+    return dist, parent
+
+
+def optimum(
+    centers: npt.NDArray[np.float64], radii: npt.NDArray[np.float64], size: float, k: int = 32
+) -> tuple[float, npt.NDArray[np.float64]]:
+    """Shortest strictly safe path (1,1)→(size-1,size-1) around circumscribed k-gons."""
+    index = CircleIndex(centers, radii, MARGIN, (0.0, 0.0, size, size))
+    ang = 2 * math.pi * np.arange(k) / k
+    rad = (radii + MARGIN) / math.cos(math.pi / k) + 1e-9
+    ring = np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    verts = centers[:, None, :] + rad[:, None, None] * ring[None]
+    prev_v = np.roll(verts, 1, axis=1)
+    next_v = np.roll(verts, -1, axis=1)
+    flat, fp, fn = verts.reshape(-1, 2), prev_v.reshape(-1, 2), next_v.reshape(-1, 2)
+    keep = np.array(
+        [index.inside_bounds(x, y) and index.point_free(x, y) for x, y in flat], dtype=bool
+    )
+    ends = np.array([[1.0, 1.0], [size - 1.0, size - 1.0]])
+    pts = np.vstack([ends, flat[keep]])
+    prev_pt = np.vstack([ends, fp[keep]])
+    next_pt = np.vstack([ends, fn[keep]])
+    is_poly = np.r_[False, False, np.ones(int(keep.sum()), bool)]
+    dist, parent = _visibility_dijkstra(
+        pts, prev_pt, next_pt, is_poly, index.data, index.first, index.items, index.meta
+    )
+    path = [1]
+    while path[-1] != 0:
+        path.append(int(parent[path[-1]]))
+    wp = pts[path[::-1]]
+    return float(dist[1]), wp
+
+
+def _peer_solve(
+    centers: npt.NDArray[np.float64],
+    radii: npt.NDArray[np.float64],
+    planner: str,
+    seed: int,
+    size: float,
+    cap_s: float,
+) -> tuple[float | None, float, int, int]:
+    """OMPL with a plain per-state numpy checker: (first-solution s, cost, waypoints, iters)."""
+    cx, cy, rr = centers[:, 0].copy(), centers[:, 1].copy(), (radii + MARGIN) ** 2
+
+    def valid(s: Any) -> bool:
+        x, y = s[0], s[1]
+        return bool(np.all((cx - x) ** 2 + (cy - y) ** 2 > rr))
+
+    ou.RNG.setSeed(seed + 1)
+    space = ob.RealVectorStateSpace(2)
+    space.setBounds(0.0, size)
+    ss = og.SimpleSetup(space)
+    ss.setStateValidityChecker(valid)
+    si = ss.getSpaceInformation()
+    si.setStateValidityCheckingResolution(0.05 / space.getMaximumExtent())
+    a, b = space.allocState(), space.allocState()
+    a[0], a[1], b[0], b[1] = 1.0, 1.0, size - 1.0, size - 1.0
+    ss.setStartAndGoalStates(a, b)
+    ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+    classes: dict[str, Callable[[Any], Any]] = {
+        "rrt": og.RRT,
+        "rrtstar": og.RRTstar,
+        "rrtconnect": og.RRTConnect,
+        "informed_rrtstar": og.InformedRRTstar,
+        "bitstar": og.BITstar,
+        "prmstar": og.PRMstar,
+    }
+    p = classes[planner](si)
+    if hasattr(p, "setRange"):
+        p.setRange(SamplingOptions().range_m)
+    ss.setPlanner(p)
+    ss.setup()
+    t0 = time.perf_counter()
+    polls = 0
+    has_cost = planner in ("rrtstar", "informed_rrtstar", "bitstar")
+
+    def done() -> bool:
+        nonlocal polls
+        polls += 1
+        if has_cost and math.isfinite(p.bestCost().value()):
+            return True
+        return time.perf_counter() - t0 > cap_s
+
+    if planner == "prmstar":
+        ss.solve(BUDGET_S)
+    else:
+        ss.solve(ob.PlannerTerminationCondition(done))
+    t = time.perf_counter() - t0
+    if not ss.haveExactSolutionPath():
+        return None, math.nan, 0, polls
+    path = ss.getSolutionPath()
+    iters = int(p.numIterations()) if has_cost else polls
+    return (None if planner == "prmstar" else t), path.length(), path.getStateCount(), iters
+
+
+def _mean(values: Sequence[float | None]) -> str:
+    xs = [x for x in values if x is not None and math.isfinite(x)]
+    return f"{statistics.fmean(xs):.3f}" if xs else "-"
+
+
+def _median_ms(xs: Sequence[float | None]) -> str:
+    ys = [x for x in xs if x is not None]
+    return f"{1e3 * statistics.median(ys):.1f}" if ys else "-"
+
+
+def _circle_section(report: Report) -> None:
+    size = 30.0
+    centers, radii = circle_world()
+    t0 = time.perf_counter()
+    l_opt, wp_opt = optimum(centers, radii, size)
+    opt_s = time.perf_counter() - t0
+    opt_clear = path_clearance(wp_opt, centers, radii)
+    index = CircleIndex(centers, radii, MARGIN, (0.0, 0.0, size, size))
+    labels, _ = index.raster_regions()
+    free_frac = float(np.mean(labels > 0))
+    rows_first, rows_budget, rows_peer = [], [], []
+    for planner in SAMPLING_PLANNERS:
+        first: list[float | None] = []
+        first_cost, first_wp, first_it = [], [], []
+        b_cost, b_wp, b_it, b_ms = [], [], [], []
+        b_fail = 0
+        for seed in range(RUNS):
+            if planner != "prmstar":
+                try:
+                    r = plan_among_circles(
+                        index,
+                        (1.0, 1.0),
+                        (size - 1, size - 1),
+                        SamplingOptions(
+                            planner=planner, seed=seed, time_limit_s=5.0, stop_at_first=True
+                        ),
+                    )
+                except PlanningError:
+                    first.append(None)
+                else:
+                    first.append((r.first_solution_ms or r.planning_time_ms) / 1e3)
+                    first_cost.append(r.raw_length_m)
+                    first_wp.append(len(r.raw_waypoints))
+                    first_it.append(r.iterations)
+            try:
+                rb = plan_among_circles(
+                    index,
+                    (1.0, 1.0),
+                    (size - 1, size - 1),
+                    SamplingOptions(planner=planner, seed=seed, time_limit_s=BUDGET_S),
+                )
+            except PlanningError:
+                b_fail += 1
+                continue
+            b_cost.append(rb.length_m)
+            b_wp.append(len(rb.waypoints))
+            b_it.append(rb.iterations)
+            b_ms.append(rb.total_time_ms)
+        rows_first.append(
+            [
+                planner,
+                f"{sum(x is not None for x in first)}/{RUNS}" if planner != "prmstar" else "-",
+                _median_ms(first),
+                _mean([x * 1e3 for x in first if x is not None]),
+                len(centers),
+                _mean(first_wp),
+                _mean(first_cost),
+                _mean(first_it),
+                MARGIN,
+            ]
+        )
+        rows_budget.append(
+            [
+                planner,
+                f"{RUNS - b_fail}/{RUNS}",
+                f"{statistics.median(b_ms):.1f}",
+                _mean(b_wp),
+                _mean(b_cost),
+                f"{statistics.median(b_cost) / l_opt:.4f}",
+                f"{max(b_cost) / l_opt:.4f}",
+                _mean(b_it),
+            ]
+        )
+        peer_first: list[float | None] = []
+        peer_cost, peer_wp = [], []
+        for seed in range(RUNS):
+            t, c, nwp, _ = _peer_solve(centers, radii, planner, seed, size, cap_s=3.0)
+            peer_first.append(t)
+            peer_cost.append(c)
+            peer_wp.append(nwp)
+        ours_med = [x for x in first if x is not None]
+        peer_med = [x for x in peer_first if x is not None]
+        speed = (
+            f"{statistics.median(peer_med) / statistics.median(ours_med):.1f}×"
+            if ours_med and peer_med
+            else "-"
+        )
+        rows_peer.append(
+            [
+                planner,
+                f"{sum(x is not None for x in peer_first)}/{RUNS}",
+                _median_ms(peer_first),
+                _median_ms(first),
+                speed,
+                _mean(peer_cost),
+                _mean(peer_wp),
+            ]
+        )
+    report.heading("B. Table 4.1 among circles (11 runs, seeds 0–10)")
+    report.note(
+        f"World: {len(centers)} circles (walls of overlapping circles, r 0.10–0.60 m), "
+        f"{size:.0f} m × {size:.0f} m, margin {MARGIN} m, (1, 1) → (29, 29); raster free "
+        f"fraction {free_frac:.3f}. Optimum L* ≤ {l_opt:.3f} m (visibility graph over "
+        f"circumscribed 32-gons, {len(wp_opt)} waypoints, exact clearance {opt_clear:.4f} m, "
+        f"computed once in {opt_s:.1f} s). Thesis (RRT*, reported): 197.6 s, 1055 obstacles, "
+        "4.36 waypoints, 25.41 m, 348.2 iterations, 0.35 m."
+    )
+    report.note(
+        "**First solution** (ours, stop at the first exact solution; cost/waypoints are the "
+        "raw planner path; PRM* cannot report its first solution):"
+    )
+    report.table(
+        [
+            "planner",
+            "solved",
+            "median time (ms)",
+            "mean time (ms)",
+            "# of obs.",
+            "# of waypoints",
+            "cost (m)",
+            "# of iterations",
+            "safety margin (m)",
+        ],
+        rows_first,
+    )
+    report.note(
+        f"**{BUDGET_S * 1e3:.0f} ms budget** (ours, anytime planners use all of it; RRT and "
+        "RRT-Connect stop at their first solution; simplified, exact clearance kept):"
+    )
+    report.table(
+        [
+            "planner",
+            "solved",
+            "median total ms",
+            "# of waypoints",
+            "mean cost (m)",
+            "median cost ÷ opt",
+            "worst cost ÷ opt",
+            "# of iterations",
+        ],
+        rows_budget,
+    )
+    report.note(
+        "**Beside OMPL with a plain per-state numpy checker** (5 cm motion checks, same seeds, "
+        "same range 3 m, first solution capped at 3 s; PRM*: 250 ms budget):"
+    )
+    report.table(
+        [
+            "planner",
+            "peer solved",
+            "peer median first (ms)",
+            "ours median first (ms)",
+            "speed-up",
+            "peer mean cost (m)",
+            "peer mean waypoints",
+        ],
+        rows_peer,
+    )
+
+
+def run(report: Report) -> None:
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    _grid_section(report)
+    _circle_section(report)
