@@ -45,7 +45,7 @@ log = logging.getLogger("footpath.recorder")
 PositiveF = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNegF = Annotated[float, msgspec.Meta(ge=0.0)]
 
-INTAKE_PERIOD_S: float = 0.002  # how often the loop drains the intake queue
+INTAKE_PERIOD_S: float = 0.01  # how often the loop drains the intake queue
 _TICK_EVERY: int = 256  # samples between flush-period checks inside a long backlog
 
 
@@ -73,7 +73,7 @@ class Intake:
     `Node.subscribe_raw` does the same and also wakes the node's loop for every sample; at
     50 000 samples/s that wake-up and the per-sample handler call measured 2-3 µs of CPU per
     sample (about a tenth of the recorder's budget), so the recorder keeps its own callback,
-    as short as possible, and drains the queue from a 2 ms wall timer on the node's loop.
+    as short as possible, and drains the queue from a 10 ms wall timer on the node's loop.
     """
 
     def __init__(self, session: Any, key_expr: str, max_queue: int) -> None:
@@ -131,7 +131,7 @@ class FileThread:
                         return
                     self._wake.clear()
                     if not q:
-                        self._wake.wait(0.05)
+                        self._wake.wait(0.1)
                     continue
                 w.append(item)
                 n += 1
