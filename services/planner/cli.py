@@ -78,7 +78,7 @@ def register(sub: Any) -> None:
     p.add_argument("--range", type=float, default=3.0, help="RRT-family step, m (3)")
     p.add_argument("--scen", type=Path, help="Moving AI .scen file: run every scenario")
     p.add_argument(
-        "--landmarks", type=int, default=12, help="--scen: ALT landmarks per map (12; 0 = off)"
+        "--landmarks", type=int, default=16, help="--scen: ALT landmarks per map (16; 0 = off)"
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--png", type=Path, help="write a picture of the map and path")
@@ -246,7 +246,7 @@ def read_scen(path: Path) -> list[Scenario]:
     return out
 
 
-def run_scenarios(grid: GridMap, scens: list[Scenario], landmarks: int = 12) -> dict[str, Any]:
+def run_scenarios(grid: GridMap, scens: list[Scenario], landmarks: int = 16) -> dict[str, Any]:
     """A* (no inflation, weight 0) on every scenario; matches, errors and per-query times.
 
     With `landmarks` > 0 the grid is prepared once with ALT landmark bounds (exact; timed

@@ -222,7 +222,9 @@ class PlannerNode:
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.CIRCLES, self.on_circles, mode="latest", fetch_latest=True)
-        node.subscribe(keys.GOAL, self.on_goal, mode="queue")
+        # fetch_latest: after a restart, pick up the goal the stack is working on (latched by
+        # the mission runner or `make up`) and replan it from the current pose.
+        node.subscribe(keys.GOAL, self.on_goal, mode="queue", fetch_latest=True)
         node.subscribe(keys.CONTROLLER_STATUS, self.on_status, mode="queue")
         node.serve(keys.PLAN, self.on_plan_request)
         if cfg.replan_period_s > 0:

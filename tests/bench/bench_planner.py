@@ -49,6 +49,7 @@ from tests.support import SHARED_DATA
 WEIGHT = 3.0
 MARGIN = 0.35
 RUNS = 11
+LANDMARKS = 16  # ALT landmarks for the repeated-query column
 BUDGET_S = 0.25  # the bar: best planner within 5 % of optimal in <= 250 ms
 
 
@@ -120,6 +121,10 @@ def _grid_section(report: Report) -> None:
         t0 = time.perf_counter()
         ours = AStarGrid(costs, opts)
         prep_ms = (time.perf_counter() - t0) * 1e3
+        t0 = time.perf_counter()
+        ours_alt = AStarGrid(costs, opts)
+        ours_alt.add_landmarks(LANDMARKS)
+        alt_prep_ms = (time.perf_counter() - t0) * 1e3
         qs = _queries(costs, 8, 0)
         mult = step_multipliers(costs, opts)
         weights = np.where(mult > 0, mult, np.inf).astype(np.float32)
@@ -139,8 +144,18 @@ def _grid_section(report: Report) -> None:
                 pf.add_root((s[1], s[0]))
                 pf.path_to((g[1], g[0]))
 
+        def run_alt(grid: AStarGrid = ours_alt, qs: list[Any] = qs) -> None:
+            for s, g in qs:
+                grid.plan(s, g)
+
         st: dict[str, Stats] = {}
-        for name, fn in (("ours", run_ours), ("pyastar2d", run_pyastar), ("tcod", run_tcod)):
+        runs = (
+            ("ours", run_ours),
+            ("alt", run_alt),
+            ("pyastar2d", run_pyastar),
+            ("tcod", run_tcod),
+        )
+        for name, fn in runs:
             st[name] = measure(fn, repeat=5, warmup=1, max_seconds=20.0)
         per_q = {k: Stats(tuple(x / len(qs) for x in v.samples)) for k, v in st.items()}
         # agreement: our cost vs tcod's (same rules, integer-rounded costs)
@@ -162,6 +177,9 @@ def _grid_section(report: Report) -> None:
                 ratio(per_q["ours"], per_q["pyastar2d"]),
                 ratio(per_q["ours"], per_q["tcod"]),
                 f"{prep_ms:.1f}",
+                per_q["alt"].ms(),
+                ratio(per_q["alt"], per_q["pyastar2d"]),
+                f"{alt_prep_ms:.0f}",
                 f"{tcod_cost / ours_cost:.5f}",
             ]
         )
@@ -171,7 +189,8 @@ def _grid_section(report: Report) -> None:
         "ratios = peer median ÷ ours (> 1: ours faster). `prep` = our one-off grid preparation "
         "per map (not in the query time; the node caches it per map). `tcod ÷ ours cost` = "
         "tcod's path under our exact costs ÷ our optimal cost (≥ 1; tcod rounds costs to "
-        "integers)."
+        "integers). `ours + ALT`: the same exact A* with landmark bounds added to the octile "
+        "heuristic, prepared once per map (worth it for many queries on one map)."
     )
     report.table(
         [
@@ -182,6 +201,9 @@ def _grid_section(report: Report) -> None:
             "vs pyastar2d",
             "vs tcod",
             "prep ms",
+            f"ours + ALT ({LANDMARKS} landmarks)",
+            "ALT vs pyastar2d",
+            "ALT prep ms",
             "tcod ÷ ours cost",
         ],
         rows,
@@ -463,12 +485,12 @@ def _circle_section(report: Report) -> None:
         rows_peer.append(
             [
                 planner,
-                f"{sum(x is not None for x in peer_first)}/{RUNS}",
+                f"{sum(math.isfinite(c) for c in peer_cost)}/{RUNS}",
                 _median_ms(peer_first),
                 _median_ms(first),
                 speed,
                 _mean(peer_cost),
-                _mean(peer_wp),
+                _mean([w for w, c in zip(peer_wp, peer_cost, strict=True) if math.isfinite(c)]),
             ]
         )
     report.heading("B. Table 4.1 among circles (11 runs, seeds 0–10)")
