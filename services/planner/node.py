@@ -8,7 +8,8 @@
   needs have arrived. The result, success or failure, is published on keys.PATH (latched)
   with its statistics, status and message.
 - On each map update the part of the current path still ahead of the robot is re-checked;
-  the node replans only when it has become unsafe (and every `replan_period_s` if set).
+  the node replans only when it has become unsafe (and every `replan_period_s` if set). A
+  goal whose last plan failed is retried on every update of its map.
 - A controller status `blocked` for the current goal triggers a replan; `reached` ends it.
 - keys.PLAN answers `PlanRequest`s on the latest maps without touching the current goal.
 """
@@ -304,8 +305,8 @@ class PlannerNode:
         uses_grid = goal.planner in GRID_PLANNERS
         if uses_grid != grid:
             return
-        if self.pending:
-            self.replan("map")
+        if self.pending or self.path is None:
+            self.replan("map")  # waiting for this map, or the last attempt failed: try again
             return
         if self.cfg.check_on_map_update and not self.path_safe():
             self.replan("unsafe")
