@@ -137,7 +137,8 @@ def write_static_map(world: str, path: Path) -> None:
 def publish_goal_when_ready(node: Node, goal: PositionGoal, timeout_s: float = 30.0) -> None:
     """Publish `goal` once the planner listens and the robot's pose and a costmap exist."""
     pose = node.subscribe(keys.POSE)
-    pub = node.publisher(keys.GOAL)
+    # Latched: a planner that restarts mid-mission fetches the goal it was working on.
+    pub = node.publisher(keys.GOAL, latched=True)
     deadline = time.monotonic() + timeout_s
     have_map = False
     while time.monotonic() < deadline:

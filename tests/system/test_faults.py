@@ -1,0 +1,177 @@
+"""Faults on purpose during lockstep missions: bad samples on every key, and kill -9 of services.
+
+Both tests run a whole mission under supervisord while something hostile happens beside it, and
+require the mission to succeed anyway with no contact events.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from services.recorder.reader import iter_records
+from services.runtime.status import collect
+from services.stack.launch import load_world
+from services.stack.mission import MissionReport, run_mission
+from services.stack.supervise import Stack
+from tests.support import python_process, wait_for
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+
+SERVICES = ("sim", "mapper", "planner", "controller", "recorder")
+
+
+def assert_success(report: MissionReport) -> None:
+    assert report.success, report.json()
+    assert report.contacts == 0, report.json()
+
+
+def test_bad_samples_on_every_subscribed_key_leave_every_service_running(tmp_path: Path) -> None:
+    inside = load_world("office").boxes[0][:2]
+    sent: dict[str, int] = {}
+    seen: dict[str, Any] = {}
+
+    def fuzz(stack: Stack) -> None:
+        proc = python_process(
+            [
+                "-m",
+                "tests.fuzzer",
+                "--connect",
+                stack.stack.endpoint,
+                "--rate",
+                "40",
+                "--duration",
+                "12",
+                "--inside",
+                f"{inside[0]},{inside[1]}",
+            ]
+        )
+        out = proc.communicate(timeout=120)[0].decode()
+        sent.update(json.loads(out.strip().splitlines()[-1]))
+        seen.update(collect(stack.runtime(), wait_s=3.0))
+
+    report = run_mission(
+        "office",
+        None,
+        map_mode="static",
+        lockstep=True,
+        timeout_s=300,
+        run_dir=tmp_path,
+        convert_rrd=False,
+        during=fuzz,
+    )
+    assert_success(report)
+    print(f"\nfuzzer sent {sum(sent.values())} bad samples: {sent}")
+    assert sum(sent.values()) > 5000
+    assert set(SERVICES) <= set(seen["alive"]), seen["alive"]
+    for service in ("sim", "mapper", "planner", "controller"):
+        errors = seen["diagnostics"][service]["decode_errors"]
+        print(f"{service}: {sum(errors.values())} bad samples counted on {len(errors)} keys")
+        assert sum(errors.values()) > 0, f"{service} counted no bad samples"
+    assert (
+        seen["diagnostics"]["planner"]["values"].get("failures", 0) >= 1
+    )  # impossible goals refused
+
+
+def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) -> None:
+    # Static map: a restarted live mapper starts its map afresh, and in lockstep the
+    # simulator does not wait for the mapper, so the robot could outrun the rebuilt map.
+    kills: list[tuple[str, int]] = []
+    restarted: dict[str, int] = {}
+
+    def kill_each(stack: Stack) -> None:
+        for name in ("controller", "mapper", "planner", "recorder"):
+            time.sleep(2.0)
+            pid = stack.pid_of(name)
+            kills.append((name, time.time_ns()))
+            os.kill(pid, signal.SIGKILL)
+            wait_for(
+                lambda pid=pid, name=name: (
+                    stack.pid_of(name) not in (0, pid) and name in stack.alive()
+                ),
+                60,
+                f"{name} to restart",
+            )
+            restarted[name] = time.time_ns()
+
+    report = run_mission(
+        "office",
+        None,
+        map_mode="static",
+        lockstep=True,
+        timeout_s=300,
+        run_dir=tmp_path,
+        convert_rrd=False,
+        during=kill_each,
+    )
+    assert [k for k, _ in kills] == ["controller", "mapper", "planner", "recorder"]
+    assert_success(report)
+    files = sorted(tmp_path.glob("recording*.mcap"), key=lambda f: f.stat().st_mtime)
+    assert len(files) == 2, files
+    first = [(lt, msg) for key, lt, _, msg in iter_records(files[0]) if key.endswith("/sim/pose")]
+    second = [(lt, msg) for key, lt, _, msg in iter_records(files[1]) if key.endswith("/sim/pose")]
+    t_kill_recorder = dict(kills)["recorder"]
+    lost_tail_s = (t_kill_recorder - first[-1][0]) / 1e9
+    gap_s = (second[0][0] - first[-1][0]) / 1e9
+    print(
+        f"\nkilled recorder: the first file ends {lost_tail_s:.2f} s before the kill; the new file starts {gap_s:.2f} s after it ends"
+    )
+    assert lost_tail_s <= 1.0
+    assert len(second) > 0
+    # While the controller was down (lockstep), the simulator advanced only on missed
+    # deadlines, with zero velocity: the robot barely moved until the new controller answered.
+    t_kill_ctl, t_back_ctl = dict(kills)["controller"], restarted["controller"]
+    down = [(msg.x, msg.y) for lt, msg in first if t_kill_ctl <= lt <= t_back_ctl]
+    moved = float(np.hypot(*(np.array(down[-1]) - np.array(down[0])))) if len(down) > 1 else 0.0
+    print(
+        f"controller down {(t_back_ctl - t_kill_ctl) / 1e9:.1f} s wall: the robot moved {moved:.3f} m"
+    )
+    assert moved < 0.25
+
+
+def test_with_the_controller_killed_the_watchdog_stops_the_robot(tmp_path: Path) -> None:
+    """Real time: no command for 0.5 s stops the robot before the controller is back."""
+    kill: dict[str, int] = {}
+
+    def kill_controller(stack: Stack) -> None:
+        time.sleep(4.0)  # well under way to the goal
+        kill["t"] = time.time_ns()
+        os.kill(stack.pid_of("controller"), signal.SIGKILL)
+
+    report = run_mission(
+        "office",
+        (8.0, 3.0),
+        map_mode="static",
+        lockstep=False,
+        timeout_s=120,
+        run_dir=tmp_path,
+        convert_rrd=False,
+        during=kill_controller,
+    )
+    assert_success(report)
+    poses = [
+        (lt, msg)
+        for key, lt, _, msg in iter_records(tmp_path / "recording.mcap")
+        if key.endswith("/sim/pose")
+    ]
+    before = [msg for lt, msg in poses if lt < kill["t"]]
+    after = [msg for lt, msg in poses if lt >= kill["t"]]
+    speed0 = float(np.hypot(before[-1].vx, before[-1].vy))
+    assert speed0 > 0.2, (
+        f"the robot was not walking when the controller was killed ({speed0:.2f} m/s)"
+    )
+    t0 = before[-1].header.stamp_ns
+    slowing = next(m.header.stamp_ns for m in after if np.hypot(m.vx, m.vy) < 0.9 * speed0)
+    stopped = next(m.header.stamp_ns for m in after if np.hypot(m.vx, m.vy) < 0.02)
+    print(
+        f"\ncontroller killed at {speed0:.2f} m/s: braking after {(slowing - t0) / 1e9:.2f} s, at rest after {(stopped - t0) / 1e9:.2f} s"
+    )
+    assert (slowing - t0) / 1e9 <= 0.5 + 0.1  # the watchdog fires within 0.5 s (plus a period)
+    assert (stopped - t0) / 1e9 <= 1.0

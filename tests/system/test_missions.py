@@ -1,0 +1,188 @@
+"""Missions end to end: real processes under supervisord, in lockstep, on every shipped world.
+
+Each mission starts the whole stack (router, simulator, mapper, planner, controller, recorder)
+on a free port, sends one goal and watches the bus. A* missions map live from the lidar
+(planning optimistically through unknown space and replanning as walls appear, as `make up`
+does); RRT* missions plan among the circles of the known map. Every report must show success,
+no contact events, and a walked clearance of at least the margin minus the gait sway.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from proto import keys
+from services.stack.mission import MissionReport, run_mission
+from tests.support import SHARED_DATA
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+
+MARGIN_M = 0.35  # deploy/stack.toml
+GAIT_SWAY_M = 0.03  # the simulator's default lateral sway amplitude
+HOUSE = SHARED_DATA / "rosmaps" / "aws_small_house" / "map.yaml"
+HOUSE_START = (-6.25, -3.0, 0.0)  # living room (left) ...
+HOUSE_GOAL = (6.5, -3.0)  # ... to the room on the right, through the hall
+
+PLANS = [("astar", "live"), ("rrtstar", "static")]
+
+
+def assert_safe_success(report: MissionReport) -> None:
+    assert report.success, report.json()
+    assert report.contacts == 0, report.json()
+    assert report.min_clearance_m >= MARGIN_M - GAIT_SWAY_M, report.json()
+    assert report.final_distance_m <= 0.3, report.json()
+
+
+@pytest.mark.parametrize(("planner", "map_mode"), PLANS)
+@pytest.mark.parametrize("world", ["forest", "maze"])
+def test_mission_succeeds_safely(world: str, planner: str, map_mode: str, tmp_path: Path) -> None:
+    report = run_mission(
+        world,
+        None,
+        planner=planner,
+        map_mode=map_mode,
+        lockstep=True,
+        timeout_s=300,
+        run_dir=tmp_path,
+        convert_rrd=False,
+    )
+    assert_safe_success(report)
+
+
+@pytest.mark.parametrize(("planner", "map_mode"), PLANS)
+def test_mission_on_a_world_built_from_a_real_ros_map(
+    planner: str, map_mode: str, tmp_path: Path
+) -> None:
+    if not HOUSE.exists():
+        pytest.skip(f"shared data {HOUSE} is absent")
+    report = run_mission(
+        str(HOUSE),
+        HOUSE_GOAL,
+        start=HOUSE_START,
+        planner=planner,
+        map_mode=map_mode,
+        lockstep=True,
+        timeout_s=300,
+        run_dir=tmp_path,
+        convert_rrd=False,
+    )
+    assert_safe_success(report)
+
+
+def test_office_rrtstar_mission(tmp_path: Path) -> None:
+    report = run_mission(
+        "office",
+        None,
+        planner="rrtstar",
+        map_mode="static",
+        lockstep=True,
+        timeout_s=300,
+        run_dir=tmp_path,
+        convert_rrd=False,
+    )
+    assert_safe_success(report)
+
+
+def test_office_astar_mission_records_every_key_and_converts_to_rrd(tmp_path: Path) -> None:
+    report = run_mission(
+        "office",
+        None,
+        planner="astar",
+        map_mode="live",
+        lockstep=True,
+        timeout_s=300,
+        run_dir=tmp_path,
+        convert_rrd=True,
+    )
+    assert_safe_success(report)
+    with open(report.mcap, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    topics = {ch.topic for ch in summary.channels.values()}
+    published = [
+        keys.CLOCK,
+        keys.POSE,
+        keys.SCAN,
+        keys.GRID,
+        keys.COSTMAP,
+        keys.CIRCLES,
+        keys.PATH,
+        keys.CMD_VEL,
+        keys.CONTROLLER_STATUS,
+        keys.GOAL,
+    ]
+    for topic in published:
+        assert topic.key() in topics, f"{topic.key()} missing from {sorted(topics)}"
+    for service in ("sim", "mapper", "planner", "controller", "recorder", "mission"):
+        assert keys.diagnostics(service).key() in topics
+    counts = summary.statistics.channel_message_counts
+    assert all(counts[cid] > 0 for cid in summary.channels)
+    assert report.rrd and Path(report.rrd).stat().st_size > 0
+
+
+SEALED = """
+name = "sealed"
+bounds = [-1.0, -1.0, 13.0, 9.0]
+[robot]
+x = 1.0
+y = 1.0
+yaw_deg = 0.0
+[goal]
+x = 9.0
+y = 5.0
+[[wall]]
+start = [7.0, 3.0]
+end = [11.0, 3.0]
+[[wall]]
+start = [11.0, 3.0]
+end = [11.0, 7.0]
+[[wall]]
+start = [11.0, 7.0]
+end = [7.0, 7.0]
+[[wall]]
+start = [7.0, 7.0]
+end = [7.0, 3.0]
+"""
+
+
+def test_a_goal_in_a_sealed_room_fails_clearly_within_its_timeout(tmp_path: Path) -> None:
+    world = tmp_path / "sealed.toml"
+    world.write_text(SEALED)
+    report = run_mission(
+        str(world),
+        None,
+        map_mode="static",
+        lockstep=True,
+        timeout_s=60,
+        run_dir=tmp_path,
+        convert_rrd=False,
+    )
+    assert not report.success
+    assert report.reason.startswith("planner: no_path"), report.reason
+    assert report.wall_time_s < 60
+
+
+@pytest.mark.parametrize(
+    ("goal", "status"),
+    [((9.0, 3.0), "goal_in_collision"), ((-40.0, 2.0), "invalid_request")],
+    ids=["inside-a-wall", "outside-the-map"],
+)
+def test_impossible_goals_fail_with_their_status(
+    goal: tuple[float, float], status: str, tmp_path: Path
+) -> None:
+    world = tmp_path / "sealed.toml"
+    world.write_text(SEALED)
+    report = run_mission(
+        str(world),
+        goal,
+        map_mode="static",
+        lockstep=True,
+        timeout_s=60,
+        run_dir=tmp_path,
+        convert_rrd=False,
+    )
+    assert not report.success
+    assert report.reason.startswith(f"planner: {status}"), report.reason
