@@ -145,6 +145,7 @@ def run_mixed(rt: RuntimeConfig, seconds: float, rate_hz: float, grid_hz: float)
             if grid_pub is not None and g < n_grid and i / rate_hz >= g / grid_hz:
                 grid_pub.put(expected_grid(g, grid_hz))
                 g += 1
+        time.sleep(0.5)  # let the transmit queue drain before the session closes
         for pub in pubs:
             sent[pub.key] = n
         if grid_pub is not None:
@@ -170,6 +171,9 @@ def run_raw(
             if rate_hz > 0 and i % batch == 0:
                 _pace(t0, i / rate_hz)
             pub.put(payloads[i % m])
+        # A put returns once the sample is queued; closing the session at once can drop the
+        # tail of a large one still in the transmit queue (seen with 1 MB grids), so linger.
+        time.sleep(0.5)
         pub.undeclare()
     return {topic.key(rt.robot): count}
 
