@@ -179,7 +179,7 @@ def plan_on_map(
 
 
 def _write_png(out: Path, grid: GridMap, picture: Any, args: argparse.Namespace) -> None:
-    occ = grid.occupancy
+    occ = grid.occupancy[::-1]  # image rows run top down; grid row 0 is the bottom
     img = np.full((*occ.shape, 3), 255, np.uint8)
     img[occ < 0] = (160, 160, 160)
     img[occ >= 50] = (0, 0, 0)
