@@ -50,10 +50,31 @@ class Message(msgspec.Struct, kw_only=True, frozen=True, forbid_unknown_fields=T
     """
 
     def __post_init__(self) -> None:
-        for name in self.__struct_fields__:
+        cls = type(self)
+        names = _FLOAT_FIELDS.get(cls)
+        if names is None:
+            names = _FLOAT_FIELDS[cls] = _float_fields(cls)
+        for name in names:
             value = getattr(self, name)
-            if isinstance(value, float) and not math.isfinite(value):
+            if value is not None and not math.isfinite(value):
                 raise NonFiniteError(f"field {name!r} must be finite, got {value}")
+
+
+# Per message type, the fields that hold a float (or an optional one): checked on every decode,
+# so they are worked out once per type rather than by inspecting every field every time.
+_FLOAT_FIELDS: dict[type, tuple[str, ...]] = {}
+
+
+def _float_fields(cls: type) -> tuple[str, ...]:
+    info = msgspec.inspect.type_info(cls)
+    assert isinstance(info, msgspec.inspect.StructType)
+
+    def is_float(t: msgspec.inspect.Type) -> bool:
+        if isinstance(t, msgspec.inspect.UnionType):
+            return any(is_float(x) for x in t.types)
+        return isinstance(t, msgspec.inspect.FloatType)
+
+    return tuple(f.name for f in info.fields if is_float(f.type))
 
 
 class Header(Message, frozen=True, kw_only=True):

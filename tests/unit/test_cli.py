@@ -41,7 +41,9 @@ def test_each_subcommand_has_help_and_a_one_line_error_for_a_bad_argument(name: 
     assert helped.returncode == 0 and "usage:" in helped.stdout
     bad = footpath(name, "--no-such-option")
     assert bad.returncode == 2
-    assert bad.stderr.strip().count("\n") == 0 and "no-such-option" in bad.stderr
+    assert bad.stderr.strip().count("\n") == 0
+    # argparse names the unknown option, or first the required arguments still missing
+    assert "no-such-option" in bad.stderr or "required" in bad.stderr
     assert "Traceback" not in bad.stderr
 
 
