@@ -190,7 +190,7 @@ def _live(report: Report, work: Path, seconds: float = 10.0) -> None:
                 while received(pose_key) == 0:  # until the bridge's subscriptions match
                     if time.monotonic() > deadline:
                         raise RuntimeError("the viz bridge never received a pose")
-                    poses.put(Odometry(header=Header(stamp_ns=1)))
+                    poses.put(Odometry(header=Header(stamp_ns=1), x=0.0, y=0.0, yaw=0.0))
                     node.spin_once(0.05)
                 base = np.zeros((1000, 1000), np.int8)
                 base[::10, :] = 100
@@ -204,7 +204,9 @@ def _live(report: Report, work: Path, seconds: float = 10.0) -> None:
                     while (now := time.perf_counter()) < target:
                         node.spin_once(min(0.005, target - now))
                     stamp = 10_000_000_000 + i * 10_000_000
-                    poses.put(Odometry(header=Header(stamp_ns=stamp), x=0.005 * i, y=1.0, vx=0.5))
+                    poses.put(
+                        Odometry(header=Header(stamp_ns=stamp), x=0.005 * i, y=1.0, yaw=0.0, vx=0.5)
+                    )
                     sent_pose += 1
                     if i % 50 == 0:  # 2 Hz, every frame different
                         g = base.copy()

@@ -73,6 +73,10 @@ def test_planner_node_end_to_end(runtime: RuntimeConfig, planner: subprocess.Pop
         goals = node.publisher(keys.GOAL)
         status = node.publisher(keys.CONTROLLER_STATUS)
         support.wait_for(lambda: _alive(node), 30, "planner liveliness")
+        # the token can be up before the planner's subscriptions reach the router
+        support.wait_for(
+            lambda: goals.has_subscribers and pose.has_subscribers, 30, "planner subscriptions"
+        )
         costmap.put(_costmap())
         circles.put(_circles())
         pose.put(Odometry(x=1.0, y=1.0, yaw=0.0))

@@ -80,13 +80,17 @@ def test_bridge_process_logs_the_live_stream_to_rrd(runtime: RuntimeConfig, tmp_
             while received(pose_key) == 0:
                 assert time.monotonic() < deadline, "the bridge never received a pose"
                 stamp = 1_000_000 + k
-                poses.put(Odometry(header=Header(stamp_ns=stamp), x=0.01 * k, vx=0.3, y=0.0, yaw=0.0))
+                poses.put(
+                    Odometry(header=Header(stamp_ns=stamp), x=0.01 * k, vx=0.3, y=0.0, yaw=0.0)
+                )
                 sent_stamps.append(stamp)
                 k += 1
                 node.spin_once(0.02)
             for i in range(100):  # 1 s of pose at ~100 Hz
                 stamp = 2_000_000_000 + i * 10_000_000
-                poses.put(Odometry(header=Header(stamp_ns=stamp), x=0.01 * i, y=1.0, vx=0.5, yaw=0.0))
+                poses.put(
+                    Odometry(header=Header(stamp_ns=stamp), x=0.01 * i, y=1.0, vx=0.5, yaw=0.0)
+                )
                 sent_stamps.append(stamp)
                 if i % 10 == 0:
                     cmds.put(VelocityCommand(header=Header(stamp_ns=stamp), vx=0.5))

@@ -142,7 +142,11 @@ SCAN_KEY = keys.SCAN.key()
             "dtype",
         ),
         (SCAN_KEY, msgspec.msgpack.encode([1, 2, 3]), "Expected `object`"),
-        ("footpath/digit/nobody/knows", codec.encode(Odometry(x=0.0, y=0.0, yaw=0.0)), "no message type"),
+        (
+            "footpath/digit/nobody/knows",
+            codec.encode(Odometry(x=0.0, y=0.0, yaw=0.0)),
+            "no message type",
+        ),
     ],
     ids=[
         "garbage",

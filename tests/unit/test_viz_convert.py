@@ -138,7 +138,9 @@ def test_a_recording_written_by_the_recorder_converts(tmp_path: Path) -> None:
     run = RunWriter(tmp_path / "rec.mcap")
     pose_key = keys.POSE.key()
     for k in range(20):
-        msg = Odometry(header=Header(stamp_ns=k * 10_000_000, seq=k), x=0.1 * k, vx=0.2, y=0.0, yaw=0.0)
+        msg = Odometry(
+            header=Header(stamp_ns=k * 10_000_000, seq=k), x=0.1 * k, vx=0.2, y=0.0, yaw=0.0
+        )
         assert run.write(pose_key, codec.encode(msg), log_time_ns=1_000 + k * 10_000_000)
     goal = PositionGoal(header=Header(stamp_ns=5), goal_id="g", x=3.0, y=4.0)
     run.write(keys.GOAL.key(), codec.encode(goal), log_time_ns=2_000)

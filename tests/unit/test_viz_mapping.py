@@ -198,7 +198,9 @@ def test_known_input_writes_expected_entities_archetypes_and_rows(
     )
     m.log(keys.SCAN.key(r), scan)
     assert not m.log(keys.CLOCK.key(r), _clock())  # not drawn
-    assert not m.log(keys.POSE.key("other"), Odometry(x=0.0, y=0.0, yaw=0.0))  # another robot's pose
+    assert not m.log(
+        keys.POSE.key("other"), Odometry(x=0.0, y=0.0, yaw=0.0)
+    )  # another robot's pose
     m.flush()
     rec.flush()
     rec.disconnect()
@@ -332,7 +334,10 @@ def test_wall_clock_stamps_go_on_sim_time_as_timestamps(tmp_path: Path, batch_ro
     m = RerunMapper(rec, "digit", batch_rows=batch_rows)
     t0 = 1_800_000_000 * 10**9  # 2027-01-15, ns since the epoch
     for k in range(3):
-        m.log(keys.POSE.key(), Odometry(header=Header(stamp_ns=t0 + k * 10_000_000), vx=0.1, x=0.0, y=0.0, yaw=0.0))
+        m.log(
+            keys.POSE.key(),
+            Odometry(header=Header(stamp_ns=t0 + k * 10_000_000), vx=0.1, x=0.0, y=0.0, yaw=0.0),
+        )
     m.flush()
     rec.flush()
     rec.disconnect()
