@@ -137,7 +137,7 @@ class ControllerNode:
         if msg.status != "ok":
             # A refused new goal leaves the current path alone; a failed replan of the goal
             # being followed (or a failure while idle) stops the robot.
-            underway = self._last_state in ("following", "stopped_by_gate", "blocked")
+            underway = self.follower.path is not None and self._last_state != "reached"
             if not underway or msg.goal_id == self.follower.goal_id:
                 self.follower.clear_path(f"planner: {msg.status}: {msg.message}".rstrip(": "))
             return
