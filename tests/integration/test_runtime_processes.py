@@ -54,6 +54,8 @@ def test_two_processes_exchange_typed_messages(
         node.subscribe(keys.PATH, lambda m, k: paths.append(m), mode="queue")
         goals = node.publisher(keys.GOAL)
         wait_alive(node, "echo")
+        # the token can be up before the echo's subscription has reached the router
+        support.wait_for(lambda: goals.has_subscribers, 10, "echo's goal subscription")
         for i in range(3):
             goals.put(PositionGoal(goal_id=f"g{i}", x=float(i), y=2.0))
         assert node.spin(until=lambda: len(paths) == 3, timeout_s=10)
@@ -111,10 +113,12 @@ def test_bad_samples_are_counted_and_the_node_keeps_handling_good_ones(
     with Node("tester", runtime) as node:
         node.subscribe(keys.diagnostics("echo"), lambda m, k: diags.append(m), mode="queue")
         node.subscribe(keys.PATH, lambda m, k: paths.append(m), mode="queue")
+        goals = node.publisher(keys.GOAL)
         wait_alive(node, "echo")
+        support.wait_for(lambda: goals.has_subscribers, 10, "echo's goal subscription")
         for payload in bad:
             node.session.put(goal_key, payload)
-        node.publisher(keys.GOAL).put(PositionGoal(goal_id="after", x=7.0, y=0.0))
+        goals.put(PositionGoal(goal_id="after", x=7.0, y=0.0))
         assert node.spin(until=lambda: any(p.goal_id == "after" for p in paths), timeout_s=10)
 
         def counted() -> bool:
