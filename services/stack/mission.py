@@ -157,7 +157,9 @@ def run_mission(
             node.subscribe(keys.CONTROLLER_STATUS, watch.on_status, mode="queue")
             goal = PositionGoal(goal_id=watch.goal_id, x=goal_xy[0], y=goal_xy[1], planner=planner)  # type: ignore[arg-type]
             launch.publish_goal_when_ready(node, goal)
-            watch.t_goal_ns = node.clock.now_ns()
+            # Simulated time of the goal: the latest pose's stamp (the node's own clock may not
+            # have seen a Clock message yet, and then reads wall time).
+            watch.t_goal_ns = watch.poses[-1][0] if watch.poses else node.clock.now_ns()
             t_goal_wall = time.monotonic()
             side = threading.Thread(target=during, args=(running,), daemon=True) if during else None
             if side is not None:
