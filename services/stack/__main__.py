@@ -33,8 +33,15 @@ def up(args: argparse.Namespace) -> int:
     stack = load_stack(args.stack)
     run_dir = launch.new_run_dir(stack, "up")
     world = args.world or stack.stack.world
+    the_world = launch.load_world(world)
     overrides = launch.overrides_for(
-        stack, run_dir, world=world, map_mode=args.map, lockstep=False, viz=True
+        stack,
+        run_dir,
+        world=world,
+        the_world=the_world,
+        map_mode=args.map,
+        lockstep=False,
+        viz=True,
     )
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -68,7 +75,7 @@ def up(args: argparse.Namespace) -> int:
                 node.subscribe(keys.PATH, on_path, mode="queue")
                 node.subscribe(keys.CONTROLLER_STATUS, on_status, mode="queue")
                 if stack.stack.send_default_goal:
-                    goal = launch.default_goal(world, goal_id="default")
+                    goal = launch.default_goal(the_world, goal_id="default")
                     launch.publish_goal_when_ready(node, goal)
                     print(
                         f"footpath: sent the default goal ({goal.x:.2f}, {goal.y:.2f})", flush=True

@@ -83,8 +83,8 @@ def world_goal(
     return float(x[far]), float(y[far])
 
 
-def default_goal(world: str, goal_id: str) -> PositionGoal:
-    gx, gy = world_goal(load_world(world))
+def default_goal(world: Any, goal_id: str) -> PositionGoal:
+    gx, gy = world_goal(world)
     return PositionGoal(goal_id=goal_id, x=gx, y=gy)
 
 
@@ -93,13 +93,15 @@ def overrides_for(
     run_dir: Path,
     *,
     world: str,
+    the_world: Any,
     map_mode: str,
     lockstep: bool,
     viz: bool,
     start: tuple[float, float, float] | None = None,
     controller: str | None = None,
 ) -> dict[str, list[str]]:
-    """`--set` overrides per process for one launch."""
+    """`--set` overrides per process for one launch (`world` as the simulator is told it,
+    `the_world` the same world loaded)."""
     sim = [f'world="{world}"']
     if lockstep:
         sim.append('mode="lockstep"')
@@ -107,7 +109,7 @@ def overrides_for(
         sim.append(f"start=[{start[0]}, {start[1]}, {start[2]}]")
     mapper: list[str] = []
     if map_mode == "live":  # the live grid spans the world with 2 m to spare on every side
-        xmin, ymin, xmax, ymax = load_world(world).bounds()
+        xmin, ymin, xmax, ymax = the_world.bounds()
         mapper += [
             f"origin_x={xmin - 2.0}",
             f"origin_y={ymin - 2.0}",
@@ -116,7 +118,7 @@ def overrides_for(
         ]
     if map_mode == "static":  # the mapper serves the world as the simulator builds it
         grid_file = run_dir / STATIC_MAP_NAME
-        write_static_map(world, grid_file)
+        write_static_map(the_world, grid_file)
         mapper.append(f'map_file="{grid_file}"')
     over: dict[str, list[str]] = {
         "sim": sim,
@@ -129,9 +131,9 @@ def overrides_for(
     return over
 
 
-def write_static_map(world: str, path: Path) -> None:
+def write_static_map(world: Any, path: Path) -> None:
     """Rasterise the world into a ROS map for a static-map mapper."""
-    save_ros_map(load_world(world).to_grid(STATIC_MAP_RESOLUTION_M), path)
+    save_ros_map(world.to_grid(STATIC_MAP_RESOLUTION_M), path)
 
 
 def publish_goal_when_ready(node: Node, goal: PositionGoal, timeout_s: float = 30.0) -> None:

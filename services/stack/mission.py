@@ -129,6 +129,7 @@ def run_mission(
         stack,
         run_dir,
         world=world,
+        the_world=the_world,
         map_mode=map_mode,
         lockstep=lockstep,
         viz=False,
@@ -175,7 +176,6 @@ def run_mission(
     _fill(report, watch, the_world)
     if convert_rrd:
         report.rrd = launch.convert_to_rrd(Path(report.mcap), report.notes)
-    report.wall_time_s = max(report.wall_time_s, 0.0)
     report.notes.append(f"stack wall time {time.monotonic() - t_wall0:.1f} s")
     return report
 

@@ -10,6 +10,7 @@ no contact events, and a walked clearance of at least the margin minus the gait 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 from mcap.reader import make_reader
@@ -29,6 +30,15 @@ HOUSE_GOAL = (6.5, -3.0)  # ... to the room on the right, through the hall
 PLANS = [("astar", "live"), ("rrtstar", "static")]
 
 
+def lockstep_mission(
+    world: str, goal: tuple[float, float] | None, run_dir: Path, **kw: Any
+) -> MissionReport:
+    """One lockstep mission as every test here runs it (kw: planner, map_mode, start, ...)."""
+    kw.setdefault("timeout_s", 300)
+    kw.setdefault("convert_rrd", False)
+    return run_mission(world, goal, lockstep=True, run_dir=run_dir, **kw)
+
+
 def assert_safe_success(report: MissionReport) -> None:
     assert report.success, report.json()
     assert report.contacts == 0, report.json()
@@ -39,16 +49,7 @@ def assert_safe_success(report: MissionReport) -> None:
 @pytest.mark.parametrize(("planner", "map_mode"), PLANS)
 @pytest.mark.parametrize("world", ["forest", "maze"])
 def test_mission_succeeds_safely(world: str, planner: str, map_mode: str, tmp_path: Path) -> None:
-    report = run_mission(
-        world,
-        None,
-        planner=planner,
-        map_mode=map_mode,
-        lockstep=True,
-        timeout_s=300,
-        run_dir=tmp_path,
-        convert_rrd=False,
-    )
+    report = lockstep_mission(world, None, tmp_path, planner=planner, map_mode=map_mode)
     assert_safe_success(report)
 
 
@@ -58,44 +59,20 @@ def test_mission_on_a_world_built_from_a_real_ros_map(
 ) -> None:
     if not HOUSE.exists():
         pytest.skip(f"shared data {HOUSE} is absent")
-    report = run_mission(
-        str(HOUSE),
-        HOUSE_GOAL,
-        start=HOUSE_START,
-        planner=planner,
-        map_mode=map_mode,
-        lockstep=True,
-        timeout_s=300,
-        run_dir=tmp_path,
-        convert_rrd=False,
+    report = lockstep_mission(
+        str(HOUSE), HOUSE_GOAL, tmp_path, start=HOUSE_START, planner=planner, map_mode=map_mode
     )
     assert_safe_success(report)
 
 
 def test_office_rrtstar_mission(tmp_path: Path) -> None:
-    report = run_mission(
-        "office",
-        None,
-        planner="rrtstar",
-        map_mode="static",
-        lockstep=True,
-        timeout_s=300,
-        run_dir=tmp_path,
-        convert_rrd=False,
-    )
+    report = lockstep_mission("office", None, tmp_path, planner="rrtstar", map_mode="static")
     assert_safe_success(report)
 
 
 def test_office_astar_mission_records_every_key_and_converts_to_rrd(tmp_path: Path) -> None:
-    report = run_mission(
-        "office",
-        None,
-        planner="astar",
-        map_mode="live",
-        lockstep=True,
-        timeout_s=300,
-        run_dir=tmp_path,
-        convert_rrd=True,
+    report = lockstep_mission(
+        "office", None, tmp_path, planner="astar", map_mode="live", convert_rrd=True
     )
     assert_safe_success(report)
     with open(report.mcap, "rb") as f:
@@ -151,15 +128,7 @@ end = [7.0, 3.0]
 def test_a_goal_in_a_sealed_room_fails_clearly_within_its_timeout(tmp_path: Path) -> None:
     world = tmp_path / "sealed.toml"
     world.write_text(SEALED)
-    report = run_mission(
-        str(world),
-        None,
-        map_mode="static",
-        lockstep=True,
-        timeout_s=60,
-        run_dir=tmp_path,
-        convert_rrd=False,
-    )
+    report = lockstep_mission(str(world), None, tmp_path, map_mode="static", timeout_s=60)
     assert not report.success
     assert report.reason.startswith("planner: no_path"), report.reason
     assert report.wall_time_s < 60
@@ -175,14 +144,6 @@ def test_impossible_goals_fail_with_their_status(
 ) -> None:
     world = tmp_path / "sealed.toml"
     world.write_text(SEALED)
-    report = run_mission(
-        str(world),
-        goal,
-        map_mode="static",
-        lockstep=True,
-        timeout_s=60,
-        run_dir=tmp_path,
-        convert_rrd=False,
-    )
+    report = lockstep_mission(str(world), goal, tmp_path, map_mode="static", timeout_s=60)
     assert not report.success
     assert report.reason.startswith(f"planner: {status}"), report.reason
