@@ -18,6 +18,8 @@ import numpy.typing as npt
 # Little-endian numpy dtype strings allowed on the wire ("|" for single-byte types).
 DType = Literal["|i1", "|u1", "<i2", "<u2", "<i4", "<u4", "<i8", "<f4", "<f8"]
 _ALLOWED: frozenset[str] = frozenset(DType.__args__)  # type: ignore[attr-defined]
+# bytes per element of each allowed dtype (checked on every decode, so looked up, not computed)
+_ITEMSIZE: dict[str, int] = {d: np.dtype(d).itemsize for d in _ALLOWED}
 
 
 class ArraySizeError(ValueError):
@@ -32,11 +34,12 @@ class Array(msgspec.Struct, frozen=True, kw_only=True):
     data: bytes
 
     def __post_init__(self) -> None:
-        if self.dtype not in _ALLOWED:
+        itemsize = _ITEMSIZE.get(self.dtype)
+        if itemsize is None:
             raise ArraySizeError(f"dtype {self.dtype!r} is not one of {sorted(_ALLOWED)}")
-        if any(n < 0 for n in self.shape):
+        if self.shape and min(self.shape) < 0:
             raise ArraySizeError(f"negative dimension in shape {self.shape}")
-        expected = math.prod(self.shape) * np.dtype(self.dtype).itemsize
+        expected = math.prod(self.shape) * itemsize
         if len(self.data) != expected:
             raise ArraySizeError(
                 f"array of dtype {self.dtype} and shape {self.shape} needs {expected} bytes, "

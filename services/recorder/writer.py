@@ -26,15 +26,21 @@ import base64
 import io
 import json
 import os
+import struct
 import time
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Final, Literal
 
+import lz4.frame
 import msgspec
+import zstandard
+from mcap.opcode import Opcode
+from mcap.records import Chunk, ChunkIndex, MessageIndex
 from mcap.well_known import MessageEncoding, SchemaEncoding
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from proto import codec, keys
 from proto.messages import Message
@@ -129,6 +135,127 @@ def default_path(directory: str | Path, now_s: float | None = None) -> Path:
     return unique_path(Path(directory) / f"{stamp}.mcap")
 
 
+# A Message record's head: opcode, record length, channel id, sequence, log time, publish time
+# (MCAP spec, "Message" op 0x05); the record length counts the 22 fixed bytes plus the data.
+_MESSAGE_HEAD: Final = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED: Final = 2 + 4 + 8 + 8
+ZSTD_LEVEL: Final = 1  # chunk compression level; the mcap Writer's own is zstandard's default, 3
+
+
+class _MessageAppender:
+    """Appends Message records straight into an mcap `Writer`'s open chunk, and closes chunks.
+
+    `Writer.add_message` builds a `Message` object and writes its fields one `struct.pack` at a
+    time (about 5 µs per message), and the Writer compresses every chunk at zstd's default
+    level 3 (about 6 ms per 1 MB chunk of scans, 9 µs per message). Those two were half of the
+    recorder's per-sample budget. This packs a record's head in one call, doing the same
+    bookkeeping (chunk message index, chunk and file statistics, chunk size check) on the
+    Writer's own structures, and closes chunks as the Writer does but at `zstd_level` (level 1
+    halves the time at the same ratio on our data), so the records, indexes and summary stay
+    the library's. It relies on internals of the pinned mcap release;
+    `tests/unit/test_recorder_files.py` checks that at level 3 a file written this way is
+    byte-for-byte the file `Writer.add_message` writes. Without those internals, `add` is the
+    library's `add_message` and chunks are the library's.
+    """
+
+    def __init__(self, writer: Writer, chunk_size: int, zstd_level: int = ZSTD_LEVEL) -> None:
+        self._w: Any = writer
+        self._chunk_size = chunk_size
+        self._chunk: Any = getattr(writer, "_Writer__chunk_builder", None)
+        self._stats: Any = getattr(writer, "_Writer__statistics", None)
+        needed = ("_Writer__compression", "_Writer__enable_crcs", "_Writer__stream",
+                  "_Writer__record_builder", "_Writer__index_types", "_Writer__chunk_indices",
+                  "_Writer__flush", "_Writer__finalize_chunk")  # fmt: skip
+        self.fast = (
+            self._chunk is not None
+            and self._stats is not None
+            and all(hasattr(writer, n) for n in needed)
+            and hasattr(getattr(self._chunk, "record_writer", None), "_buffer")
+        )
+        if not self.fast:
+            self.add = writer.add_message  # type: ignore[method-assign]
+            return
+        self._zstd = zstandard.ZstdCompressor(level=zstd_level)
+        # The Writer calls `self.__finalize_chunk()`, an attribute lookup on the instance.
+        writer._Writer__finalize_chunk = self._finalize_chunk  # type: ignore[attr-defined]
+
+    def add(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
+            sequence: int) -> None:  # fmt: skip
+        """`Writer.add_message(channel_id, log_time, data, publish_time, sequence)`, faster."""
+        cb = self._chunk
+        buf = cb.record_writer._buffer
+        offset = buf.tell()
+        if cb.num_messages == 0 or log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        cb.message_end_time = max(cb.message_end_time, log_time)
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = MessageIndex(channel_id=channel_id, records=[])
+        index.records.append((log_time, offset))
+        cb.num_messages += 1
+        buf.write(
+            _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence,
+                               log_time, publish_time)
+        )  # fmt: skip
+        buf.write(data)
+        st = self._stats
+        if st.message_count == 0 or log_time < st.message_start_time:
+            st.message_start_time = log_time
+        st.message_end_time = max(st.message_end_time, log_time)
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        if buf.tell() > self._chunk_size:
+            self._finalize_chunk()
+
+    def _finalize_chunk(self) -> None:
+        """`Writer.__finalize_chunk` of mcap 1.6.0, with our zstd compressor."""
+        w, cb = self._w, self._chunk
+        if cb.num_messages == 0:
+            return
+        self._stats.chunk_count += 1
+        chunk_data = cb.end()
+        kind = w._Writer__compression
+        if kind == CompressionType.ZSTD:
+            compression, compressed = "zstd", self._zstd.compress(chunk_data)
+        elif kind == CompressionType.LZ4:
+            compression, compressed = "lz4", lz4.frame.compress(chunk_data)
+        else:
+            compression, compressed = "", chunk_data
+        chunk = Chunk(
+            compression=compression,
+            data=compressed,
+            message_start_time=cb.message_start_time,
+            message_end_time=cb.message_end_time,
+            uncompressed_crc=zlib.crc32(chunk_data) if w._Writer__enable_crcs else 0,
+            uncompressed_size=len(chunk_data),
+        )
+        flush, rb = w._Writer__flush, w._Writer__record_builder
+        flush()
+        chunk_start = w._Writer__stream.tell()
+        chunk.write(rb)
+        chunk_index = ChunkIndex(
+            message_start_time=chunk.message_start_time,
+            message_end_time=chunk.message_end_time,
+            chunk_start_offset=chunk_start,
+            chunk_length=rb.count,
+            message_index_offsets={},
+            message_index_length=0,
+            compression=chunk.compression,
+            compressed_size=len(compressed),
+            uncompressed_size=chunk.uncompressed_size,
+        )
+        flush()
+        index_start = w._Writer__stream.tell()
+        if w._Writer__index_types & IndexType.MESSAGE:
+            for channel_id, index in cb.message_indices.items():
+                chunk_index.message_index_offsets[channel_id] = index_start + rb.count
+                index.write(rb)
+        chunk_index.message_index_length = rb.count
+        flush()
+        w._Writer__chunk_indices.append(chunk_index)
+        cb.reset()
+
+
 class _File:
     """One open MCAP file with its channels (ids are per file)."""
 
@@ -148,6 +275,7 @@ class _File:
             compression=_COMPRESSION[compression],
             enable_data_crcs=True,  # the data section's CRC in DataEnd: whole-file integrity
         )
+        self.add_message = _MessageAppender(self.writer, chunk_size).add
         self.writer.start(profile="", library=LIBRARY)
         if metadata:
             self.writer.add_metadata("footpath", metadata)
@@ -176,8 +304,8 @@ class _File:
 
     def add(self, ch: int, topic: str, type_name: str, log_ns: int, pub_ns: int, seq: int,
             data: bytes) -> None:  # fmt: skip
-        """Add one message (the slow, general path; `RunWriter.write` inlines it)."""
-        self.writer.add_message(ch, log_ns, data, pub_ns, seq)
+        """Add one message (the general path; `RunWriter.append` inlines it)."""
+        self.add_message(ch, log_ns, data, pub_ns, seq)
         self.mark_dirty()
         self.count(topic, type_name, log_ns)
 
@@ -362,7 +490,7 @@ class RunWriter:
         if ch is None:
             tp = route.type
             ch = f.channel(key, route.schema_name, lambda: codec.json_schema_bytes(tp))
-        f.writer.add_message(ch, log_time_ns, data, pub_ns, seq)
+        f.add_message(ch, log_time_ns, data, pub_ns, seq)
         if not f.dirty:
             f.mark_dirty()
         cs = f.stats.channels.get(key)

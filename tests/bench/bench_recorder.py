@@ -198,10 +198,14 @@ def run(report: Report) -> None:
         raw0 = raw_rate()
         paced = _recorder_run(endpoint, tmp / "paced.mcap", "scan", N_SCANS, OFFERED_HZ)
         raw1 = raw_rate()
-        flat = _recorder_run(endpoint, tmp / "flat.mcap", "scan", N_SCANS, 0)
+        # the headline row: the median (by rate) of three flat-out runs of the default recorder
+        flats = [
+            _recorder_run(endpoint, tmp / f"flat{k}.mcap", "scan", N_SCANS, 0) for k in range(3)
+        ]
+        flat = sorted(flats, key=lambda r: r["rate"])[1]
         raw2 = raw_rate()
-        flat_sync = _recorder_run(
-            endpoint, tmp / "flat_sync.mcap", "scan", N_SCANS, 0, "file_thread=false"
+        flat_thread = _recorder_run(
+            endpoint, tmp / "flat_thread.mcap", "scan", N_SCANS, 0, "file_thread=true"
         )
         raw3 = raw_rate()
         grids_e2e = _recorder_run(endpoint, tmp / "grids.mcap", "grid", N_GRIDS, 0)
@@ -210,8 +214,8 @@ def run(report: Report) -> None:
     rows = []
     for name, r, peer_rate in (
         ("offered 50 000 msg/s", paced, (raw0 + raw1) / 2),
-        ("offered flat out", flat, (raw1 + raw2) / 2),
-        ("offered flat out, file_thread=false", flat_sync, (raw2 + raw3) / 2),
+        ("offered flat out (median of 3 runs)", flat, (raw1 + raw2) / 2),
+        ("offered flat out, file_thread=true", flat_thread, (raw2 + raw3) / 2),
     ):
         rows.append([
             name, f"{r['send_rate']:,.0f}", f"{r['sent']:,}", f"{r['recorded']:,}", r["lost"],
@@ -223,10 +227,12 @@ def run(report: Report) -> None:
          "recorder CPU µs/msg", "msg/s per CPU-s", "raw mcap Writer msg/s", "ours / raw"],
         rows,
     )  # fmt: skip
-    ok = paced["lost"] == 0 and flat["lost"] == 0 and flat["rate"] >= 50_000
+    ok = paced["lost"] == 0 and all(r["lost"] == 0 for r in flats) and flat["rate"] >= 50_000
+    all_rates = ", ".join(f"{r['rate']:,.0f}" for r in flats)
     report.note(
         f"Goal ≥ 50 000 msg/s recorded with no loss: **{'met' if ok else 'NOT met'}** in this run "
-        f"(flat out: {flat['rate']:,.0f} msg/s, {flat['lost']} lost). `max backlog` = most "
+        f"(flat out, median of three runs: {flat['rate']:,.0f} msg/s; the runs: {all_rates} "
+        f"msg/s; lost: {sum(r['lost'] for r in flats)}). `max backlog` = most "
         "samples queued in the recorder at once: small when the recorder keeps up with the "
         "offered rate, about the whole run when it does not. `recorder CPU µs/msg` is the CPU "
         "time of all the recorder's threads from its first sample to its exit, per message: "

@@ -297,3 +297,42 @@ def test_never_overwrites_and_rejects_non_mcap(tmp_path: Path) -> None:
     shutil.copy(__file__, not_mcap)
     with pytest.raises(RecordingError, match="not an MCAP file"):
         list(iter_raw(not_mcap))
+
+
+def test_fast_message_path_writes_the_bytes_the_mcap_writer_writes() -> None:
+    """The recorder's own Message-record packing and chunk closing equal the mcap Writer's."""
+    import io
+    import random
+
+    from mcap.writer import CompressionType, Writer
+
+    from services.recorder.writer import _MessageAppender
+
+    rng = random.Random(7)
+    # several chunks (small chunk size), forced chunk ends, log times out of order, 3 channels
+    msgs = [
+        (rng.randrange(3), 10_000 + i * 7 - rng.randrange(50), rng.randbytes(rng.randrange(1, 900)),
+         rng.randrange(1 << 40), rng.randrange(1 << 32))
+        for i in range(3000)
+    ]  # fmt: skip
+
+    def write(fast: bool) -> bytes:
+        out = io.BytesIO()
+        w = Writer(out, chunk_size=16_384, compression=CompressionType.ZSTD)
+        # zstd at the Writer's own level, so the whole file must come out the same
+        appender = _MessageAppender(w, 16_384, zstd_level=3) if fast else None
+        assert appender is None or appender.fast, "mcap Writer internals are missing"
+        w.start(profile="", library="t")
+        sid = w.register_schema(name="s", encoding="jsonschema", data=b"{}")
+        chans = [w.register_channel(topic=f"t{k}", message_encoding="json", schema_id=sid)
+                 for k in range(3)]  # fmt: skip
+        for i, (c, log, data, pub, seq) in enumerate(msgs):
+            (appender.add if appender else w.add_message)(chans[c], log, data, pub, seq)
+            if i % 911 == 0:
+                w.flush()
+        w.finish()
+        return out.getvalue()
+
+    ours, theirs = write(True), write(False)
+    assert len(ours) > 50_000
+    assert ours == theirs
