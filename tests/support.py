@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from services.runtime.config import RuntimeConfig
 
@@ -80,3 +84,48 @@ def router() -> Iterator[str]:
 
 def runtime_for(endpoint: str, robot: str = "digit") -> RuntimeConfig:
     return RuntimeConfig(robot=robot, connect=(endpoint,), diagnostics_period_s=0.5)
+
+
+@dataclass
+class JsonLines:
+    """A process that prints JSON event lines (`{"t": ..., "event": ...}`), read as they come."""
+
+    proc: subprocess.Popen[str]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    other: list[str] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            if line.startswith("{"):
+                self.events.append(json.loads(line))
+            else:
+                self.other.append(line.rstrip())
+
+    def times(self, event: str, after: float = 0.0) -> list[float]:
+        return [e["t"] for e in list(self.events) if e["event"] == event and e["t"] > after]
+
+    def first(self, event: str, after: float) -> float | None:
+        ts = self.times(event, after)
+        return ts[0] if ts else None
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def pid_stopped(pid: int) -> bool:
+    """Whether process `pid` is gone; a zombie (dead, not yet reaped by init) counts as gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True

@@ -255,7 +255,7 @@ def secure_router_config(host: str, out: Path) -> Path:
 
 
 # ------------------------------------------------------------------------- probe
-class _Printer:
+class JsonPrinter:
     """JSON lines on stdout from any thread, stamped with the machine-wide monotonic clock."""
 
     def __init__(self) -> None:
@@ -278,7 +278,7 @@ def probe(
     service: str = "probe",
 ) -> None:
     """Publish goals/commands at the given rates and print what arrives, until stopped."""
-    emit = _Printer()
+    emit = JsonPrinter()
     with Node(service, rt) as node:
         sent = {"goal": 0, "cmd": 0}
 

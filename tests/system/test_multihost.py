@@ -12,62 +12,24 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import json
 import os
 import signal
 import subprocess
-import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import pytest
 
 from services.runtime import netns
-from tests.support import ROOT, wait_for
+from tests.support import ROOT, JsonLines, pid_stopped, wait_for
+
+Probe = JsonLines
 
 pytestmark = pytest.mark.slow
 
 RUN_STACK = ROOT / "deploy" / "multihost" / "run_stack.sh"
 GOALS_HZ = 20.0
-
-
-@dataclass
-class Probe:
-    """A `netns probe` process and the JSON events it printed so far."""
-
-    proc: subprocess.Popen[str]
-    events: list[dict[str, Any]] = field(default_factory=list)
-    other: list[str] = field(default_factory=list)
-
-    def __post_init__(self) -> None:
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            if line.startswith("{"):
-                self.events.append(json.loads(line))
-            else:
-                self.other.append(line.rstrip())
-
-    def times(self, event: str, after: float = 0.0) -> list[float]:
-        return [e["t"] for e in list(self.events) if e["event"] == event and e["t"] > after]
-
-    def first(self, event: str, after: float) -> float | None:
-        ts = self.times(event, after)
-        return ts[0] if ts else None
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
 
 
 def start_probe(hosts: netns.Hosts, host: str, *extra: str) -> Probe:
@@ -229,12 +191,4 @@ def test_down_stops_processes_and_removes_namespaces(hosts: netns.Hosts, tmp_pat
     assert not any(n in listed.split() for n in names)
     for pid in pids:
         # Dead processes linger as zombies until init reaps them: those count as stopped.
-        wait_for(functools.partial(_stopped, pid), 2, f"router {pid} to stop after down")
-
-
-def _stopped(pid: str) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] == "Z"
-    except FileNotFoundError:
-        return True
+        wait_for(functools.partial(pid_stopped, int(pid)), 2, f"router {pid} to stop after down")
