@@ -11,10 +11,11 @@ a yaw hinge, driven by velocity servos. What it models, and what it does not:
 - A lateral gait sway (default 3 cm at 1.5 Hz) is added to the body-frame lateral velocity while
   walking, so trajectories wobble as a real biped's do. Legs and footsteps are not modelled.
 - A watchdog (default 0.5 s of simulated time) zeroes the command when none arrives.
-- 2D lidar and 3D lidar (16 channels over ±15°, hitting the floor too) cast rays with batched
-  `mj_multiRay` calls, with Gaussian range noise from a seeded generator, so runs repeat
-  bit for bit. In cluttered worlds rays are cast in two culled stages (see `RayCaster`),
-  which gives the same ranges as one full-range call at a fraction of the cost.
+- 2D lidar and 3D lidar (16 channels over ±15°, hitting the floor too) cast rays against the
+  static world with `sim.rays.RayCaster`: the same hits as one full-range `mj_multiRay` call,
+  bit for bit, at a fraction of the cost (a compiled kernel running MuJoCo's own ray-geom
+  tests on the few obstacles along each beam). Gaussian range noise comes from a seeded
+  generator, so runs repeat bit for bit.
 
 Time (`time_ns`) is `start_time_s` plus an integer count of physics steps, so periods never
 drift.
@@ -31,6 +32,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from sim.rays import RayCaster
 from sim.world import World
 
 NS_PER_S = 1_000_000_000
@@ -130,7 +132,13 @@ def build_spec(world: World, config: SimConfig) -> mujoco.MjSpec:
     f_yaw = inertia_z * 16.0  # 16 rad/s² of authority; the setpoint ramp is the real limit
     half_h = c.height_m / 2
     # The floor is a thin box rather than an infinite plane: mj_multiRay drops geoms whose
-    # bounding sphere lies beyond its cutoff, and a plane's bounding radius is 0.
+    # bounding sphere lies beyond its cutoff, and a plane's bounding radius is 0. It sits in
+    # a static body of its own: a geom that collides with nothing is left out of its body's
+    # bounding volume, and mj_multiRay skips all of a body's geoms for a ray that misses
+    # that volume's sphere, so in the world body the floor went unseen by rays from outside
+    # the obstacles' sphere. A body without a bounding volume is never skipped. Static,
+    # massless and collision-free, the floor body changes nothing in the dynamics (checked:
+    # walks with wall contacts in three worlds gave the same poses, bit for bit).
     xmin, ymin, xmax, ymax = world.bounds()
     sx, sy = world.start[0], world.start[1]
     xmin, ymin, xmax, ymax = min(xmin, sx), min(ymin, sy), max(xmax, sx), max(ymax, sy)
@@ -141,8 +149,10 @@ def build_spec(world: World, config: SimConfig) -> mujoco.MjSpec:
 <mujoco model="footpath_{world.name}">
   <option timestep="{c.timestep_s}" integrator="implicitfast"/>
   <worldbody>
-    <geom name="floor" type="box" size="{fx} {fy} 0.05" pos="{fcx} {fcy} -0.05"
-          group="{GROUP_FLOOR}" contype="0" conaffinity="0"/>
+    <body name="floor_body">
+      <geom name="floor" type="box" size="{fx} {fy} 0.05" pos="{fcx} {fcy} -0.05"
+            group="{GROUP_FLOOR}" contype="0" conaffinity="0"/>
+    </body>
     <body name="robot" pos="0 0 0">
       <joint name="x" type="slide" axis="1 0 0"/>
       <joint name="y" type="slide" axis="0 1 0"/>
@@ -182,293 +192,6 @@ def build_spec(world: World, config: SimConfig) -> mujoco.MjSpec:
             friction=[c.friction, 0.005, 0.0001],
         )
     return spec
-
-
-@dataclass(frozen=True)
-class _Tile:
-    """A model to cast in: its obstacles' geom ids there, and their indices in `RayCaster`'s
-    obstacle arrays; `ids` maps its geom ids to the full model's."""
-
-    model: mujoco.MjModel
-    data: mujoco.MjData
-    ids: npt.NDArray[np.int32]  # full-model geom id of each geom of this model
-    obst_geoms: npt.NDArray[np.int64]  # this model's geom ids of the obstacles
-    obst_idx: npt.NDArray[np.int64]  # their rows in RayCaster._obst
-    exclude_body: int
-
-
-class _NearField:
-    """Small MuJoCo models holding only the static obstacles near one square tile of the world.
-
-    A ray cast's cost grows with the number of geoms in the model (`mj_multiRay` visits every
-    geom for every ray, if only to skip it), so casts with a cutoff go to the model of the tile
-    the sensor is in: it holds every obstacle whose footprint comes within `reach_m` of the
-    tile, hence every surface a ray from inside the tile can meet within `reach_m`. Tiles are
-    compiled on first use and kept (a few ms each).
-    """
-
-    def __init__(
-        self,
-        model: mujoco.MjModel,
-        data: mujoco.MjData,
-        obst: npt.NDArray[np.int64],
-        footprint: FloatArray,
-        reach_m: float,
-        tile_m: float,
-        floor: int | None,
-    ) -> None:
-        self.model, self.data = model, data
-        self.obst, self.footprint = obst, footprint
-        self.reach_m, self.tile_m = reach_m, tile_m
-        self.floor = floor
-        self.tiles: dict[tuple[int, int], _Tile] = {}
-
-    def tile(self, origin: FloatArray) -> _Tile:
-        key = (math.floor(origin[0] / self.tile_m), math.floor(origin[1] / self.tile_m))
-        hit = self.tiles.get(key)
-        if hit is None:
-            hit = self.tiles[key] = self._build(key)
-        return hit
-
-    def _build(self, key: tuple[int, int]) -> _Tile:
-        x0, y0 = key[0] * self.tile_m, key[1] * self.tile_m
-        pos = self.data.geom_xpos[self.obst]
-        # Distance from each obstacle centre to the tile square, minus its footprint radius.
-        dx = np.maximum(np.maximum(x0 - pos[:, 0], pos[:, 0] - (x0 + self.tile_m)), 0.0)
-        dy = np.maximum(np.maximum(y0 - pos[:, 1], pos[:, 1] - (y0 + self.tile_m)), 0.0)
-        idx = np.flatnonzero(np.hypot(dx, dy) - self.footprint <= self.reach_m)
-        keep = self.obst[idx]
-        ids = keep if self.floor is None else np.append(keep, self.floor)
-        spec = mujoco.MjSpec()
-        quat = np.empty(4)
-        for g in ids:
-            mujoco.mju_mat2Quat(quat, self.data.geom_xmat[g])
-            spec.worldbody.add_geom(
-                type=mujoco.mjtGeom(int(self.model.geom_type[g])),
-                size=self.model.geom_size[g].copy(),
-                pos=self.data.geom_xpos[g].copy(),
-                quat=quat.copy(),
-                # Collidable (the default) although never stepped: MuJoCo builds the bounding
-                # volumes that mj_multiRay's culling needs only for collidable geoms.
-                group=int(self.model.geom_group[g]),
-            )
-        m = spec.compile()
-        d = mujoco.MjData(m)
-        mujoco.mj_kinematics(m, d)
-        return _Tile(m, d, ids.astype(np.int32), np.arange(len(keep)), idx, -1)
-
-
-class RayCaster:
-    """Batched ray casting with `mj_multiRay`: exact nearest hits, cheap in cluttered worlds.
-
-    One `mj_multiRay` call over a model of G geoms costs about G·(0.3 µs) to prepare and then
-    visits every geom for every ray, so a 360-beam scan of a 1000-pole forest takes ~2.5 ms
-    although most beams hit a pole a few metres away. With many obstacles we cast in stages of
-    growing cutoff (a quarter, a half, all of the range). Each stage casts the rays still
-    without a hit in a model holding only the obstacles near the sensor's tile
-    (`_NearField`, the full model for the last stage); a hit within the cutoff is final,
-    since any surface nearer than it lies in that model. From the second stage on, obstacles
-    whose azimuth span meets none of the remaining rays are hidden (moved to an excluded geom
-    group) and rays whose azimuth meets no obstacle wait for the next stage (or, at the last,
-    are misses without a cast). The ranges are identical to one full-range call
-    (`staged=False`); the tests check that.
-    """
-
-    EXCLUDED_GROUP = 5
-
-    def __init__(
-        self,
-        model: mujoco.MjModel,
-        data: mujoco.MjData,
-        range_max_m: float,
-        groups: tuple[int, ...],
-        exclude_body: int,
-        near_tile_m: float = 4.0,
-    ) -> None:
-        self.model = model
-        self.floor = GROUP_FLOOR in groups
-        self.range_max_m = range_max_m
-        self.exclude_body = exclude_body
-        self.geomgroup = np.zeros(6, dtype=np.uint8)
-        self.geomgroup[list(groups)] = 1
-        # Static obstacles (world body, obstacle group): their poses never change.
-        static = (model.geom_bodyid == 0) & (model.geom_group == GROUP_OBSTACLE)
-        self._obst = np.flatnonzero(static)
-        self._obst_pos = np.array(data.geom_xpos[self._obst], dtype=np.float64)
-        # Horizontal footprint radius: every obstacle is a vertical prism (box or cylinder),
-        # much tighter than MuJoCo's bounding sphere for tall thin poles.
-        size = model.geom_size[self._obst]
-        is_box = model.geom_type[self._obst] == mujoco.mjtGeom.mjGEOM_BOX
-        self._obst_rb = np.where(is_box, np.hypot(size[:, 0], size[:, 1]), size[:, 0])
-        floor_id = int(np.flatnonzero(model.geom_group == GROUP_FLOOR)[0]) if self.floor else None
-        self.near_cutoff_m = range_max_m / 4
-        self.levels: list[tuple[_NearField | None, float]] = [
-            (
-                _NearField(model, data, self._obst, self._obst_rb, reach, near_tile_m, floor_id),
-                reach,
-            )
-            for reach in (range_max_m / 4, range_max_m / 2)
-        ]
-        self.levels.append((None, range_max_m))
-        self._full = _Tile(
-            model,
-            data,
-            np.arange(model.ngeom, dtype=np.int32),
-            self._obst,
-            np.arange(len(self._obst)),
-            exclude_body,
-        )
-        # With few obstacles one full-range call is cheaper than the staging arithmetic.
-        self.stage_threshold = 150
-        self.cull_from = 1  # first stage whose rays get azimuth culling
-        self.calls = 0
-
-    def cast(
-        self, data: mujoco.MjData, origin: FloatArray, dirs: FloatArray, staged: bool | None = None
-    ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
-        """Distances (N,) to the nearest hit along unit world-frame `dirs` (N, 3); -1 = none
-        within range. Also returns the hit geom ids in the full model (-1 = none).
-        `staged` None = automatic (staged when there are many obstacles)."""
-        if staged is None:
-            staged = len(self._obst) > self.stage_threshold
-        if not staged:
-            return self._multi(self.model, data, origin, dirs, self.range_max_m, self.exclude_body)
-        n = len(dirs)
-        dist = np.full(n, -1.0)
-        gid = np.full(n, -1, dtype=np.int32)
-        todo = np.arange(n)
-        bins: tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.int64]] | None = None
-        last = len(self.levels) - 1
-        for k, (field, cutoff) in enumerate(self.levels):
-            if len(todo) == 0:
-                break
-            tile = self._full if field is None else field.tile(origin)
-            if k < self.cull_from:  # most rays still to do: culling would not pay
-                rays = todo
-                sub_dirs = dirs if len(rays) == n else dirs[rays]
-                d, g = self._multi(
-                    tile.model, tile.data, origin, sub_dirs, cutoff, tile.exclude_body
-                )
-            else:
-                if bins is None:
-                    bins = self._arc_bins(origin)
-                near, lo_all, hi_all = bins
-                sub = tile.obst_idx
-                in_range = near[sub] <= cutoff
-                lo, hi = lo_all[sub][in_range], hi_all[sub][in_range]
-                ray_bin = _azimuth_bin(dirs[todo])
-                can_hit = _arcs_cover(lo, hi, ray_bin)
-                if self.floor:
-                    dz = dirs[todo, 2]
-                    can_hit |= (dz < -1e-9) & (origin[2] <= -dz * cutoff)
-                rays = todo[can_hit]
-                if k == last:
-                    todo = rays  # the others meet nothing within range: misses
-                if len(rays) == 0:
-                    continue
-                cand = np.zeros(len(sub), dtype=bool)
-                cand[in_range] = _arcs_hold_rays(lo, hi, ray_bin[can_hit])
-                groups = tile.model.geom_group
-                groups[tile.obst_geoms] = np.where(cand, GROUP_OBSTACLE, self.EXCLUDED_GROUP)
-                try:
-                    d, g = self._multi(
-                        tile.model, tile.data, origin, dirs[rays], cutoff, tile.exclude_body
-                    )
-                finally:
-                    groups[tile.obst_geoms] = GROUP_OBSTACLE
-            hit = g >= 0
-            dist[rays[hit]] = d[hit]
-            gid[rays[hit]] = tile.ids[g[hit]]
-            done = np.zeros(n, dtype=bool)
-            done[rays[hit]] = True
-            todo = todo[~done[todo]]
-        return dist, gid
-
-    def _arc_bins(
-        self, origin: FloatArray
-    ) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-        """Per obstacle: least horizontal distance to its footprint (m) and the azimuth bins
-        (see `_azimuth_bin`) its span covers, first and last."""
-        rel = self._obst_pos[:, :2] - origin[:2]
-        horiz = np.hypot(rel[:, 0], rel[:, 1])
-        rb = self._obst_rb
-        with np.errstate(invalid="ignore", divide="ignore"):
-            half = np.where(horiz > rb, np.arcsin(np.minimum(1.0, rb / horiz)), np.pi)
-        az_c = np.arctan2(rel[:, 1], rel[:, 0])
-        scale = _AZ_BINS / (2 * np.pi)
-        lo = ((az_c - half + 3 * np.pi) * scale).astype(np.int64)
-        hi = ((az_c + half + 3 * np.pi) * scale).astype(np.int64)
-        return horiz - rb, lo, hi
-
-    def _multi(
-        self,
-        m: mujoco.MjModel,
-        d: mujoco.MjData,
-        origin: FloatArray,
-        dirs: FloatArray,
-        cutoff: float,
-        exclude: int,
-    ) -> tuple[FloatArray, npt.NDArray[np.int32]]:
-        """One `mj_multiRay` call; hits beyond `cutoff` count as misses (-1)."""
-        n = len(dirs)
-        dist = np.empty(n)
-        gid = np.empty(n, dtype=np.int32)
-        mujoco.mj_multiRay(
-            m,
-            d,
-            origin,
-            np.ascontiguousarray(dirs).reshape(-1),
-            self.geomgroup,
-            1,
-            exclude,
-            gid,
-            dist,
-            None,
-            n,
-            cutoff,
-        )
-        self.calls += 1
-        miss = (gid < 0) | (dist > cutoff)
-        dist[miss], gid[miss] = -1.0, -1
-        return dist, gid
-
-
-# Azimuths are binned (0.25°) over three turns [-3pi, 3pi), so arcs crossing ±pi need no
-# care; an arc and a ray sharing a bin count as meeting (conservative: at worst a needless
-# candidate, never a missed one).
-_AZ_BINS = 1440  # bins per turn
-
-
-def _azimuth_bin(dirs: FloatArray) -> npt.NDArray[np.int64]:
-    """Middle-turn bin of each direction's azimuth."""
-    b = ((np.arctan2(dirs[:, 1], dirs[:, 0]) + 3 * np.pi) * (_AZ_BINS / (2 * np.pi))).astype(
-        np.int64
-    )
-    return np.minimum(b, 2 * _AZ_BINS - 1)  # +pi exactly: the middle turn's last bin
-
-
-def _arcs_cover(
-    lo: npt.NDArray[np.int64], hi: npt.NDArray[np.int64], ray_bin: npt.NDArray[np.int64]
-) -> npt.NDArray[np.bool_]:
-    """For each ray bin: does any arc [lo, hi] (in any of the three turns) cover it?"""
-    nb = _AZ_BINS
-    cover = np.cumsum(
-        np.bincount(lo, minlength=3 * nb + 1) - np.bincount(hi + 1, minlength=3 * nb + 1)
-    )
-    return (cover[ray_bin - nb] + cover[ray_bin] + cover[ray_bin + nb]) > 0
-
-
-def _arcs_hold_rays(
-    lo: npt.NDArray[np.int64], hi: npt.NDArray[np.int64], ray_bin: npt.NDArray[np.int64]
-) -> npt.NDArray[np.bool_]:
-    """For each arc [lo, hi]: does it hold any of the rays (in any turn)?"""
-    nb = _AZ_BINS
-    rays_in = np.bincount(
-        np.concatenate([ray_bin - nb, ray_bin, ray_bin + nb]), minlength=3 * nb + 1
-    )
-    before = np.concatenate([[0], np.cumsum(rays_in)])  # rays in bins < k
-    held: npt.NDArray[np.bool_] = before[hi + 1] - before[lo] > 0
-    return held
 
 
 class Simulator:
@@ -673,11 +396,12 @@ class Simulator:
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return dirs_body @ R.T
 
-    def scan_exact(self, staged: bool | None = None) -> FloatArray:
-        """Noise-free 2D ranges (m), float64 (beams,); -1 where nothing lies within range."""
+    def scan_exact(self, reference: bool = False) -> FloatArray:
+        """Noise-free 2D ranges (m), float64 (beams,); -1 where nothing lies within range.
+        `reference`: cast with one full-range `mj_multiRay` call (same ranges, slower)."""
         origin = self._sensor_origin(self._lidar_site)
         dist, _ = self.scan_caster.cast(
-            self.data, origin, self._world_dirs(self._scan_dirs_body), staged
+            self.data, origin, self._world_dirs(self._scan_dirs_body), reference
         )
         return dist
 

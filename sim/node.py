@@ -115,7 +115,11 @@ class SimNode:
         self.walker = GotoWalker(
             WalkerConfig(speed_mps=cfg.goto_speed_mps, turn_rate_radps=cfg.goto_turn_rate_radps)
         )
-        self.clock_pub = node.publisher(keys.CLOCK, express=True)
+        # Express (unbatched) where a controller waits on each tick: lockstep and real time.
+        # In speed mode the clock is a stream of thousands of ticks per wall second, and an
+        # express put blocked ~40 µs of wall time each (8 µs of CPU) while the pose stream
+        # was being sent: batched like the pose it stays in order with it, at a fraction.
+        self.clock_pub = node.publisher(keys.CLOCK, express=cfg.mode != "speed")
         self.pose_pub = node.publisher(keys.POSE)
         self.scan_pub = node.publisher(keys.SCAN)
         self.cloud_pub = node.publisher(keys.CLOUD) if cfg.cloud_enabled else None

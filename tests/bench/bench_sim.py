@@ -1,13 +1,14 @@
 """Simulator benchmark: simulated seconds per wall second on `forest`, and ray cost per scan.
 
 1. Ray casting: one 360-beam 2D scan (and one 16 x 360 3D sweep) at several poses in the
-   1000-pole forest and in the office, our staged, culled `RayCaster` against the peer: one
-   plain full-range `mj_multiRay` call over the same model (the straightforward use, and the
-   exact same ranges; the tests check equality).
+   1000-pole forest and in the office, our `RayCaster` (a numba kernel running MuJoCo's own
+   ray-geom tests on the obstacles along each beam's azimuth) against the peer: one plain
+   full-range `mj_multiRay` call over the same model (the straightforward use, and the exact
+   same ranges; the tests check equality, and this table does too).
 2. Throughput of the core, in-process, walking the forest trail with the goto walker: physics
    at 100 Hz, pose at 100 Hz, 2D lidar at 10 Hz, (a) bare core calls, (b) plus building and
    encoding the Odometry / LaserScan messages as the node does; the peer row is the same loop
-   with single-call ray casting.
+   with single-call `mj_multiRay` ray casting.
 3. The real process: `python -m sim --world forest --speed 1e6` on a router, publishing pose
    at 100 Hz and scans at 10 Hz over Zenoh; simulated seconds per wall second are read off the
    Clock messages a subscriber receives. The issue's target is 50x real time.
@@ -48,20 +49,22 @@ def _cast_stats(
     site = sim._cloud_site if cloud else sim._lidar_site
     origin = sim._sensor_origin(site)
     dirs = sim._world_dirs(sim._cloud_dirs_body if cloud else sim._scan_dirs_body)
-    caster.cast(sim.data, origin, dirs)  # builds the near-field tiles once
+    caster.cast(sim.data, origin, dirs)  # the kernel is compiled (or loaded) once
     ours: list[float] = []
     peer: list[float] = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         caster.cast(sim.data, origin, dirs)
         t1 = time.perf_counter()
-        caster.cast(sim.data, origin, dirs, staged=False)
+        caster.cast(sim.data, origin, dirs, reference=True)
         t2 = time.perf_counter()
         ours.append(t1 - t0)
         peer.append(t2 - t1)
-    same = np.array_equal(
-        caster.cast(sim.data, origin, dirs)[0], caster.cast(sim.data, origin, dirs, staged=False)[0]
+    (d1, g1), (d2, g2) = (
+        caster.cast(sim.data, origin, dirs),
+        caster.cast(sim.data, origin, dirs, reference=True),
     )
+    same = np.array_equal(d1, d2) and np.array_equal(g1, g2)
     return Stats(tuple(ours)), Stats(tuple(peer)), same
 
 
@@ -111,7 +114,7 @@ def _ray_costs(report: Report) -> None:
     )
 
 
-def _core_loop(seconds: float, encode: bool, staged: bool | None) -> tuple[float, float]:
+def _core_loop(seconds: float, encode: bool, reference: bool) -> tuple[float, float]:
     """Walk the forest trail for `seconds` of simulated time; returns (wall, CPU) seconds."""
     sim = Simulator(load_world("forest"), SimConfig(), start=(1.5, 1.5, 0.9))
     walker = GotoWalker()
@@ -141,7 +144,7 @@ def _core_loop(seconds: float, encode: bool, staged: bool | None) -> tuple[float
                 )
             )
         if k % 10 == 9:
-            ranges = sim.scan() if staged is None else sim.scan_exact(staged).astype(np.float32)
+            ranges = sim.scan_exact(reference=True).astype(np.float32) if reference else sim.scan()
             if encode:
                 x, y, z, yaw = sim.lidar_pose()
                 codec.encode(
@@ -161,15 +164,15 @@ def _core_loop(seconds: float, encode: bool, staged: bool | None) -> tuple[float
 def _throughput(report: Report) -> None:
     sim_s = 30.0
     loops = (
-        ("core: physics + pose 100 Hz + scan 10 Hz", False, None),
-        ("core + Odometry/LaserScan messages encoded", True, None),
-        ("peer: same with one mj_multiRay per scan", True, False),
+        ("core: physics + pose 100 Hz + scan 10 Hz", False, False),
+        ("core + Odometry/LaserScan messages encoded", True, False),
+        ("peer: same with one mj_multiRay per scan", True, True),
     )
     walls: dict[str, list[float]] = {label: [] for label, _, _ in loops}
     cpus: dict[str, list[float]] = {label: [] for label, _, _ in loops}
     for _ in range(3):  # interleaved, so a burst of load on the shared machine hits all alike
-        for label, encode, staged in loops:
-            wall, cpu = _core_loop(sim_s, encode, staged)
+        for label, encode, reference in loops:
+            wall, cpu = _core_loop(sim_s, encode, reference)
             walls[label].append(wall)
             cpus[label].append(cpu)
     rows = []
@@ -196,7 +199,7 @@ def _throughput(report: Report) -> None:
     ours = results["core + Odometry/LaserScan messages encoded"]
     peer = results["peer: same with one mj_multiRay per scan"]
     report.note(
-        f"Staged ray casting makes the whole encoded loop {ratio(ours, peer)} faster than "
+        f"Compiled ray casting makes the whole encoded loop {ratio(ours, peer)} faster than "
         "single-call casting."
     )
 

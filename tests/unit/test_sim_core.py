@@ -5,9 +5,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import mujoco
 import numpy as np
 import pytest
 
+from sim import rays
 from sim.core import SimConfig, SimConfigError, Simulator
 from sim.walker import GotoTarget, GotoWalker
 from sim.world import World, load_world, parse_world
@@ -176,18 +178,71 @@ def test_out_of_range_beams_are_inf() -> None:
 @pytest.mark.parametrize(
     "pose", [(1.5, 1.5, 0.8), (15.0, 15.0, 0.3), (8.0, 22.0, -2.0), (29.5, 4.0, 3.0)]
 )
-def test_staged_ray_casting_equals_one_full_range_call(pose: tuple[float, float, float]) -> None:
+def test_compiled_ray_casting_equals_one_full_range_call(pose: tuple[float, float, float]) -> None:
     sim = Simulator(load_world("forest"), SimConfig(), start=pose)
-    assert sim.scan_caster.stage_threshold < len(sim.scan_caster._obst)  # really staged
-    staged = sim.scan_exact(staged=True)
-    single = sim.scan_exact(staged=False)
-    assert np.array_equal(staged, single)
-    assert (staged > 0).sum() > 50  # the forest is seen
+    assert sim.scan_caster.compiled and sim.cloud_caster.compiled
+    fast = sim.scan_exact()
+    reference = sim.scan_exact(reference=True)
+    assert np.array_equal(fast, reference)
+    assert (fast > 0).sum() > 50  # the forest is seen
     origin = sim._sensor_origin(sim._cloud_site)
     dirs = sim._world_dirs(sim._cloud_dirs_body)
-    d1, g1 = sim.cloud_caster.cast(sim.data, origin, dirs, staged=True)
-    d2, g2 = sim.cloud_caster.cast(sim.data, origin, dirs, staged=False)
+    d1, g1 = sim.cloud_caster.cast(sim.data, origin, dirs)
+    d2, g2 = sim.cloud_caster.cast(sim.data, origin, dirs, reference=True)
     assert np.array_equal(d1, d2) and np.array_equal(g1, g2)
+    assert (g1 == sim.model.geom("floor").id).sum() > 100
+
+
+def test_ray_geom_kernel_gives_mujocos_doubles_for_random_rays() -> None:
+    """The compiled box and cylinder tests against `mju_rayGeom`, bit for bit: tilted and
+    yawed geoms, level and sloping rays, origins inside and outside."""
+    rng = np.random.default_rng(11)
+    types = (
+        (rays.KIND_BOX, mujoco.mjtGeom.mjGEOM_BOX),
+        (rays.KIND_CYLINDER, mujoco.mjtGeom.mjGEOM_CYLINDER),
+    )
+    for kind, geom_type in types:
+        hits = 0
+        for i in range(3000):
+            pos = rng.uniform(-3, 3, 3)
+            size = rng.uniform(0.05, 2.0, 3)
+            quat = rng.normal(size=4) if i % 3 == 0 else np.array([1.0, 0, 0, rng.uniform(-1, 1)])
+            mat = np.empty(9)
+            mujoco.mju_quat2Mat(mat, quat / np.linalg.norm(quat))
+            pnt = rng.uniform(-3, 3, 3)
+            # Mostly aimed near the geom (grazing its edges too), some anywhere.
+            vec = pos + rng.uniform(-1.2, 1.2, 3) * size - pnt if i % 4 else rng.normal(size=3)
+            if i % 2:
+                vec[2] = 0.0
+            vec /= np.linalg.norm(vec)
+            ref = mujoco.mju_rayGeom(pos, mat, size, pnt, vec, geom_type)
+            assert rays._ray_geom(kind, pos, mat, size, pnt, vec) == ref, (kind, i)
+            hits += ref >= 0
+        assert hits > 600  # enough of them hit
+
+
+def test_compiled_ray_casting_is_exact_outside_the_world_and_across_the_back_azimuth() -> None:
+    """Sensors outside the obstacles' bounds still see the floor (the floor body has no
+    bounding volume to skip), and obstacles straddling azimuth ±pi are found."""
+    world = load_world("office")
+    xmin, ymin, xmax, ymax = world.bounds()
+    for x, y, yaw in [(xmax + 2.0, ymin - 1.5, 0.3), (xmin - 3.0, (ymin + ymax) / 2, 0.0)]:
+        sim = Simulator(world, SimConfig(), start=(x, y, yaw))
+        for caster, site, body in (
+            (sim.scan_caster, sim._lidar_site, sim._scan_dirs_body),
+            (sim.cloud_caster, sim._cloud_site, sim._cloud_dirs_body),
+        ):
+            origin = sim._sensor_origin(site)
+            dirs = sim._world_dirs(body)
+            d1, g1 = caster.cast(sim.data, origin, dirs)
+            d2, g2 = caster.cast(sim.data, origin, dirs, reference=True)
+            assert np.array_equal(d1, d2) and np.array_equal(g1, g2)
+            assert (d1 > 0).sum() > 20
+    # From the west, outside, the whole office lies around azimuth 0; from the east around pi.
+    sim = Simulator(world, SimConfig(), start=(xmax + 1.0, (ymin + ymax) / 2, 0.0))
+    d = sim.scan_exact()
+    assert np.array_equal(d, sim.scan_exact(reference=True))
+    assert (d[np.abs(sim.scan_angles) > 3.0] > 0).any()  # beams near ±pi hit the east wall
 
 
 BIG_ROOM = ROOM.replace("4.0", "10.0").replace("-2.0", "-10.0").replace("3.0", "10.0")
@@ -276,7 +331,7 @@ def test_goto_walker_reports_blocked_at_a_wall() -> None:
     assert sim.pose().x < 3.9 - 0.2
 
 
-def test_staged_ray_casting_is_exact_in_a_map_world_of_boxes(shared_data: Path) -> None:
+def test_compiled_ray_casting_is_exact_in_a_map_world_of_boxes(shared_data: Path) -> None:
     """A real ROS map: thousands of wall boxes, rays from random free spots."""
     world = load_world(shared_data / "rosmaps" / "nav2_warehouse" / "map.yaml")
     assert world.obstacle_count > 1000
@@ -287,9 +342,9 @@ def test_staged_ray_casting_is_exact_in_a_map_world_of_boxes(shared_data: Path) 
     assert len(free) == 4
     for x, y in free:
         sim = Simulator(world, SimConfig(), start=(float(x), float(y), float(rng.uniform(-3, 3))))
-        staged, single = sim.scan_exact(staged=True), sim.scan_exact(staged=False)
-        assert np.array_equal(staged, single)
-        assert (staged > 0).sum() > 100
+        fast, reference = sim.scan_exact(), sim.scan_exact(reference=True)
+        assert np.array_equal(fast, reference)
+        assert (fast > 0).sum() > 100
 
 
 def test_place_puts_the_robot_at_rest_anywhere() -> None:
