@@ -70,6 +70,7 @@ class Follower:
         self._last_ns: int | None = None
         self._s_hint: float | None = None
         self.idle_message = "no path"
+        self.hold_reason = ""  # set: stop and wait (a service the robot relies on is down)
 
     @property
     def controller_name(self) -> str:
@@ -121,6 +122,15 @@ class Follower:
         self.idle_message = message
         self._blocked = False
 
+    def hold(self, reason: str) -> None:
+        """Stop and wait while `reason` is set (""  = go on); the path is kept.
+
+        Waiting is not lack of progress: the progress monitor starts afresh on release.
+        """
+        if self.hold_reason and not reason:
+            self._progress.reset()
+        self.hold_reason = reason
+
     def set_costs(self, costs: CostLookup | None) -> None:
         self.costs = costs
 
@@ -163,6 +173,10 @@ class Follower:
             )
         if path is None:
             return Decision(self._soft_stop(now_ns), "idle", self.idle_message, 0, 0.0, 0.0, 0.0)
+        if self.hold_reason:
+            return Decision(
+                self._soft_stop(now_ns), "stopped_by_gate", self.hold_reason, 0, 0.0, 0.0, 0.0
+            )
         proj = path.project(pose.x, pose.y, self._s_hint, self.cfg.pursuit.projection_window_m)
         self._s_hint = proj.s_m
         ex, ey = path.end

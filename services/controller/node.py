@@ -19,11 +19,13 @@ propagating through the router cannot stall lockstep.
 
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from collections.abc import Sequence
 
 import msgspec
+import zenoh
 
 from proto import keys
 from proto.messages import (
@@ -59,6 +61,15 @@ class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     pursuit: PursuitConfig = msgspec.field(default_factory=PursuitConfig)
     goal: GoalConfig = msgspec.field(default_factory=GoalConfig)
     gate: GateConfig = msgspec.field(default_factory=GateConfig)
+    # Services whose liveliness token must be up for the robot to move (e.g. the live mapper:
+    # without it the map stops following the world). While one is down the robot stops and
+    # keeps its path; it walks on when the token is back.
+    hold_without: tuple[str, ...] = ()
+    # Stop (keeping the path) while the cost grid's content is older than this, in stack
+    # seconds from its stamp (the newest sensor data in it) to now: a mapper that has died or
+    # fallen behind its sensors must not let the robot walk on an old map. 0 = off (static
+    # maps never change, so their age says nothing).
+    max_map_age_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.rate_hz > 0.0:
@@ -97,11 +108,23 @@ class ControllerNode:
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.GOAL, self.on_goal, mode="queue", depth=16)
         node.subscribe(keys.CLOCK, self.on_clock, mode="latest")
+        self._map_stamp_ns = 0  # stamp of the latest cost grid
         self._sim_started = False
         self._last_state = "idle"
         self._refused_costmap = False
         node.every(1.0 / cfg.rate_hz, self.on_tick)
         node.every(0.005, self.on_wall, wall=True)
+        self._alive = dict.fromkeys(cfg.hold_without, False)  # written on Zenoh threads
+        self._token_subs = [
+            node.session.liveliness().declare_subscriber(
+                keys.alive_key(node.robot, name), functools.partial(self._on_token, name),
+                history=True,
+            )
+            for name in cfg.hold_without
+        ]  # fmt: skip
+
+    def _on_token(self, name: str, sample: zenoh.Sample) -> None:
+        self._alive[name] = sample.kind == zenoh.SampleKind.PUT
 
     # ------------------------------------------------------------------ inputs
     def on_pose(self, msg: Odometry, key: str) -> None:
@@ -166,6 +189,7 @@ class ControllerNode:
             self.follower.set_costs(
                 CostLookup(grid, msg.resolution_m, msg.origin.x, msg.origin.y, msg.origin.yaw)
             )
+            self._map_stamp_ns = max(self._map_stamp_ns, msg.header.stamp_ns)
         except ValueError as exc:
             self.node.values["refused_inputs"] = self.node.values.get("refused_inputs", 0.0) + 1
             if not self._refused_costmap:  # a flood of bad grids must not flood the log
@@ -207,12 +231,26 @@ class ControllerNode:
     def _control(self) -> None:
         self._pending_ns = None
         now = self.node.clock.now_ns()
+        self.follower.hold(self._hold_reason(now))
         pose = self.pose
         if pose is None:
             d = self.follower.step(None, 0, now)
         else:
             d = self.follower.step(Pose(pose.x, pose.y, pose.yaw), pose.header.stamp_ns, now)
         self.publish(d, now)
+
+    def _hold_reason(self, now_ns: int) -> str:
+        down = [name for name, up in self._alive.items() if not up]
+        if down:
+            return f"waiting for {', '.join(down)}: not running"
+        max_age = self.cfg.max_map_age_s
+        if max_age > 0.0:
+            if self._map_stamp_ns == 0:
+                return "waiting for a cost grid"
+            age_s = (now_ns - self._map_stamp_ns) * 1e-9
+            if age_s > max_age:
+                return f"waiting for the map: it is {age_s:.1f} s old"
+        return ""
 
     def publish(self, d: Decision, now_ns: int) -> None:
         self._last_cmd = self.cmd_pub.put(

@@ -26,7 +26,7 @@ import msgspec
 
 from proto import keys
 from proto.messages import NO_INFORMATION, Header, LaserScan, PointCloud
-from services.mapper.maps import GridMap, InvalidMap, load_map, to_message
+from services.mapper.maps import GridMap, InvalidMap, from_message, load_map, to_message
 from services.mapper.occupancy import LogOddsGrid, LogOddsParams
 from services.mapper.products import (
     SafetySettings,
@@ -86,6 +86,11 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     cloud_max_range_m: float = 10.0
     cloud_min_range_m: float = 0.3  # nearer points are the robot itself
     publish_period_s: float = 0.5
+    # Live mode: on start, take up the last map this robot's mapper published, if the bus
+    # still has it (the router keeps it) and it has this grid's extent: a restarted mapper
+    # goes on from where the one before it stopped instead of from an empty map.
+    restore_from_bus: bool = True
+    restore_timeout_s: float = 1.0
 
     def safety(self, live: bool) -> SafetySettings:
         return SafetySettings(
@@ -122,11 +127,16 @@ class Mapper:
         self.live: LogOddsGrid | None = None
         self.scans = 0
         self.clouds = 0
+        # Stamp of the newest scan or cloud in the live grid: the map's products carry it, so
+        # readers know how old the map's content is (a mapper that lags behind its sensors
+        # publishes maps that look old, not fresh).
+        self.data_stamp_ns = 0
 
-    def publish(self, grid: GridMap) -> None:
-        """Publish grid, cost grid and circles computed from `grid`."""
+    def publish(self, grid: GridMap, stamp_ns: int = 0) -> None:
+        """Publish grid, cost grid and circles computed from `grid`, stamped `stamp_ns`
+        (default: the newest sensor data in a live grid, else now)."""
         t0 = time.perf_counter()
-        stamp = self.node.clock.now_ns()
+        stamp = stamp_ns or self.data_stamp_ns or self.node.clock.now_ns()
         grid_msg = self.grid_pub.put(to_message(grid, Header(stamp_ns=stamp)))
         costs = build_costs(grid, self.settings)
         t1 = time.perf_counter()
@@ -173,6 +183,7 @@ class Mapper:
         )
         self.scans += 1
         self.dirty = True
+        self.data_stamp_ns = max(self.data_stamp_ns, msg.header.stamp_ns)
         v = self.node.values
         v["scans"] = float(self.scans)
         v["scan_invalid"] = v.get("scan_invalid", 0.0) + s.invalid
@@ -192,6 +203,7 @@ class Mapper:
         )
         self.clouds += 1
         self.dirty = True
+        self.data_stamp_ns = max(self.data_stamp_ns, msg.header.stamp_ns)
         v = self.node.values
         v["clouds"] = float(self.clouds)
         v["cloud_invalid"] = v.get("cloud_invalid", 0.0) + s.invalid
@@ -201,6 +213,37 @@ class Mapper:
         if self.dirty and self.live is not None:
             self.dirty = False
             self.publish(self.live.to_gridmap(source="live"))
+
+
+def restore_live_map(node: Node, grid: LogOddsGrid, timeout_s: float) -> int:
+    """Seed `grid` from the latest `OccupancyGrid` on the bus; returns that map's stamp (ns),
+    0 when nothing was restored."""
+    try:
+        msg = node.fetch(keys.GRID, timeout_s=timeout_s)
+    except Exception as exc:  # no router, session closing: start from an empty map
+        log.warning("no map to restore: %s", exc)
+        return 0
+    if msg is None:
+        return 0
+    try:
+        prev = from_message(msg)
+    except InvalidMap as exc:
+        log.warning("not restoring the map on the bus: %s", exc)
+        return 0
+    same = (
+        prev.occupancy.shape == (grid.height, grid.width)
+        and abs(prev.resolution_m - grid.resolution_m) < 1e-9
+        and abs(prev.origin_x - grid.origin_x) < 1e-6
+        and abs(prev.origin_y - grid.origin_y) < 1e-6
+        and prev.origin_yaw == 0.0
+    )
+    if not same:
+        log.info("the map on the bus has another extent than this live grid: not restored")
+        return 0
+    n = grid.restore(prev.occupancy)
+    node.values["restored_cells"] = float(n)
+    log.info("restored the last published map from the bus: %d observed cells", n)
+    return msg.header.stamp_ns or 1
 
 
 def setup(node: Node, cfg: MapperConfig) -> None:
@@ -233,13 +276,17 @@ def setup(node: Node, cfg: MapperConfig) -> None:
         )
     except ValueError as exc:
         raise ConfigError(f"mapper live grid: {exc}") from None
+    restored_stamp_ns = 0
+    if cfg.restore_from_bus:
+        restored_stamp_ns = restore_live_map(node, mapper.live, cfg.restore_timeout_s)
     if cfg.use_scan:
         node.subscribe(keys.SCAN, mapper.on_scan, mode="queue", depth=50)
     if cfg.use_cloud:
         node.subscribe(keys.CLOUD, mapper.on_cloud, mode="queue", depth=10)
     node.every(cfg.publish_period_s, mapper.on_timer)
-    # An empty (all unknown) map at once, so late planners see the live grid's extent.
-    mapper.publish(mapper.live.to_gridmap(source="live"))
+    # An empty (all unknown) or restored map at once, so late planners see the live grid's
+    # extent; a restored one keeps its stamp, as its content is that old.
+    mapper.publish(mapper.live.to_gridmap(source="live"), restored_stamp_ns)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

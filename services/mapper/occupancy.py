@@ -560,6 +560,27 @@ class LogOddsGrid:
 
     # -- output -----------------------------------------------------------------------------
 
+    def restore(self, occupancy: npt.ArrayLike) -> int:
+        """Seed the grid from an occupancy image of the same extent (int8 (H, W): -1 unknown,
+        else round(100·p)), e.g. the last map a mapper published before it was restarted.
+
+        Observed cells take the (clamped) log-odds of their probability and count as observed;
+        unknown ones stay unknown. Returns the number of observed cells.
+        """
+        occ = np.asarray(occupancy)
+        if occ.shape != self.logodds.shape:
+            raise OccupancyParameterError(
+                f"restore: occupancy of shape {occ.shape} does not fit the {self.width}x"
+                f"{self.height} grid"
+            )
+        seen = occ >= 0
+        p = np.clip(occ.astype(np.float64) / 100.0, 1e-6, 1.0 - 1e-6)
+        lo = np.clip(np.log(p / (1.0 - p)), self.l_min, self.l_max).astype(np.float32)
+        self._tag += 1  # a tag of its own, so the next insertion sees these cells as old
+        self.logodds[seen] = lo[seen]
+        self._stamp[seen] = self._tag
+        return int(seen.sum())
+
     def observed(self) -> npt.NDArray[np.bool_]:
         """Cells some insertion has updated."""
         return self._stamp > 0

@@ -196,6 +196,33 @@ class RawSubscription:
             self._zsub = None
 
 
+def _stamp_of(msg: Any) -> int:
+    header = getattr(msg, "header", None)
+    return int(header.stamp_ns) if header is not None else 0
+
+
+def _newest_per_key(
+    replies: list[tuple[str, bytes]], tp: type | None
+) -> list[tuple[str, bytes]]:
+    """Of several answers per key (the publisher's own and the router's store), the newest.
+
+    Replies that do not decode are kept as well, so the subscription counts them as bad.
+    """
+    if tp is None:
+        return replies
+    best: dict[str, tuple[int, bytes]] = {}
+    bad: list[tuple[str, bytes]] = []
+    for key, payload in replies:
+        try:
+            stamp = _stamp_of(codec.decode_as(tp, payload, key))
+        except codec.ProtoDecodeError:
+            bad.append((key, payload))
+            continue
+        if key not in best or stamp > best[key][0]:
+            best[key] = (stamp, payload)
+    return bad + [(k, p) for k, (_, p) in best.items()]
+
+
 class Publisher(Generic[M]):
     """Publishes one topic; stamps `header.seq` (and `stamp_ns` when 0) on every message."""
 
@@ -402,22 +429,33 @@ class Node:
 
     def _fetch_into(self, sub: Subscription[Any]) -> None:
         try:
-            for reply in self.session.get(sub.key_expr, timeout=2.0):
-                if reply.ok is not None:
-                    sub._push(str(reply.ok.key_expr), reply.ok.payload.to_bytes())
+            replies = self._replies(sub.key_expr, 2.0)
         except Exception as exc:  # the session may close while the query is in flight
             log.debug("fetch of %s ended: %s", sub.key_expr, exc)
+            return
+        for key, payload in _newest_per_key(replies, sub.type):
+            sub._push(key, payload)
+
+    def _replies(self, key_expr: str, timeout_s: float) -> list[tuple[str, bytes]]:
+        return [
+            (str(r.ok.key_expr), r.ok.payload.to_bytes())
+            for r in self.session.get(key_expr, timeout=timeout_s)
+            if r.ok is not None
+        ]
 
     def fetch(self, topic: Topic, timeout_s: float = 2.0, robot: str | None = None) -> Any | None:
         """Blocking query for a latched topic's latest message (None if nobody answered)."""
         key = topic.key(robot or self.robot)
-        for reply in self.session.get(key, timeout=timeout_s):
-            if reply.ok is not None:
-                try:
-                    return codec.decode_as(topic.type, reply.ok.payload.to_bytes(), key)
-                except codec.ProtoDecodeError as exc:
-                    self._decode_failed(key, exc.reason)
-        return None
+        best: Any | None = None
+        for k, payload in self._replies(key, timeout_s):
+            try:
+                msg = codec.decode_as(topic.type, payload, k)
+            except codec.ProtoDecodeError as exc:
+                self._decode_failed(k, exc.reason)
+                continue
+            if best is None or _stamp_of(msg) > _stamp_of(best):
+                best = msg
+        return best
 
     def serve(self, service: Service, handler: Callable[[Any], Message]) -> None:
         """Answer queries on `service` with `handler(request) -> reply`, run on the loop."""

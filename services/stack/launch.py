@@ -28,6 +28,9 @@ MCAP_NAME = "recording.mcap"
 RRD_NAME = "recording.rrd"
 STATIC_MAP_NAME = "world_map.yaml"
 STATIC_MAP_RESOLUTION_M = 0.05
+# With a live map the controller stops while the map's content is older than this (stack s):
+# four of the mapper's 0.5 s publishing periods.
+LIVE_MAX_MAP_AGE_S = 2.0
 
 
 def new_run_dir(stack: StackFile, kind: str) -> Path:
@@ -108,7 +111,9 @@ def overrides_for(
     if start is not None:
         sim.append(f"start=[{start[0]}, {start[1]}, {start[2]}]")
     mapper: list[str] = []
+    ctl: list[str] = [f'controller="{controller}"'] if controller else []
     if map_mode == "live":  # the live grid spans the world with 2 m to spare on every side
+        ctl.append(f"max_map_age_s={LIVE_MAX_MAP_AGE_S}")
         xmin, ymin, xmax, ymax = the_world.bounds()
         mapper += [
             f"origin_x={xmin - 2.0}",
@@ -124,7 +129,7 @@ def overrides_for(
         "sim": sim,
         "mapper": mapper,
         "recorder": [f'path="{mcap_path(run_dir)}"'],
-        "controller": [f'controller="{controller}"'] if controller else [],
+        "controller": ctl,
     }
     if viz:
         over["viz"] = [f'rrd_path="{run_dir / RRD_NAME}"']

@@ -248,3 +248,58 @@ def test_goal_heading_from_the_nav_goal_is_reached(
                 break
         assert sim.state() == "reached", sim.status
         assert abs(wrap_angle(sim.pose.yaw - math.pi)) <= 0.25
+
+
+def test_holds_while_the_mapper_is_down_or_its_map_is_old() -> None:
+    """`hold_without` and `max_map_age_s`: no mapper, or a map older than 1 s, stops the robot;
+    the path is kept and followed again once the mapper is up and its map fresh."""
+    with support.router() as endpoint:  # its own router: no latched path of other tests
+        proc = python_process(
+            ["-m", "services.controller", "--connect", endpoint,
+             "--set", 'hold_without=["mapper"]', "--set", "max_map_age_s=1.0"]
+        )  # fmt: skip
+        try:
+            with Node("ctltest6", support.runtime_for(endpoint)) as node:
+                wait_alive(node, proc)
+                sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
+
+                def fresh_map() -> None:
+                    sim.cost_pub.put(
+                        CostGrid(
+                            header=Header(stamp_ns=sim.t_ns),
+                            resolution_m=0.1,
+                            origin=Pose2D(x=-5.0, y=-5.0),
+                            data=Array.from_numpy(np.zeros((100, 300), np.uint8), "|u1"),
+                        )
+                    )
+
+                fresh_map()
+                sim.put_path([(0.0, 0.0), (20.0, 0.0)], "g6")
+                for _ in range(10):  # no mapper token: held
+                    cmd = sim.step()
+                    assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
+                assert sim.status is not None and sim.status.state == "stopped_by_gate"
+                assert sim.status.message == "waiting for mapper: not running"
+                with Node("mapper", support.runtime_for(endpoint)):  # the mapper's token
+                    for k in range(60):  # fresh maps every 0.5 s: it walks
+                        if k % 10 == 0:
+                            fresh_map()
+                        cmd = sim.step()
+                    assert cmd.vx > 0.3 and sim.state() == "following", sim.status
+                    for _ in range(40):  # no new map for 2 s: held once it is 1 s old
+                        cmd = sim.step()
+                    assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
+                    assert "waiting for the map" in sim.status.message, sim.status
+                    x_held = sim.pose.x
+                    assert 1.0 < x_held < 4.0
+                    fresh_map()
+                    for _ in range(20):
+                        cmd = sim.step()
+                    assert cmd.vx > 0.3 and sim.state() == "following", sim.status
+                for _ in range(30):  # the mapper's token is gone: held again
+                    cmd = sim.step()
+                assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
+                assert sim.status.message == "waiting for mapper: not running"
+                assert sim.status.goal_id == "g6"  # the path was kept throughout
+        finally:
+            assert stop_process(proc) == 0

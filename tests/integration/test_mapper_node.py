@@ -97,7 +97,13 @@ def test_static_mode_rejects_a_broken_map(router_endpoint, tmp_path):
     assert b"bad.map" in out and b"rows" in out
 
 
-def test_live_mode_builds_the_map_from_scans_and_clouds(router_endpoint):
+def test_live_mode_builds_the_map_from_scans_and_clouds():
+    # A router of its own: the module's router keeps the last map of the tests before.
+    with support.router() as router_endpoint:
+        _live_mode_builds_the_map(router_endpoint)
+
+
+def _live_mode_builds_the_map(router_endpoint):
     proc = python_process(
         [
             "-m",

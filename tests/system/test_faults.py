@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from proto.messages import Odometry
+from proto.messages import ControllerStatus, Diagnostics, Odometry
 from services.recorder.reader import iter_records
 from services.runtime.status import collect
 from services.stack.launch import load_world
@@ -93,8 +93,9 @@ def test_bad_samples_on_every_subscribed_key_leave_every_service_running(tmp_pat
 
 
 def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) -> None:
-    # Static map: a restarted live mapper starts its map afresh, and in lockstep the
-    # simulator does not wait for the mapper, so the robot could outrun the rebuilt map.
+    # Live mapping: a restarted mapper takes up the last map from the router's store, and
+    # while it is down the controller holds the robot (`hold_without`), so the robot never
+    # walks on a map that has stopped following the world.
     kills: list[tuple[str, int]] = []
     restarted: dict[str, int] = {}
 
@@ -114,7 +115,7 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
     report = run_mission(
         "office",
         None,
-        map_mode="static",
+        map_mode="live",
         lockstep=True,
         timeout_s=300,
         run_dir=tmp_path,
@@ -125,6 +126,33 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
     assert_success(report)
     files = sorted(tmp_path.glob("recording*.mcap"), key=lambda f: f.stat().st_mtime)
     assert len(files) == 2, files
+    # The new mapper took up the map on the bus, and the robot waited for it.
+    restored = [
+        m.values.get("restored_cells", 0.0)
+        for f in files
+        for _, _, _, m in iter_records(f, ["footpath/*/mapper/diagnostics"])
+        if isinstance(m, Diagnostics)
+    ]
+    assert max(restored) > 1000, "the restarted mapper did not restore the map from the bus"
+    # While the mapper was down the controller said so and held the robot: it braked to a
+    # stop (walking at most 0.5 m/s, braking at 1 m/s²: 0.125 m) and stood until it was back.
+    waiting = [
+        pt
+        for f in files
+        for _, _, pt, m in iter_records(f, ["footpath/*/controller/status"])
+        if isinstance(m, ControllerStatus) and m.message.startswith("waiting for mapper")
+    ]
+    assert waiting, "the controller never held the robot for the mapper"
+    t0, t1 = min(waiting), max(waiting)
+    held = [msg for f in files for _, msg in poses_in(f) if t0 <= msg.header.stamp_ns <= t1]
+    held_m = float(np.hypot(held[-1].x - held[0].x, held[-1].y - held[0].y))
+    print(
+        f"\nmapper down: held {(t1 - t0) / 1e9:.2f} s (stack time), the robot moved "
+        f"{held_m:.3f} m and ended at {abs(held[-1].vx):.3f} m/s; restored "
+        f"{max(restored):.0f} cells"
+    )
+    assert held_m < 0.25
+    assert min(abs(m.vx) for m in held) < 0.02
     first = poses_in(files[0])
     second = poses_in(files[1])
     t_kill_recorder = dict(kills)["recorder"]

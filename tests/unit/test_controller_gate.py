@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -158,3 +159,31 @@ def test_acceleration_limits_per_axis() -> None:
     side = limit_accel(Twist(0.0, 0.5, 0.0), ZERO, 0.1, cfg)
     assert side.vy == pytest.approx(0.05)
     assert limit_accel(Twist(1.0, 1.0, 1.0), Twist(0.2, 0.0, 0.0), 0.0, cfg) == Twist(0.2, 0.0, 0.0)
+
+
+def test_follower_holds_while_a_service_is_down_and_walks_on_after() -> None:
+    """A hold brakes within the acceleration limits, keeps the path, and is not 'blocked'."""
+    cfg = FollowerConfig(gate=GateConfig(pose_timeout_s=0.5))
+    f = Follower(cfg)
+    f.set_path([(0.0, 0.0), (20.0, 0.0)], 0, goal_id="g")
+    x, k = 0.0, 0
+    for k in range(40):  # get walking
+        d = f.step(Pose(x, 0.0, 0.0), k * 50_000_000, k * 50_000_000)
+        x += d.twist.vx * 0.05
+    assert d.state == "following" and d.twist.vx > 0.3
+    f.hold("waiting for mapper: not running")
+    speeds = []
+    for k in range(40, 40 + 200):  # 10 s on hold: longer than the 'blocked' timeout
+        d = f.step(Pose(x, 0.0, 0.0), k * 50_000_000, k * 50_000_000)
+        x += d.twist.vx * 0.05
+        speeds.append(d.twist.vx)
+    assert d.state == "stopped_by_gate" and "mapper" in d.message
+    assert speeds[-1] == 0.0
+    decel = max(a - b for a, b in itertools.pairwise(speeds))
+    assert decel <= cfg.gate.max_ax_mps2 * 0.05 + 1e-9  # a normal stop, not a jolt
+    assert f.path is not None and f.goal_id == "g"
+    f.hold("")
+    for k in range(240, 280):
+        d = f.step(Pose(x, 0.0, 0.0), k * 50_000_000, k * 50_000_000)
+        x += d.twist.vx * 0.05
+    assert d.state == "following" and d.twist.vx > 0.3

@@ -229,3 +229,24 @@ def test_thin_rays_clear_one_cell_per_step_exact_traversal_every_cell_crossed():
     assert n_exact == 10 + 5  # |dx| + |dy| cells before the hit
     assert n_thin == 10  # max(|dx|, |dy|) cells before the hit
     assert exact.occupancy()[105, 110] == 70 and thin.occupancy()[105, 110] == 70
+
+
+def test_restore_takes_up_a_published_map_and_goes_on_like_the_original():
+    """A restarted mapper seeded with the last published occupancy continues like the first."""
+    scans = [(room_ranges(360, 3.0, 2.0, yaw) - 0.01, x) for yaw, x in ((0.0, 0.0), (0.3, 0.5))]
+    first = make_grid()
+    for r, x in scans[:1]:
+        first.insert_scan(r, 0.0, 2 * math.pi / 360, 0.1, 20.0, x, 0.0, 0.0)
+    again = make_grid()
+    n = again.restore(first.occupancy())
+    assert n == int((first.occupancy() >= 0).sum()) > 1000
+    np.testing.assert_array_equal(again.occupancy(), first.occupancy())
+    np.testing.assert_array_equal(again.observed(), first.observed())
+    # The next scan lands on both the same way (up to the percent rounding of the image).
+    for g in (first, again):
+        r, x = scans[1]
+        g.insert_scan(r, 0.0, 2 * math.pi / 360, 0.1, 20.0, x, 0.0, 0.0)
+    assert np.abs(again.occupancy().astype(int) - first.occupancy()).max() <= 1
+    np.testing.assert_array_equal(again.observed(), first.observed())
+    with pytest.raises(OccupancyParameterError, match="does not fit"):
+        again.restore(np.zeros((10, 10), np.int8))
