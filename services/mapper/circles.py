@@ -132,6 +132,7 @@ def _climb_cover(
     bulge: float,
     max_out: int,
     max_climb: int,
+    n_occ: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Greedy cover anchored on uncovered cells, shallowest first; centres climb inward.
 
@@ -143,29 +144,31 @@ def _climb_cover(
     Returns circle centres (u, v) and radii in cell units.
     """
     h, w = occ.shape
+    # Occupied cells (`n_occ` of them) shallowest first: one pass over the grid gathers them
+    # with their depth bucket, then a counting sort over that short list (stable: raster
+    # order within a bucket).
     dmax = 0
-    n_occ = 0
-    for iy in range(h):
-        for ix in range(w):
-            if occ[iy, ix]:
-                n_occ += 1
-                dmax = max(dmax, int(depth[iy, ix]))
-    counts = np.zeros(dmax + 2, np.int64)
-    for iy in range(h):
-        for ix in range(w):
-            if occ[iy, ix]:
-                counts[int(depth[iy, ix])] += 1
-    starts = np.zeros(dmax + 2, np.int64)
-    for k in range(1, dmax + 2):
-        starts[k] = starts[k - 1] + counts[k - 1]
-    order = np.empty(n_occ, np.int64)
-    fill = starts.copy()
+    cells = np.empty(n_occ, np.int64)
+    keys = np.empty(n_occ, np.int32)
+    n_seen = 0
     for iy in range(h):
         for ix in range(w):
             if occ[iy, ix]:
                 k = int(depth[iy, ix])
-                order[fill[k]] = iy * w + ix
-                fill[k] += 1
+                cells[n_seen] = iy * w + ix
+                keys[n_seen] = k
+                dmax = max(dmax, k)
+                n_seen += 1
+    starts = np.zeros(dmax + 2, np.int64)
+    for t in range(n_occ):
+        starts[keys[t] + 1] += 1
+    for k in range(1, dmax + 2):
+        starts[k] += starts[k - 1]
+    order = np.empty(n_occ, np.int64)
+    for t in range(n_occ):
+        k = keys[t]
+        order[starts[k]] = cells[t]
+        starts[k] += 1
     covered = np.zeros((h, w), np.bool_)
     out_x = np.empty(max_out, np.float64)
     out_y = np.empty(max_out, np.float64)
@@ -224,9 +227,10 @@ def _climb_cover(
             # Far corner |x - mu| <= ex for both x = jx and x = jx + 1.
             x0 = max(math.ceil(mu - ex), 0)
             x1 = min(math.floor(mu + ex) - 1, w - 1)
+            # Free squares are marked too: only occupied ones are ever looked up, and a plain
+            # run of stores is faster than testing each cell first.
             for jx in range(x0, x1 + 1):
-                if occ[jy, jx]:
-                    covered[jy, jx] = True
+                covered[jy, jx] = True
         if n == max_out:
             return out_x[:0], out_y[:0], out_r[:0]
         out_x[n] = mu
@@ -459,7 +463,7 @@ def cover_circles(
     slack = _DEFAULT_SLACK_CELLS if slack_m is None else slack_m / resolution_m
     budget = n_occ if max_circles is None else min(max_circles, n_occ)
     for _ in range(24):
-        u, v, r = _climb_cover(occ, depth, padded, 1 / 1.03, slack, budget, _MAX_CLIMB)
+        u, v, r = _climb_cover(occ, depth, padded, 1 / 1.03, slack, budget, _MAX_CLIMB, n_occ)
         if len(r):
             return _to_map(u, v, r, resolution_m, origin_xy, origin_yaw)
         slack = max(2.0 * slack, 0.25)

@@ -135,6 +135,9 @@ def test_slow_sink_drops_state_frames_instead_of_queueing(
 ) -> None:
     out = tmp_path / "slow.rrd"
     cfg = VizConfig(rrd_path=str(out))
+    # A robot of its own: the router keeps the latest grid of the tests before, which the
+    # bridge would fetch and draw as well.
+    runtime = support.runtime_for(runtime.connect[0], robot="slowsink")
     with Node("viz", runtime) as viz, Bridge(viz, cfg, sinks=[rr.FileSink(out)]) as bridge:
         sub = next(s for s in bridge.subscriptions if s.key_expr == keys.GRID.key(runtime.robot))
         with Node("mapper", runtime) as mapper:
