@@ -23,8 +23,12 @@ Cost model (cells are Nav2 costs, `proto.messages`: 0 free .. 252 graded, 253 in
   As every cell is in that graph, its diagonals may slip past an obstacle's corner, as the
   thesis's did.
 
-Ties between equal f values (rounded to 2^-20 cells) go to the larger g (the deeper node),
-which keeps the open list small on open maps without changing the optimal cost.
+Search (all exact): the open list is a radix heap on f rounded to 2^-20 cells, ties last in,
+first out (`openlist`). When every passable cell costs the same (Moving AI maps, weight 0,
+no inflation) `plan` runs JPS+ over precomputed jump tables (`jps`), which returns the same
+least cost while expanding only jump points; otherwise, and with landmarks or an escaping
+start, A* expands cells. `GridPath.expansions` counts the nodes taken off the open list
+(jump points for JPS+). Preparing a grid is O(cells).
 """
 
 from __future__ import annotations
@@ -44,17 +48,12 @@ from proto.messages import (
     MAX_GRADED_COST,
     NO_INFORMATION,
 )
+from services.planner import jps
 from services.planner.errors import GoalInCollision, InvalidRequest, NoPath, StartInCollision
+from services.planner.jps import MAX_JUMP, jump_tables
+from services.planner.openlist import KEY_MAX, N_BUCKETS, SQRT2, bucket_of, f_key
 
-SQRT2 = math.sqrt(2.0)
 MAX_OCC_COST = 1.0e6  # the thesis's "arbitrarily large" occupancy cost, per step entering a cell
-# The open list orders nodes by f rounded to 2^-20 cells. Equal f values computed along
-# different step orders differ in their last bits; rounding makes such ties exact so they go
-# to the larger g, which keeps the search narrow on open ground. Distinct octile lengths
-# a + b√2 differ far more than 2^-20, so rounding never changes an optimal length; with
-# graded costs the result is optimal to within ~2^-19 cells.
-F_QUANTUM = float(2**20)
-KEY_F_MAX = 2**46  # larger f values (only past MAX_OCC_COST steps) share the last key
 
 Variant = Literal["strict", "thesis"]
 
@@ -91,28 +90,64 @@ class GridPath:
 
 
 # ------------------------------------------------------------------------------------ kernel
-# One flat function: numba does not inline helper calls that take arrays as cheaply as plain
-# loops, and this loop is the planner's hot path.
-@nb.njit(cache=True, inline="always")
-def _key(f: float, g: float) -> int:
-    """Open-list key: f rounded to 2^-20 cells in the high bits, larger g first on ties."""
-    fq = min(math.floor(f * F_QUANTUM + 0.5), KEY_F_MAX)
-    gq = min(int(g), 0xFFFF)
-    return (fq << 16) | (0xFFFF - gq)
+# One flat function per search: numba passes arrays to helper functions with reference
+# counting, which costs more than the few instructions of a heap or neighbour step.
+@nb.njit(cache=True)
+def _successor_masks(
+    mult: npt.NDArray[np.float32], wp: int, succ: npt.NDArray[np.uint8], y0: int, y1: int
+) -> None:
+    """succ[i] for padded rows y0..y1 (inclusive, interior columns): bit k set if move k is open.
+
+    Move k goes to `mult[i + offs[k]] > 0` and, for a diagonal, also needs both side cells
+    passable (no corner cutting). A cell's own passability does not matter, so a search may
+    leave any cell it starts from.
+    """
+    for y in range(y0, y1 + 1):
+        for x in range(1, wp - 1):
+            i = y * wp + x
+            e = mult[i + 1] > 0.0
+            w = mult[i - 1] > 0.0
+            s = mult[i + wp] > 0.0
+            n = mult[i - wp] > 0.0
+            m = e | (w << 1) | (s << 2) | (n << 3)
+            m |= (s & e & (mult[i + wp + 1] > 0.0)) << 4
+            m |= (s & w & (mult[i + wp - 1] > 0.0)) << 5
+            m |= (n & e & (mult[i - wp + 1] > 0.0)) << 6
+            m |= (n & w & (mult[i - wp - 1] > 0.0)) << 7
+            succ[i] = m
+
+
+@nb.njit(cache=True)
+def _padded_multipliers(
+    costs: npt.NDArray[np.uint8], lut: npt.NDArray[np.float32]
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.int64]]:
+    """`lut[costs]` with a one-cell impassable border, flattened, and a histogram of costs."""
+    h, w = costs.shape
+    wp = w + 2
+    mult = np.zeros((h + 2) * wp, np.float32)
+    counts = np.zeros(256, np.int64)
+    for y in range(h):
+        for x in range(w):
+            c = costs[y, x]
+            mult[(y + 1) * wp + x + 1] = lut[c]
+            counts[c] += 1
+    return mult, counts
 
 
 @nb.njit(cache=True, error_model="numpy")
 def _search(
     mult: npt.NDArray[np.float32],
+    succ: npt.NDArray[np.uint8],
     wp: int,
     start: int,
     goal: int,
     g: npt.NDArray[np.float64],
-    parent: npt.NDArray[np.int32],
+    pdir: npt.NDArray[np.int8],
     state: npt.NDArray[np.int32],
     gen: int,
-    hk: npt.NDArray[np.int64],
-    hn: npt.NDArray[np.int32],
+    pkey: npt.NDArray[np.int64],
+    pnode: npt.NDArray[np.int32],
+    pnext: npt.NDArray[np.int32],
     hscale: float,
     lm: npt.NDArray[np.float64],
     lm_goal: npt.NDArray[np.float64],
@@ -120,119 +155,137 @@ def _search(
 ) -> tuple[int, int]:
     """A* over the padded grid `mult` (0 = impassable, else the step multiplier).
 
-    h = hscale × max(octile, landmark bounds): `lm[i, j]` is the distance from landmark j to
-    cell i and `lm_goal[j]` the goal's, so d(i, goal) ≥ lm_goal[j] - lm[i, j] (and, on a
-    symmetric graph, ≥ lm[i, j] - lm_goal[j]). hscale = 0 with goal = -1 is a full Dijkstra.
+    `succ` holds each cell's open moves (`_successor_masks`). h = hscale × max(octile,
+    landmark bounds): `lm[i, j]` is the distance from landmark j to cell i and `lm_goal[j]`
+    the goal's, so d(i, goal) ≥ lm_goal[j] - lm[i, j] (and, on a symmetric graph,
+    ≥ lm[i, j] - lm_goal[j]). hscale = 0 with goal = -1 is a full Dijkstra.
 
     `state[i] == gen` marks a node with a valid `g[i]` (open), `gen + 1` an expanded one, any
-    other value an untouched one, so the per-query reset is O(1). The open list is a binary
-    heap of (key, node) with lazy deletion: with a consistent heuristic a node's first pop
-    carries its least g, later copies are skipped. Returns (status, expansions) with status
-    1 = found, 0 = unreachable, -1 = the heap arrays are too small (the caller grows them).
+    other value an untouched one, so the per-query reset is O(1); `pdir[i]` is the move that
+    reached i (-1 at the start). The open list is the radix heap of `openlist` over the entry
+    pool (pkey, pnode, pnext), with lazy deletion: with a consistent heuristic a node's first
+    pop carries its least g, later copies are skipped. Returns (status, expansions) with
+    status 1 = found, 0 = unreachable, -1 = the pool is too small (the caller grows it).
+    Indices are cast to unsigned before indexing so numba emits no negative-index wraparound.
     """
+    u64 = np.uint64
     offs = np.array([1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1])
-    nlm = lm_goal.size
     ddx = np.array([1, -1, 0, 0, 1, -1, 1, -1])
     ddy = np.array([0, 0, 1, -1, 1, 1, -1, -1])
-    cap = hk.size
+    # the set bits of each 4-bit half of a successor mask: straight moves, then diagonals
+    tab = np.zeros((16, 4), np.int64)
+    cnt = np.zeros(16, np.int64)
+    for m in range(16):
+        for k in range(4):
+            if m >> k & 1:
+                tab[m, cnt[m]] = k
+                cnt[m] += 1
+    nlm = lm_goal.size
+    head = np.full(N_BUCKETS, -1, np.int32)
+    bmin = np.full(N_BUCKETS, KEY_MAX, np.int64)
+    cap = pkey.size
     gx = goal % wp
     gy = goal // wp
-    g[start] = 0.0
-    state[start] = gen
-    parent[start] = -1
-    hk[0] = 0
-    hn[0] = start
-    size = 1
+    g[u64(start)] = 0.0
+    state[u64(start)] = gen
+    pdir[u64(start)] = -1
+    last = 0
+    pkey[0] = 0
+    pnode[0] = start
+    pnext[0] = -1
+    head[0] = 0
+    top = 1
     expansions = 0
     closed = gen + 1
-    while size > 0:
-        cur = hn[0]
-        size -= 1
-        if size > 0:  # move the last entry to the root and sift it down
-            key = hk[size]
-            nn = hn[size]
-            i = 0
-            while True:
-                c = 2 * i + 1
-                if c >= size:
-                    break
-                if c + 1 < size and hk[c + 1] < hk[c]:
-                    c += 1
-                if hk[c] < key:
-                    hk[i] = hk[c]
-                    hn[i] = hn[c]
-                    i = c
-                else:
-                    break
-            hk[i] = key
-            hn[i] = nn
-        if state[cur] == closed:
+    while True:
+        e = head[0]
+        if e < 0:  # bucket 0 is empty: refill it from the lowest non-empty bucket
+            b = 1
+            while b < N_BUCKETS and head[b] < 0:
+                b += 1
+            if b == N_BUCKETS:
+                return 0, expansions
+            last = bmin[b]
+            e = head[b]
+            head[b] = -1
+            bmin[b] = KEY_MAX
+            while e >= 0:
+                ue = u64(e)
+                e_next = pnext[ue]
+                key = pkey[ue]
+                bb = bucket_of(key, last)
+                pnext[ue] = head[bb]
+                head[bb] = e
+                bmin[bb] = min(bmin[bb], key)
+                e = e_next
+            e = head[0]
+        ue = u64(e)
+        head[0] = pnext[ue]
+        cur = np.int64(pnode[ue])
+        uc = u64(cur)
+        if state[uc] == closed:
             continue  # a stale copy
-        state[cur] = closed
+        state[uc] = closed
         expansions += 1
         if cur == goal:
             return 1, expansions
-        if size + 8 > cap:
+        if top + 8 > cap:
             return -1, expansions
-        gcur = g[cur]
-        cx = cur % wp
+        gcur = g[uc]
         cy = cur // wp
-        for k in range(8):
-            nxt = cur + offs[k]
-            m = mult[nxt]
-            if m <= 0.0:
-                continue
-            if k >= 4:  # diagonal: both side cells must be passable (no corner cutting)
-                if mult[cur + ddx[k]] <= 0.0 or mult[cur + ddy[k] * wp] <= 0.0:
+        rx = cur - cy * wp - gx  # this node relative to the goal, cells
+        ry = cy - gy
+        m8 = np.int64(succ[uc])
+        for half in range(2):
+            mh = (m8 >> (4 * half)) & 15
+            step = 1.0 if half == 0 else SQRT2
+            for j in range(cnt[mh]):
+                k = tab[mh, j] + 4 * half
+                nxt = cur + offs[k]
+                un = u64(nxt)
+                st = state[un]
+                if st == closed:
                     continue
-                step = SQRT2
-            else:
-                step = 1.0
-            st = state[nxt]
-            if st == closed:
-                continue
-            gn = gcur + step * m
-            if st != gen or gn < g[nxt]:
-                g[nxt] = gn
-                state[nxt] = gen
-                parent[nxt] = cur
-                dx = abs(cx + ddx[k] - gx)
-                dy = abs(cy + ddy[k] - gy)
-                h = (dx + dy) + (SQRT2 - 2.0) * min(dx, dy)
-                for j in range(nlm):
-                    a = lm_goal[j] - lm[nxt, j]
-                    if symmetric:
-                        a = max(a, lm[nxt, j] - lm_goal[j])
-                    h = max(h, a)
-                key = _key(gn + hscale * h, gn)
-                i = size
-                size += 1
-                while i > 0:  # sift up
-                    p = (i - 1) >> 1
-                    if key < hk[p]:
-                        hk[i] = hk[p]
-                        hn[i] = hn[p]
-                        i = p
-                    else:
-                        break
-                hk[i] = key
-                hn[i] = nxt
-    return 0, expansions
+                gn = gcur + step * mult[un]
+                if st != gen or gn < g[un]:
+                    g[un] = gn
+                    state[un] = gen
+                    pdir[un] = k
+                    dx = abs(rx + ddx[k])
+                    dy = abs(ry + ddy[k])
+                    h = (dx + dy) + (SQRT2 - 2.0) * min(dx, dy)
+                    for jl in range(nlm):
+                        a = lm_goal[jl] - lm[un, jl]
+                        if symmetric:
+                            a = max(a, lm[un, jl] - lm_goal[jl])
+                        h = max(h, a)
+                    key = f_key(gn + hscale * h, last)
+                    bb = bucket_of(key, last)
+                    ut = u64(top)
+                    pkey[ut] = key
+                    pnode[ut] = nxt
+                    pnext[ut] = head[bb]
+                    head[bb] = top
+                    bmin[bb] = min(bmin[bb], key)
+                    top += 1
 
 
 @nb.njit(cache=True)
-def _trace(parent: npt.NDArray[np.int32], goal: int, wp: int) -> npt.NDArray[np.int64]:
-    n = 0
+def _trace(pdir: npt.NDArray[np.int8], goal: int, wp: int) -> npt.NDArray[np.int64]:
+    """The cells (ix, iy) from the start to `goal`, following each cell's arriving move back."""
+    offs = np.array([1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1])
+    n = 1
     cur = goal
-    while cur != -1:
+    while pdir[cur] >= 0:
+        cur -= offs[pdir[cur]]
         n += 1
-        cur = parent[cur]
     out = np.empty((n, 2), np.int64)
     cur = goal
     for i in range(n - 1, -1, -1):
         out[i, 0] = cur % wp - 1
         out[i, 1] = cur // wp - 1
-        cur = parent[cur]
+        if i > 0:
+            cur -= offs[pdir[cur]]
     return out
 
 
@@ -260,9 +313,20 @@ def step_multipliers(
 
 
 class AStarGrid:
-    """A cost grid prepared for repeated A* queries (work arrays are reused between queries)."""
+    """A cost grid prepared for repeated A* queries (work arrays are reused between queries).
 
-    def __init__(self, costs: npt.ArrayLike, options: AStarOptions | None = None) -> None:
+    Preparation is O(cells): the padded step multipliers, each cell's open moves, and, when
+    every passable cell costs the same (Moving AI maps, weight 0, no inflation), the JPS+
+    jump tables, so that `plan` can expand jump points instead of cells (`jps`).
+    """
+
+    def __init__(
+        self,
+        costs: npt.ArrayLike,
+        options: AStarOptions | None = None,
+        *,
+        jump_points: bool = True,  # False: always expand cells (plain A*), e.g. to compare
+    ) -> None:
         arr = np.asarray(costs)
         if arr.ndim != 2 or arr.dtype != np.uint8:
             raise InvalidRequest(
@@ -274,36 +338,70 @@ class AStarGrid:
         self.costs = arr
         self.height, self.width = arr.shape
         self._wp = self.width + 2
-        padded = np.zeros((self.height + 2, self._wp), np.float32)  # border = impassable
-        padded[1:-1, 1:-1] = step_multipliers(arr, self.options)
-        self._mult = padded.ravel()
+        # step_multipliers is per cost value: apply it to the 256 values, then look cells up
+        lut = step_multipliers(np.arange(256, dtype=np.uint8).reshape(1, 256), self.options)[0]
+        self._mult, counts = _padded_multipliers(arr, lut)
         n = self._mult.size
         self._g = np.empty(n, np.float64)
-        self._parent = np.empty(n, np.int32)
-        self._heap_cap = n + 8  # grown on demand (lazy duplicates can exceed the cell count)
-        self._hk = np.empty(0, np.int64)
-        self._hn = np.empty(0, np.int32)
+        self._pdir = np.empty(n, np.int8)
+        self._parent = np.empty(0, np.int32)  # jump-point links, allocated by the first JPS
+        self._pool_cap = n + 8  # grown on demand (lazy duplicates can exceed the cell count)
+        self._pkey = np.empty(0, np.int64)
+        self._pnode = np.empty(0, np.int32)
+        self._pnext = np.empty(0, np.int32)
         self._state = np.zeros(n, np.int32)
         self._lm = np.zeros((1, 0), np.float64)  # (cells, landmarks) distances, see add_landmarks
         self._no_lm = np.zeros(0, np.float64)
-        passable = self._mult[self._mult > 0.0]
-        self._symmetric = bool(passable.size == 0 or np.all(passable == passable[0]))
+        present = lut[(counts > 0) & (lut > 0.0)]  # the step multipliers of passable cells
+        self._symmetric = bool(present.size == 0 or np.all(present == present[0]))
+        # uniform step cost: JPS+ is exact there (`jps`); its tables are int16 distances
+        self._jump: npt.NDArray[np.int16] | None = None
+        self._m0 = 1.0  # the uniform step multiplier
+        self._succ: npt.NDArray[np.uint8] | None = None  # open moves per cell, for A*
+        if jump_points and present.size and self._symmetric and max(arr.shape) <= MAX_JUMP:
+            self._m0 = float(present[0])
+            free = (self._mult > 0.0).view(np.uint8)
+            self._jump = jump_tables(free, self.height + 2, self._wp)
+        else:  # A* needs the masks for every query; with JPS+ only escapes and ALT use them
+            self._masks()
         self._gen = 0  # even; `gen` marks open nodes of the current query, `gen + 1` closed
 
-    def _run(
-        self, s: int, t: int, hscale: float, lm_goal: npt.NDArray[np.float64]
-    ) -> tuple[int, int]:
-        if self._hk.size < self._heap_cap:
-            self._hk = np.empty(self._heap_cap, np.int64)
-            self._hn = np.empty(self._heap_cap, np.int32)
+    def _masks(self) -> npt.NDArray[np.uint8]:
+        if self._succ is None:
+            self._succ = np.zeros(self._mult.size, np.uint8)
+            _successor_masks(self._mult, self._wp, self._succ, 1, self.height)
+        return self._succ
+
+    def _next_gen(self) -> None:
+        if self._pkey.size < self._pool_cap:
+            self._pkey = np.empty(self._pool_cap, np.int64)
+            self._pnode = np.empty(self._pool_cap, np.int32)
+            self._pnext = np.empty(self._pool_cap, np.int32)
         self._gen += 2
         if self._gen >= np.iinfo(np.int32).max - 2:
             self._state[:] = 0
             self._gen = 2
+
+    def _run(
+        self, s: int, t: int, hscale: float, lm_goal: npt.NDArray[np.float64]
+    ) -> tuple[int, int]:
+        self._next_gen()
         lm = self._lm if lm_goal.size else np.zeros((1, 0), np.float64)
         status, expansions = _search(
-            self._mult, self._wp, s, t, self._g, self._parent, self._state, self._gen,
-            self._hk, self._hn, hscale, lm, lm_goal, self._symmetric,
+            self._mult, self._masks(), self._wp, s, t, self._g, self._pdir, self._state,
+            self._gen, self._pkey, self._pnode, self._pnext, hscale, lm, lm_goal,
+            self._symmetric,
+        )  # fmt: skip
+        return int(status), int(expansions)
+
+    def _run_jps(self, s: int, t: int) -> tuple[int, int]:
+        assert self._jump is not None
+        self._next_gen()
+        if self._parent.size != self._g.size:
+            self._parent = np.empty(self._g.size, np.int32)
+        status, expansions = jps.search(
+            self._jump, self._m0, self._wp, s, t, self._g, self._parent,
+            self._pdir, self._state, self._gen, self._pkey, self._pnode, self._pnext,
         )  # fmt: skip
         return int(status), int(expansions)
 
@@ -314,7 +412,7 @@ class AStarGrid:
             status, _ = self._run(s, -1, 0.0, self._no_lm)
             if status >= 0:
                 break
-            self._heap_cap *= 4
+            self._pool_cap *= 4
         reached = (self._state == self._gen) | (self._state == self._gen + 1)
         d = np.where(reached, self._g, np.inf)
         return d.reshape(self.height + 2, self._wp)[1:-1, 1:-1].copy()
@@ -411,24 +509,35 @@ class AStarGrid:
                     f"(inscribed or unknown) and escaping is disabled"
                 )
             restore = np.unique(np.append(self._escape_cells((sx, sy)), s))
-            self._mult[restore] = np.float32(1.0 + self.options.weight)
+        # escape cells change the graph, which voids the landmark bounds and the jump tables
+        use_lm = self._lm.shape[1] > 0 and restore.size == 0
+        use_jps = self._jump is not None and restore.size == 0 and not use_lm
+        lm_goal = self._lm[t] if use_lm else self._no_lm
+        rows = (0, -1)  # padded rows whose successor masks the escape cells change
+        if restore.size:
+            y0, y1 = int(restore.min()) // self._wp, int(restore.max()) // self._wp
+            rows = (max(y0 - 1, 1), min(y1 + 1, self.height))
         try:
+            self._mult[restore] = np.float32(1.0 + self.options.weight)
+            _successor_masks(self._mult, self._wp, self._masks(), *rows)
             while True:
-                # escape cells change the graph, which would void the landmark bounds
-                use_lm = self._lm.shape[1] > 0 and restore.size == 0
-                lm_goal = self._lm[t] if use_lm else self._no_lm
-                status, expansions = self._run(s, t, 1.0, lm_goal)
+                if use_jps:
+                    status, expansions = self._run_jps(s, t)
+                else:
+                    status, expansions = self._run(s, t, 1.0, lm_goal)
                 if status >= 0:
                     break
-                self._heap_cap *= 4
+                self._pool_cap *= 4
         finally:
             self._mult[restore] = 0.0
+            _successor_masks(self._mult, self._wp, self._masks(), *rows)
         if status == 0:
             raise NoPath(
                 f"no path from cell ({sx}, {sy}) to cell ({gx}, {gy}): "
                 f"the goal is not reachable through passable cells ({expansions} expanded)"
             )
-        cells = _trace(self._parent, t, self._wp)
+        trace = jps.trace(self._parent, t, self._wp) if use_jps else _trace(self._pdir, t, self._wp)
+        cells = trace
         cost = float(self._g[t])
         if self.options.variant == "thesis" and cost >= self.options.max_occ_cost:
             raise NoPath(

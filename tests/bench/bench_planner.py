@@ -1,8 +1,9 @@
 """Planner benchmarks: A* against pyastar2d and tcod; Table 4.1 among 1055 circles vs OMPL.
 
-A. Grid A*, per query (median of repeats over a batch of far-apart queries), on Moving AI
+A. Grid A*, per query (median of rounds over a batch of far-apart queries), on Moving AI
    512² maps, a 1024² map tiled from one, and inflated random grids 512² / 1024². Ours is the
-   exact octile, no-corner-cutting A* (prepared grid reused, as the node does per map).
+   exact octile, no-corner-cutting search (prepared grid reused, as the node does per map):
+   JPS+ on the uniform-cost Moving AI maps, A* on the graded ones, plain A* as an extra column.
    pyastar2d charges every move the destination weight (diagonal = 1) and cuts corners, an
    easier problem; tcod's Pathfinder + CustomGraph with condition-gated diagonals (costs
    70/99) is the exact no-cut peer.
@@ -43,7 +44,7 @@ from services.planner.sampling import (
     path_clearance,
     plan_among_circles,
 )
-from tests.bench.harness import Report, Stats, measure, ratio
+from tests.bench.harness import Report, Stats, ratio
 from tests.support import SHARED_DATA
 
 WEIGHT = 3.0
@@ -105,6 +106,30 @@ def _tcod_graph(mult: npt.NDArray[np.float32]) -> tcod.path.CustomGraph:
     return graph
 
 
+def _interleaved(fns: dict[str, Callable[[], Any]], rounds: int = 5) -> dict[str, Stats]:
+    """Wall times of each callable, one call of each per round (after one warm-up call each),
+    so that a load change on this shared machine hits every contender alike."""
+    for fn in fns.values():
+        fn()
+    samples: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(rounds):
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            samples[name].append(time.perf_counter() - t0)
+    return {name: Stats(tuple(v)) for name, v in samples.items()}
+
+
+def _prep_ms(costs: npt.NDArray[np.uint8], opts: AStarOptions) -> float:
+    """Median wall time of preparing `costs` for queries (JIT code already loaded)."""
+    times = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        AStarGrid(costs, opts)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times)
+
+
 def _grid_section(report: Report) -> None:
     maps: list[tuple[str, npt.NDArray[np.uint8]]] = []
     movingai = SHARED_DATA / "movingai"
@@ -115,12 +140,15 @@ def _grid_section(report: Report) -> None:
             maps.append(("8room_000 tiled (1024²)", np.tile(maps[-1][1], (2, 2))))
     maps.append(("inflated random 512²", _inflated_random(512, 1)))
     maps.append(("inflated random 1024²", _inflated_random(1024, 2)))
+    # load the JIT code (numba cache) once, so that `prep` is the per-map work only
+    for warm in (np.zeros((4, 4), np.uint8), np.array([[0, 100], [50, 0]], np.uint8)):
+        AStarGrid(warm, AStarOptions(weight=WEIGHT)).plan((0, 0), (1, 1))
     rows = []
     for label, costs in maps:
         opts = AStarOptions(weight=WEIGHT)
-        t0 = time.perf_counter()
+        prep_ms = _prep_ms(costs, opts)
         ours = AStarGrid(costs, opts)
-        prep_ms = (time.perf_counter() - t0) * 1e3
+        plain = AStarGrid(costs, opts, jump_points=False)
         t0 = time.perf_counter()
         ours_alt = AStarGrid(costs, opts)
         ours_alt.add_landmarks(LANDMARKS)
@@ -134,6 +162,14 @@ def _grid_section(report: Report) -> None:
             for s, g in qs:
                 grid.plan(s, g)
 
+        def run_plain(grid: AStarGrid = plain, qs: list[Any] = qs) -> None:
+            for s, g in qs:
+                grid.plan(s, g)
+
+        def run_alt(grid: AStarGrid = ours_alt, qs: list[Any] = qs) -> None:
+            for s, g in qs:
+                grid.plan(s, g)
+
         def run_pyastar(w: npt.NDArray[np.float32] = weights, qs: list[Any] = qs) -> None:
             for s, g in qs:
                 pyastar2d.astar_path(w, (s[1], s[0]), (g[1], g[0]), allow_diagonal=True)
@@ -144,23 +180,28 @@ def _grid_section(report: Report) -> None:
                 pf.add_root((s[1], s[0]))
                 pf.path_to((g[1], g[0]))
 
-        def run_alt(grid: AStarGrid = ours_alt, qs: list[Any] = qs) -> None:
-            for s, g in qs:
-                grid.plan(s, g)
-
-        st: dict[str, Stats] = {}
-        runs = (
-            ("ours", run_ours),
-            ("alt", run_alt),
-            ("pyastar2d", run_pyastar),
-            ("tcod", run_tcod),
+        st = _interleaved(
+            {
+                "ours": run_ours,
+                "plain": run_plain,
+                "alt": run_alt,
+                "pyastar2d": run_pyastar,
+                "tcod": run_tcod,
+            }
         )
-        for name, fn in runs:
-            st[name] = measure(fn, repeat=5, warmup=1, max_seconds=20.0)
         per_q = {k: Stats(tuple(x / len(qs) for x in v.samples)) for k, v in st.items()}
+        # exactness: JPS+, plain A* and ALT agree on every query (same graph, same optimum)
+        found = [(ours.plan(s, g), plain.plan(s, g), ours_alt.plan(s, g)) for s, g in qs]
+        for a, b, c in found:
+            if not (
+                abs(a.cost - b.cost) <= 1e-9 * b.cost and abs(c.cost - b.cost) <= 1e-9 * b.cost
+            ):
+                raise AssertionError(f"{label}: costs differ: {a.cost} {b.cost} {c.cost}")
+        expanded = statistics.fmean(a.expansions for a, _, _ in found)
+        search = "JPS+" if ours._jump is not None else "A*"
         # agreement: our cost vs tcod's (same rules, integer-rounded costs)
         s, g = qs[0]
-        ours_cost = ours.plan(s, g).cost
+        ours_cost = found[0][0].cost
         pf = tcod.path.Pathfinder(graph)
         pf.add_root((s[1], s[0]))
         tp = pf.path_to((g[1], g[0]))
@@ -177,20 +218,29 @@ def _grid_section(report: Report) -> None:
                 ratio(per_q["ours"], per_q["pyastar2d"]),
                 ratio(per_q["ours"], per_q["tcod"]),
                 f"{prep_ms:.1f}",
+                f"{search} ({expanded:.0f})",
+                per_q["plain"].ms(),
+                ratio(per_q["plain"], per_q["pyastar2d"]),
                 per_q["alt"].ms(),
                 ratio(per_q["alt"], per_q["pyastar2d"]),
                 f"{alt_prep_ms:.0f}",
                 f"{tcod_cost / ours_cost:.5f}",
             ]
         )
-    report.heading("A. Grid A*: ms per query (median, min–max over repeats of 8 queries)")
+    report.heading("A. Grid A*: ms per query (median, min–max over 5 rounds of 8 queries)")
     report.note(
         f"Step cost = length × (1 + {WEIGHT}·c/252) on inflated grids, length on Moving AI maps; "
-        "ratios = peer median ÷ ours (> 1: ours faster). `prep` = our one-off grid preparation "
-        "per map (not in the query time; the node caches it per map). `tcod ÷ ours cost` = "
-        "tcod's path under our exact costs ÷ our optimal cost (≥ 1; tcod rounds costs to "
-        "integers). `ours + ALT`: the same exact A* with landmark bounds added to the octile "
-        "heuristic, prepared once per map (worth it for many queries on one map)."
+        "ratios = peer median ÷ ours (> 1: ours faster); every contender is timed once per "
+        "round, in turn. `ours` = `AStarGrid(costs).plan`: JPS+ over precomputed jump tables "
+        "where every passable cell costs the same (the Moving AI maps), A* elsewhere; both "
+        "exact (same optimal cost as `ours, A* only`, checked on every query). `prep` = our "
+        "one-off grid preparation per map, O(cells) (multipliers, successor masks or jump "
+        "tables; median of 3, not in the query time; the node caches it per map). `search "
+        "(expanded)` = nodes taken off the open list per query (jump points for JPS+). "
+        "`tcod ÷ ours cost` = tcod's path under our exact costs ÷ our optimal cost (≥ 1; tcod "
+        "rounds costs to integers). `ours + ALT`: A* with landmark bounds added to the octile "
+        "heuristic, prepared once per map (a Dijkstra per landmark; worth it for many queries "
+        "on one map)."
     )
     report.table(
         [
@@ -201,6 +251,9 @@ def _grid_section(report: Report) -> None:
             "vs pyastar2d",
             "vs tcod",
             "prep ms",
+            "search (expanded)",
+            "ours, A* only",
+            "A* only vs pyastar2d",
             f"ours + ALT ({LANDMARKS} landmarks)",
             "ALT vs pyastar2d",
             "ALT prep ms",

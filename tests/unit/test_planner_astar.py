@@ -1,4 +1,9 @@
-"""A* core: Moving AI optimal lengths, equality with scipy's Dijkstra on cost grids, failures."""
+"""A* core: Moving AI optimal lengths, equality with scipy's Dijkstra on cost grids, failures.
+
+Uniform-cost grids are searched with JPS+ (`services.planner.jps`), graded ones with A*; both
+must return the least cost of the same graph, so JPS+ is also checked against plain A*
+(`jump_points=False`) and against every Moving AI scenario.
+"""
 
 from __future__ import annotations
 
@@ -64,12 +69,16 @@ def _check_path(cells: np.ndarray, costs: np.ndarray, opts: AStarOptions) -> flo
     return total
 
 
-def test_every_movingai_scenario_matches_its_optimal_length(shared_data: Path) -> None:
+@pytest.mark.parametrize("landmarks", [16, 0], ids=["alt", "jps"])
+def test_every_movingai_scenario_matches_its_optimal_length(
+    shared_data: Path, landmarks: int
+) -> None:
+    # with landmarks the grid runs A* with ALT bounds; without, these uniform maps run JPS+
     files = sorted((shared_data / "movingai").glob("*.scen"))
     assert len(files) >= 20
     total = 0
     for scen in files:
-        report = run_scenarios(load_map(scen.with_suffix(""), 1.0), read_scen(scen))
+        report = run_scenarios(load_map(scen.with_suffix(""), 1.0), read_scen(scen), landmarks)
         total += report["scenarios"]
         assert report["matched"] == report["scenarios"], (scen.name, report["mismatches"][:3])
     assert total > 30_000
@@ -102,7 +111,8 @@ def test_astar_cost_equals_scipy_dijkstra_on_random_cost_grids(seed: int) -> Non
 def test_landmarks_keep_costs_optimal_on_random_grids() -> None:
     rng = np.random.default_rng(7)
     costs = np.where(rng.random((40, 60)) < 0.3, 254, 0).astype(np.uint8)
-    plain, alt = AStarGrid(costs, AStarOptions(weight=0.0)), AStarGrid(costs, AStarOptions(0.0))
+    plain = AStarGrid(costs, AStarOptions(weight=0.0), jump_points=False)
+    alt = AStarGrid(costs, AStarOptions(weight=0.0))
     alt.add_landmarks(6)
     free = np.argwhere(costs == 0)
     for _ in range(60):
@@ -194,3 +204,140 @@ def test_thesis_variant_pays_max_occ_cost_and_reports_crossing_as_no_path() -> N
 def test_occupancy_to_costs() -> None:
     c = occupancy_to_costs(np.array([[True, False]]))
     assert c.dtype == np.uint8 and c.tolist() == [[254, 0]]
+
+
+def _uses_jps(grid: AStarGrid) -> bool:
+    return grid._jump is not None
+
+
+def _random_uniform_grid(rng: np.random.Generator) -> tuple[np.ndarray, AStarOptions]:
+    """A random obstacle grid (often touching the border) whose passable cells share a cost."""
+    h, w = (int(v) for v in rng.integers(1, 36, 2))
+    costs = np.where(rng.random((h, w)) < rng.uniform(0.0, 0.55), 254, 0).astype(np.uint8)
+    if rng.random() < 0.3:  # one graded cost everywhere: still uniform, steps cost > length
+        costs[costs == 0] = rng.integers(1, 253)
+    if rng.random() < 0.2:  # walls along the border
+        costs[:, int(rng.integers(w))] = 254
+        costs[int(rng.integers(h)), :] = 254
+    return costs, AStarOptions(weight=float(rng.uniform(0.0, 5.0)))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_jps_costs_equal_plain_astar_on_uniform_grids(seed: int) -> None:
+    rng = np.random.default_rng(100 + seed)
+    checked = 0
+    for _ in range(60):
+        costs, opts = _random_uniform_grid(rng)
+        free = np.argwhere(costs <= 252)
+        if len(free) == 0:
+            continue
+        jps, plain = AStarGrid(costs, opts), AStarGrid(costs, opts, jump_points=False)
+        assert _uses_jps(jps) and not _uses_jps(plain)
+        for _ in range(12):
+            (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
+            s, g = (int(sx), int(sy)), (int(gx), int(gy))
+            try:
+                ref = plain.plan(s, g)
+            except NoPath:
+                with pytest.raises(NoPath):
+                    jps.plan(s, g)
+                continue
+            got = jps.plan(s, g)
+            assert got.cost == pytest.approx(ref.cost, rel=1e-12, abs=1e-12)
+            assert _check_path(got.cells, costs, opts) == pytest.approx(got.cost, rel=1e-9)
+            assert tuple(got.cells[0]) == s and tuple(got.cells[-1]) == g
+            assert got.length == pytest.approx(path_length_cells(got.cells))
+            checked += 1
+    assert checked > 300
+
+
+def test_jps_start_equals_goal_and_single_cell_grids() -> None:
+    one = astar(np.zeros((1, 1), np.uint8), (0, 0), (0, 0))
+    assert one.cells.tolist() == [[0, 0]] and one.cost == 0.0 and one.length == 0.0
+    row = AStarGrid(np.zeros((1, 9), np.uint8))
+    assert _uses_jps(row)
+    assert row.plan((0, 0), (8, 0)).cost == pytest.approx(8.0)
+    assert row.plan((4, 0), (4, 0)).cells.tolist() == [[4, 0]]
+    col = np.zeros((7, 1), np.uint8)
+    col[3, 0] = 254
+    with pytest.raises(NoPath):
+        astar(col, (0, 0), (0, 6))
+
+
+def test_jps_is_used_only_where_costs_are_uniform() -> None:
+    costs = np.zeros((20, 20), np.uint8)
+    costs[5:15, 10] = 254
+    assert _uses_jps(AStarGrid(costs))
+    assert _uses_jps(AStarGrid(np.full((4, 4), 254, np.uint8))) is False  # nothing passable
+    costs[2, 2] = 40  # one graded cell: the step cost varies, so plain A*
+    assert not _uses_jps(AStarGrid(costs))
+    assert _uses_jps(AStarGrid(costs, AStarOptions(weight=0.0)))  # weight 0: all cost 1
+    thesis = AStarGrid(costs, AStarOptions(weight=0.0, variant="thesis"))
+    assert not _uses_jps(thesis)  # obstacles are graph cells with a huge price
+
+
+def test_jps_grid_escapes_and_restores_its_graph() -> None:
+    # the escape search changes the graph (A*); later queries on the same grid use JPS+ again
+    # and must see the original graph
+    costs = np.zeros((30, 30), np.uint8)
+    costs[:, 14] = 254
+    costs[:, 13] = costs[:, 15] = 253
+    costs[20, 13:16] = 0  # a gap in the wall
+    grid, plain = AStarGrid(costs), AStarGrid(costs, jump_points=False)
+    assert _uses_jps(grid)
+    escaped = grid.plan((13, 5), (2, 5))  # from the inscribed band beside the wall
+    assert all(costs[y, x] < 253 for x, y in escaped.cells[1:])
+    assert escaped.cost == pytest.approx(plain.plan((13, 5), (2, 5)).cost, rel=1e-12)
+    for s, g in (((2, 2), (27, 27)), ((12, 5), (16, 5)), ((0, 29), (29, 0))):
+        assert grid.plan(s, g).cost == pytest.approx(plain.plan(s, g).cost, rel=1e-12)
+    assert grid.passable((13, 5)) is False
+
+
+def test_distances_from_a_jps_grid_equal_scipy() -> None:
+    rng = np.random.default_rng(11)
+    costs = np.where(rng.random((17, 23)) < 0.3, 254, 0).astype(np.uint8)
+    opts = AStarOptions(weight=0.0)
+    grid = AStarGrid(costs, opts)
+    assert _uses_jps(grid)
+    sy, sx = np.argwhere(costs == 0)[0]
+    ref = _scipy_costs(costs, opts, (int(sx), int(sy)))
+    np.testing.assert_allclose(grid.distances_from((int(sx), int(sy))), ref, rtol=1e-12)
+
+
+@pytest.mark.parametrize("jump_points", [True, False])
+def test_open_list_pool_grows_on_demand(jump_points: bool) -> None:
+    rng = np.random.default_rng(5)
+    costs = np.where(rng.random((60, 60)) < 0.2, 254, 0).astype(np.uint8)
+    costs[0, 0] = costs[59, 59] = 0
+    ref = AStarGrid(costs, jump_points=jump_points)
+    small = AStarGrid(costs, jump_points=jump_points)
+    small._pool_cap = 9  # far too small: the search reports it and is rerun with a larger pool
+    try:
+        expected = ref.plan((0, 0), (59, 59)).cost
+    except NoPath:
+        with pytest.raises(NoPath):
+            small.plan((0, 0), (59, 59))
+        return
+    assert small.plan((0, 0), (59, 59)).cost == pytest.approx(expected, rel=1e-12)
+    assert small._pool_cap > 9
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_astar_on_graded_grids_with_obstacles_on_the_border(seed: int) -> None:
+    rng = np.random.default_rng(40 + seed)
+    h, w = 19, 27
+    costs = rng.integers(0, 253, (h, w)).astype(np.uint8)
+    costs[rng.random((h, w)) < 0.25] = 254
+    costs[0, :] = costs[:, -1] = 254
+    costs[0, 3] = costs[5, -1] = 0  # passable cells on the border
+    opts = AStarOptions(weight=float(rng.uniform(0.5, 8.0)))
+    grid = AStarGrid(costs, opts)
+    assert not _uses_jps(grid)
+    for sx, sy in ((3, 0), (w - 1, 5)):
+        if costs[sy, sx] > 252:
+            continue
+        ref = _scipy_costs(costs, opts, (sx, sy))
+        for gy, gx in np.argwhere(np.isfinite(ref))[::7]:
+            path = grid.plan((sx, sy), (int(gx), int(gy)))
+            assert path.cost == pytest.approx(ref[gy, gx], rel=1e-9, abs=1e-9)
+            assert _check_path(path.cells, costs, opts) == pytest.approx(path.cost, rel=1e-9)
