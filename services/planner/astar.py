@@ -34,6 +34,7 @@ start, A* expands cells. `GridPath.expansions` counts the nodes taken off the op
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -358,10 +359,17 @@ class AStarGrid:
         self._jump: npt.NDArray[np.int16] | None = None
         self._m0 = 1.0  # the uniform step multiplier
         self._succ: npt.NDArray[np.uint8] | None = None  # open moves per cell, for A*
+        self._up = np.empty(0, np.int8)  # dead-end trees (`jps.dead_ends`), JPS+ grids only
+        self._depth = np.empty(0, np.int32)
+        self._from_s = self._from_g = np.empty(0, np.int64)
         if jump_points and present.size and self._symmetric and max(arr.shape) <= MAX_JUMP:
             self._m0 = float(present[0])
             free = (self._mult > 0.0).view(np.uint8)
-            self._jump = jump_tables(free, self.height + 2, self._wp)
+            self._up, self._depth, deepest = jps.dead_ends(free, self._wp)
+            core = ((self._up == -2) & (free != 0)).view(np.uint8)
+            self._jump = jump_tables(core, self.height + 2, self._wp)
+            self._from_s = np.empty(deepest + 1, np.int64)  # dead-end walks, see `jps.route`
+            self._from_g = np.empty(deepest + 1, np.int64)
         else:  # A* needs the masks for every query; with JPS+ only escapes and ALT use them
             self._masks()
         self._gen = 0  # even; `gen` marks open nodes of the current query, `gen + 1` closed
@@ -488,6 +496,40 @@ class AStarGrid:
         )
         return ((wy[sel] + 1) * self._wp + (wx[sel] + 1)).astype(np.int64)
 
+    def _grow(self, run: Callable[[], tuple[int, int]]) -> tuple[int, int]:
+        """Run a search, growing the open-list pool and rerunning while it is too small."""
+        while True:
+            status, expansions = run()
+            if status >= 0:
+                return status, expansions
+            self._pool_cap *= 4
+
+    def _plan_jps(self, s: int, t: int) -> tuple[npt.NDArray[np.int64] | None, float, int]:
+        """(cells or None if unreachable, cost, expansions) by JPS+ on the core grid.
+
+        A start or goal in a dead-end tree first walks up it (`jps.route`): the path is the
+        tree path if the two meet, else tree path + JPS+ between the core cells reached.
+        """
+        ns, ng = jps.route(self._up, self._depth, self._wp, s, t, self._from_s, self._from_g)
+        a, b = int(self._from_s[ns - 1]), int(self._from_g[ng - 1])
+        wp = self._wp
+        head = np.column_stack([self._from_s[:ns] % wp - 1, self._from_s[:ns] // wp - 1])
+        tail = np.column_stack([self._from_g[:ng] % wp - 1, self._from_g[:ng] // wp - 1])[::-1]
+        if a == b:
+            cells = np.vstack([head, tail[1:]])
+            return cells, self._m0 * path_length_cells(cells), 0
+        if self._up[a] != -2 or self._up[b] != -2:
+            return None, 0.0, 0  # a tree-shaped component without the other end
+        status, expansions = self._grow(lambda: self._run_jps(a, b))
+        if status == 0:
+            return None, 0.0, expansions
+        middle = jps.trace(self._parent, b, wp)
+        cost = float(self._g[b])
+        if ns > 1 or ng > 1:
+            cost += self._m0 * (path_length_cells(head) + path_length_cells(tail))
+            middle = np.vstack([head[:-1], middle, tail[1:]])
+        return middle, cost, expansions
+
     def plan(self, start: tuple[int, int], goal: tuple[int, int]) -> GridPath:
         """The least-cost path from `start` to `goal` (cells (ix, iy)); raises a PlanningError."""
         s = self._index(start, "start")
@@ -517,28 +559,24 @@ class AStarGrid:
         if restore.size:
             y0, y1 = int(restore.min()) // self._wp, int(restore.max()) // self._wp
             rows = (max(y0 - 1, 1), min(y1 + 1, self.height))
-        try:
-            self._mult[restore] = np.float32(1.0 + self.options.weight)
-            _successor_masks(self._mult, self._wp, self._masks(), *rows)
-            while True:
-                if use_jps:
-                    status, expansions = self._run_jps(s, t)
-                else:
-                    status, expansions = self._run(s, t, 1.0, lm_goal)
-                if status >= 0:
-                    break
-                self._pool_cap *= 4
-        finally:
-            self._mult[restore] = 0.0
-            _successor_masks(self._mult, self._wp, self._masks(), *rows)
-        if status == 0:
+        cells: npt.NDArray[np.int64] | None
+        if use_jps:
+            cells, cost, expansions = self._plan_jps(s, t)
+        else:
+            try:
+                self._mult[restore] = np.float32(1.0 + self.options.weight)
+                _successor_masks(self._mult, self._wp, self._masks(), *rows)
+                status, expansions = self._grow(lambda: self._run(s, t, 1.0, lm_goal))
+            finally:
+                self._mult[restore] = 0.0
+                _successor_masks(self._mult, self._wp, self._masks(), *rows)
+            cells = _trace(self._pdir, t, self._wp) if status == 1 else None
+            cost = float(self._g[t])
+        if cells is None:
             raise NoPath(
                 f"no path from cell ({sx}, {sy}) to cell ({gx}, {gy}): "
                 f"the goal is not reachable through passable cells ({expansions} expanded)"
             )
-        trace = jps.trace(self._parent, t, self._wp) if use_jps else _trace(self._pdir, t, self._wp)
-        cells = trace
-        cost = float(self._g[t])
         if self.options.variant == "thesis" and cost >= self.options.max_occ_cost:
             raise NoPath(
                 f"the thesis A* reached cell ({gx}, {gy}) only through obstacle cells "

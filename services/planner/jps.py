@@ -17,14 +17,21 @@ Moves are the 8 of `astar` (E, W, S, N, SE, SW, NE, NW in padded-index order
 - a straight jump stops at the first cell with a forced move, a diagonal jump at the first
   cell from which a straight jump along one of its components stops somewhere.
 
-JPS+ precomputes, per cell and move, how far the jump goes (`jump_tables`, O(cells)): a
-positive value is the number of steps to the jump point, zero or negative minus the number
-of free steps before a wall. A query then jumps in O(1); the goal stops a jump when it lies
-on the ray (straight), or when the diagonal reaches the goal's row or column ("target"
-jump point), within the free steps.
+JPS+ precomputes, per cell and move, how far the jump goes and the forced moves
+(`jump_tables`, O(cells)), so a query jumps in O(1). Two refinements, both exact:
+
+- *Intermediate pruning* (Harabor & Grastien 2014): the jump points a diagonal stops at are
+  not queued; the diagonal is followed to its end, and the jump points of the straight rays
+  from each of its stops become successors of the node expanded, reached diagonally first,
+  then straight. The goal ends a straight ray it lies on, or the ray from the cell where a
+  diagonal crosses the goal's row or column.
+- *Dead ends* (`dead_ends`): cells with a single neighbour are pruned, repeatedly, before
+  the tables are built; a start or goal in such a tree walks up it first (`route`).
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import numba as nb
 import numpy as np
@@ -32,6 +39,7 @@ import numpy.typing as npt
 
 from services.planner.openlist import KEY_MAX, N_BUCKETS, SQRT2, bucket_of, f_key, prefetch
 
+Index = int | np.integer[Any]  # numba passes int64 or uint64 scalars
 MAX_JUMP = 16000  # tables hold 2 × distance in int16: larger grids use plain A*
 
 
@@ -72,21 +80,18 @@ def jump_tables(free: npt.NDArray[np.uint8], height: int, wp: int) -> npt.NDArra
                 else:
                     d = _further(jd[u(j), 0] >> 1)
                 jd[u(i), 0] = 2 * d + (free[u(i + wp)] > free[u(i - 1 + wp)])
-        for x in range(1, wp - 1):  # W (-1), left to right
-            i = y * wp + x
-            if free[u(i)] != 0:
-                j = i - 1
-                if free[u(j)] == 0:
-                    d = 0
-                elif free[u(j - wp)] > free[u(i - wp)] or free[u(j + wp)] > free[u(i + wp)]:
-                    d = 1
-                else:
-                    d = _further(jd[u(j), 1] >> 1)
-                jd[u(i), 1] = 2 * d + (free[u(i - wp)] > free[u(i - 1 - wp)])
-        for x in range(1, wp - 1):  # S (+wp), SE (+wp+1), SW (+wp-1): from the row below
+        for x in range(1, wp - 1):  # W (-1), left to right; S, SE, SW from the row below
             i = y * wp + x
             if free[u(i)] == 0:
                 continue
+            j = i - 1
+            if free[u(j)] == 0:
+                d = 0
+            elif free[u(j - wp)] > free[u(i - wp)] or free[u(j + wp)] > free[u(i + wp)]:
+                d = 1
+            else:
+                d = _further(jd[u(j), 1] >> 1)
+            jd[u(i), 1] = 2 * d + (free[u(i - wp)] > free[u(i - 1 - wp)])
             j = i + wp
             if free[u(j)] == 0:
                 d = 0
@@ -143,6 +148,140 @@ def jump_tables(free: npt.NDArray[np.uint8], height: int, wp: int) -> npt.NDArra
     return jd
 
 
+@nb.njit(cache=True)
+def dead_ends(
+    free: npt.NDArray[np.uint8], wp: int
+) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int32], int]:
+    """Dead-end trees of the passable graph, pruned off before the jump tables are built.
+
+    A cell with at most one passable neighbour is never inside an optimal path between two
+    other cells, so such cells are removed, repeatedly, leaving the *core*; what is removed
+    is a forest of trees, each hanging off one core cell (or a whole tree-shaped component).
+    No removed cell is a side cell of a diagonal between two remaining ones (it would have
+    two remaining neighbours), so the core graph is the original graph restricted to it.
+
+    Returns `up` (n): -2 for core (and blocked) cells, else the move from the cell towards
+    the core, -1 at the root of a tree-shaped component; `depth` (n): moves to the core or
+    root (0 there); and the largest depth.
+    """
+    u = np.uint64
+    n = free.size
+    offs = np.array([1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1])
+    up = np.full(n, -2, np.int8)
+    depth = np.zeros(n, np.int32)
+    deg = np.empty(n, np.int8)  # open moves to cells not pruned yet (set for free cells)
+    stack = np.empty(n, np.int32)
+    sp = 0
+    for i in range(wp, n - wp):
+        if free[u(i)] == 0:
+            continue
+        e = free[u(i + 1)]
+        w = free[u(i - 1)]
+        so = free[u(i + wp)]
+        no = free[u(i - wp)]
+        d = e + w + so + no
+        d += so & e & free[u(i + wp + 1)]
+        d += so & w & free[u(i + wp - 1)]
+        d += no & e & free[u(i - wp + 1)]
+        d += no & w & free[u(i - wp - 1)]
+        deg[u(i)] = d
+        if d <= 1:
+            stack[sp] = i
+            sp += 1
+    if sp == 0:
+        return up, depth, 0
+    side_a = np.array([0, 0, 0, 0, 1, -1, 1, -1])  # a diagonal's side cells: i + a, i + b
+    side_b = np.array([0, 0, 0, 0, wp, wp, -wp, -wp])
+    order = np.empty(n, np.int32)  # pruned cells, in pruning order
+    pruned = 0
+    while sp > 0:
+        sp -= 1
+        i = stack[sp]
+        e = -1
+        for k in range(8):
+            j = i + offs[k]
+            if (
+                up[u(j)] == -2
+                and free[u(j)] != 0
+                and (k < 4 or (free[u(i + side_a[k])] != 0 and free[u(i + side_b[k])] != 0))
+            ):
+                e = k  # the one neighbour left
+                break
+        up[u(i)] = e
+        order[pruned] = i
+        pruned += 1
+        if e >= 0:
+            j = i + offs[e]
+            deg[u(j)] -= 1
+            if deg[u(j)] == 1:
+                stack[sp] = j
+                sp += 1
+    deepest = 0
+    for q in range(pruned - 1, -1, -1):  # a cell's move leads to one pruned later, or the core
+        i = order[q]
+        if up[u(i)] >= 0:
+            depth[u(i)] = depth[u(i + offs[up[u(i)]])] + 1
+            deepest = max(deepest, depth[u(i)])
+    return up, depth, deepest
+
+
+@nb.njit(cache=True)
+def route(
+    up: npt.NDArray[np.int8],
+    depth: npt.NDArray[np.int32],
+    wp: int,
+    start: int,
+    goal: int,
+    from_start: npt.NDArray[np.int64],
+    from_goal: npt.NDArray[np.int64],
+) -> tuple[int, int]:
+    """Walk `start` and `goal` up their dead-end trees (`dead_ends`) until they meet or both
+    reach depth 0 (a core cell or a tree root).
+
+    `from_start[:ns]` and `from_goal[:ng]` receive the cells walked, each ending at the cell
+    reached; returns (ns, ng). If both end at the same cell, that is where the two tree
+    paths join (the unique path through the trees); else the path must run through the
+    core between the two end cells, which exists only if both are core cells.
+    """
+    offs = np.array([1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1])
+    a = start
+    b = goal
+    from_start[0] = a
+    from_goal[0] = b
+    ns = 1
+    ng = 1
+    while a != b and (depth[a] > 0 or depth[b] > 0):
+        if depth[a] >= depth[b]:
+            a += offs[up[a]]
+            from_start[ns] = a
+            ns += 1
+        else:
+            b += offs[up[b]]
+            from_goal[ng] = b
+            ng += 1
+    return ns, ng
+
+
+@nb.njit(cache=True, inline="always")
+def _ray(jd: npt.NDArray[np.int16], i: Index, k: int, qx: Index, qy: Index) -> Index:
+    """Steps of the straight move k from cell i to its successor, 0 if none.
+
+    The successor is the goal, (qx, qy) cells away, if it lies on the ray within the free
+    steps; else the next jump point.
+    """
+    d = jd[i, k] >> 1
+    reach = d if d > 0 else -d
+    if k < 2:  # E (+x) or W (-x)
+        q = qx if k == 0 else -qx
+        if qy == 0 and 0 < q <= reach:
+            return q
+    else:  # S (+y) or N (-y)
+        q = qy if k == 2 else -qy
+        if qx == 0 and 0 < q <= reach:
+            return q
+    return d if d > 0 else 0
+
+
 @nb.njit(cache=True, error_model="numpy")
 def search(
     jd: npt.NDArray[np.int16],
@@ -159,23 +298,32 @@ def search(
     pnode: npt.NDArray[np.int32],
     pnext: npt.NDArray[np.int32],
 ) -> tuple[int, int]:
-    """JPS+ from `start` to `goal` (padded indices) where every step costs length × `m0`.
+    """JPS+ from `start` to `goal` (padded core cells) where every step costs length × `m0`.
 
-    Same conventions as `astar._search`: `state[i] == gen` open, `gen + 1` expanded; the
-    open list is the radix heap of `openlist` over the entry pool (pkey, pnode, pnext).
-    `parent` links jump points (trace with `trace`), `pdir` is the move that reached each.
-    Returns (status, jump points expanded), status 1 found, 0 unreachable, -1 pool too small.
-    Indices are cast to unsigned before indexing so numba emits no negative-index wraparound.
+    `jd` holds the jump tables (`jump_tables`). Same conventions as `astar._search`:
+    `state[i] == gen` open, `gen + 1` expanded; the open list is the radix heap of `openlist`
+    over the entry pool (pkey, pnode, pnext). `parent` links each queued node to the node
+    whose expansion found it (the jump between them goes diagonally first, then straight:
+    trace with `trace`), `pdir` is the move that arrived. Returns (status, nodes expanded),
+    status 1 found, 0 unreachable, -1 pool too small. Indices are cast to unsigned before
+    indexing so numba emits no negative-index wraparound code.
     """
     u64 = np.uint64
     offs = np.array([1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1])
     ddx = np.array([1, -1, 0, 0, 1, -1, 1, -1])
     ddy = np.array([0, 0, 1, -1, 1, 1, -1, -1])
-    slen = np.array([1.0, 1.0, 1.0, 1.0, SQRT2, SQRT2, SQRT2, SQRT2])
     # candidate moves per arrival move, as bit masks: natural moves, and per side (0: +row or
     # +column) the forced straight move and its diagonal
     natural = np.array([1 << 0, 1 << 1, 1 << 2, 1 << 3, 0x15, 0x26, 0x49, 0x8A])
     forced = np.array([[0x14, 0x48], [0x24, 0x88], [0x11, 0x22], [0x41, 0x82]])
+    comp = np.array([[0, 2], [1, 2], [0, 3], [1, 3]])  # straight parts of SE, SW, NE, NW
+    # successors of one expansion: ≤ 4 straight, and per diagonal ≤ 2 per jump point on it
+    nbuf = 8 * min(g.size // wp, wp) + 16
+    sn = np.empty(nbuf, np.int64)  # node
+    sg = np.empty(nbuf, np.float64)  # g
+    sk = np.empty(nbuf, np.int64)  # arriving move
+    sqx = np.empty(nbuf, np.int64)  # goal relative to the node, cells
+    sqy = np.empty(nbuf, np.int64)
     tab = np.zeros((256, 8), np.int64)
     cnt = np.zeros(256, np.int64)
     for m in range(256):
@@ -248,41 +396,93 @@ def search(
                     moves |= forced[d0, 0]
                 if jd[uc, 2 * d0 + 1] & 1:
                     moves |= forced[d0, 1]
+        # successors (jump points, or the goal), all with parent `cur`: a straight move's jump
+        # point, and along each diagonal the jump points of the straight rays from every
+        # diagonal jump point (these are not queued themselves: "intermediate pruning")
+        ns = 0
         for j in range(cnt[moves]):
             k = tab[moves, j]
-            dist = jd[uc, k] >> 1  # an int64 (numba compiles int() of an int16 as a call)
-            reach = dist if dist > 0 else -dist
+            if k < 4:
+                s = _ray(jd, uc, k, rx, ry)
+                if s > 0:
+                    sn[ns] = cur + s * offs[k]
+                    sg[ns] = gcur + s * m0
+                    sk[ns] = k
+                    sqx[ns] = rx - s * ddx[k]
+                    sqy[ns] = ry - s * ddy[k]
+                    prefetch(state, u64(sn[ns]))  # type: ignore[call-arg]
+                    ns += 1
+                continue
             ex = ddx[k]
             ey = ddy[k]
-            s = 0
-            if k < 4:  # the goal on this ray, within reach, stops the jump
-                if ex != 0:
-                    if ry == 0 and 0 < rx * ex <= reach:
-                        s = rx * ex
-                elif rx == 0 and 0 < ry * ey <= reach:
-                    s = ry * ey
-            elif rx * ex > 0 and ry * ey > 0:  # the goal's row or column stops a diagonal
-                t = min(rx * ex, ry * ey)
-                if t <= reach:
-                    s = t
-            if s == 0:
+            base = cur
+            bx = rx  # the goal relative to `base`
+            by = ry
+            t = 0  # diagonal steps from `cur` to `base`
+            dist = jd[uc, k] >> 1
+            while True:
+                if dist > 0:  # the next diagonal jump point's row, while this one's rays run
+                    prefetch(jd, u64(base + dist * offs[k]))  # type: ignore[call-arg]
+                if t > 0:  # `base` is a diagonal jump point: its straight rays
+                    for jc in range(2):
+                        c = comp[k - 4, jc]
+                        s = _ray(jd, u64(base), c, bx, by)
+                        if s > 0:
+                            sn[ns] = base + s * offs[c]
+                            sg[ns] = gcur + (t * SQRT2 + s) * m0
+                            sk[ns] = c
+                            sqx[ns] = bx - s * ddx[c]
+                            sqy[ns] = by - s * ddy[c]
+                            prefetch(state, u64(sn[ns]))  # type: ignore[call-arg]
+                            ns += 1
+                reach = dist if dist > 0 else -dist
+                if bx * ex > 0 and by * ey > 0:  # the diagonal crosses the goal's row/column
+                    tg = min(bx * ex, by * ey)
+                    if tg <= reach and (dist <= 0 or tg < dist):
+                        # not a jump point, so its straight rays hold none: only the goal
+                        qx = bx - tg * ex
+                        qy = by - tg * ey
+                        c = comp[k - 4, 0] if qy == 0 else comp[k - 4, 1]
+                        rem = abs(qx + qy)
+                        if rem <= -(jd[u64(base + tg * offs[k]), c] >> 1):
+                            sn[ns] = goal
+                            sg[ns] = gcur + ((t + tg) * SQRT2 + rem) * m0
+                            sk[ns] = k if rem == 0 else c
+                            sqx[ns] = 0
+                            sqy[ns] = 0
+                            ns += 1
                 if dist <= 0:
-                    continue
-                s = dist
-            nxt = cur + s * offs[k]
+                    break
+                base += dist * offs[k]
+                t += dist
+                bx -= dist * ex
+                by -= dist * ey
+                if base == goal:
+                    sn[ns] = goal
+                    sg[ns] = gcur + t * SQRT2 * m0
+                    sk[ns] = k
+                    sqx[ns] = 0
+                    sqy[ns] = 0
+                    ns += 1
+                    break
+                dist = jd[u64(base), k] >> 1
+        if top + ns > cap:
+            return -1, expansions
+        for j in range(ns):
+            nxt = sn[j]
             un = u64(nxt)
             st = state[un]
             if st == closed:
                 continue
-            gn = gcur + s * slen[k] * m0
+            gn = sg[j]
             if st != gen or gn < g[un]:
                 prefetch(jd, un)  # type: ignore[call-arg]  # far apart: fetch the row early
                 g[un] = gn
                 state[un] = gen
                 parent[un] = cur
-                pdir[un] = k
-                dx = abs(rx - s * ex)
-                dy = abs(ry - s * ey)
+                pdir[un] = sk[j]
+                dx = abs(sqx[j])
+                dy = abs(sqy[j])
                 h = (dx + dy) + (SQRT2 - 2.0) * min(dx, dy)
                 key = f_key(gn + m0 * h, last)
                 bb = bucket_of(key, last)
@@ -297,7 +497,12 @@ def search(
 
 @nb.njit(cache=True)
 def trace(parent: npt.NDArray[np.int32], goal: int, wp: int) -> npt.NDArray[np.int64]:
-    """Every cell (ix, iy) from the start to `goal`, filling the straight/diagonal jumps."""
+    """Every cell (ix, iy) from the start to `goal`, filling in the jumps.
+
+    A jump from a parent goes diagonally first, then straight (a diagonal's jump points
+    reach their straight successors directly, `search`), so walking back from a child takes
+    the straight steps first, then the diagonal ones.
+    """
     n = 1
     cur = goal
     while parent[cur] != -1:
@@ -312,12 +517,19 @@ def trace(parent: npt.NDArray[np.int32], goal: int, wp: int) -> npt.NDArray[np.i
     while parent[cur] != -1:
         p = parent[cur]
         x, y = cur % wp, cur // wp
-        px, py = p % wp, p // wp
-        sx = 1 if px > x else (-1 if px < x else 0)
-        sy = 1 if py > y else (-1 if py < y else 0)
-        while x != px or y != py:
-            x += sx
-            y += sy
+        dx, dy = p % wp - x, p // wp - y
+        sx = 1 if dx > 0 else (-1 if dx < 0 else 0)
+        sy = 1 if dy > 0 else (-1 if dy < 0 else 0)
+        diag = min(abs(dx), abs(dy))
+        for step in range(max(abs(dx), abs(dy))):
+            if step < max(abs(dx), abs(dy)) - diag:  # straight: along the longer axis only
+                if abs(dx) > abs(dy):
+                    x += sx
+                else:
+                    y += sy
+            else:
+                x += sx
+                y += sy
             i -= 1
             out[i, 0] = x - 1
             out[i, 1] = y - 1

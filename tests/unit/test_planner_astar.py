@@ -341,3 +341,67 @@ def test_astar_on_graded_grids_with_obstacles_on_the_border(seed: int) -> None:
             path = grid.plan((sx, sy), (int(gx), int(gy)))
             assert path.cost == pytest.approx(ref[gy, gx], rel=1e-9, abs=1e-9)
             assert _check_path(path.cells, costs, opts) == pytest.approx(path.cost, rel=1e-9)
+
+
+def _maze(rng: np.random.Generator, cells_x: int, cells_y: int) -> np.ndarray:
+    """A perfect maze (a spanning tree of corridors, 1-cell walls): one tree, no core."""
+    h, w = 2 * cells_y + 1, 2 * cells_x + 1
+    costs = np.full((h, w), 254, np.uint8)
+    seen = np.zeros((cells_y, cells_x), bool)
+    stack = [(0, 0)]
+    seen[0, 0] = True
+    costs[1, 1] = 0
+    while stack:
+        x, y = stack[-1]
+        nbrs = [
+            (x + dx, y + dy)
+            for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1))
+            if 0 <= x + dx < cells_x and 0 <= y + dy < cells_y and not seen[y + dy, x + dx]
+        ]
+        if not nbrs:
+            stack.pop()
+            continue
+        nx, ny = nbrs[int(rng.integers(len(nbrs)))]
+        seen[ny, nx] = True
+        costs[2 * ny + 1, 2 * nx + 1] = 0
+        costs[y + ny + 1, x + nx + 1] = 0  # the wall cell between the two
+        stack.append((nx, ny))
+    return costs
+
+
+def test_jps_dead_end_trees_on_a_comb_and_a_maze() -> None:
+    rng = np.random.default_rng(21)
+    comb = np.full((15, 21), 254, np.uint8)
+    comb[7, 1:20] = 0  # a corridor (a tree itself) ...
+    comb[2:13, 10] = 0  # ... crossed by another
+    comb[2:5, 3:6] = 0  # a room (the core) ...
+    comb[5:7, 4] = 0  # ... off the corridor
+    for x in range(1, 20, 3):  # teeth: dead ends off the corridor
+        comb[8:13, x] = 0
+    maze = _maze(rng, 12, 9)
+    for costs in (comb, maze):
+        jps, plain = AStarGrid(costs), AStarGrid(costs, jump_points=False)
+        assert _uses_jps(jps) and np.count_nonzero(jps._up >= -1) > 20  # cells pruned
+        free = np.argwhere(costs == 0)
+        for _ in range(150):
+            (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
+            s, g = (int(sx), int(sy)), (int(gx), int(gy))
+            ref, got = plain.plan(s, g), jps.plan(s, g)
+            assert got.cost == pytest.approx(ref.cost, rel=1e-12, abs=1e-12)
+            assert _check_path(got.cells, costs, AStarOptions()) == pytest.approx(got.cost)
+            assert tuple(got.cells[0]) == s and tuple(got.cells[-1]) == g
+    assert np.all(AStarGrid(maze)._up[AStarGrid(maze)._mult > 0] >= -1)  # a tree: no core
+    split = maze.copy()
+    split[:, 9] = 254  # cut the maze: tree-shaped pieces on both sides
+    free = np.argwhere(split == 0)
+    grid, plain = AStarGrid(split), AStarGrid(split, jump_points=False)
+    for _ in range(60):
+        (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
+        s, g = (int(sx), int(sy)), (int(gx), int(gy))
+        try:
+            ref = plain.plan(s, g)
+        except NoPath:
+            with pytest.raises(NoPath):
+                grid.plan(s, g)
+            continue
+        assert grid.plan(s, g).cost == pytest.approx(ref.cost, rel=1e-12)
