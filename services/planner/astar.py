@@ -165,9 +165,11 @@ def _search(
     other value an untouched one, so the per-query reset is O(1); `pdir[i]` is the move that
     reached i (-1 at the start). The open list is the radix heap of `openlist` over the entry
     pool (pkey, pnode, pnext), with lazy deletion: with a consistent heuristic a node's first
-    pop carries its least g, later copies are skipped. Returns (status, expansions) with
-    status 1 = found, 0 = unreachable, -1 = the pool is too small (the caller grows it).
-    Indices are cast to unsigned before indexing so numba emits no negative-index wraparound.
+    pop carries its least g, later copies are skipped, or dropped when their bucket is
+    redistributed (on graded grids nearly half the entries are such copies). Returns
+    (status, expansions) with status 1 = found, 0 = unreachable, -1 = the pool is too small
+    (the caller grows it). Indices are cast to unsigned before indexing so numba emits no
+    negative-index wraparound code.
     """
     u64 = np.uint64
     offs = np.array([1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1])
@@ -213,13 +215,14 @@ def _search(
             while e >= 0:
                 ue = u64(e)
                 e_next = pnext[ue]
-                key = pkey[ue]
-                bb = bucket_of(key, last)
-                pnext[ue] = head[bb]
-                head[bb] = e
-                bmin[bb] = min(bmin[bb], key)
+                if state[u64(pnode[ue])] != closed:  # else a stale copy: drop it now
+                    key = pkey[ue]
+                    bb = bucket_of(key, last)
+                    pnext[ue] = head[bb]
+                    head[bb] = e
+                    bmin[bb] = min(bmin[bb], key)
                 e = e_next
-            e = head[0]
+            continue  # bucket 0 may still be empty (`last` may be a dropped copy's key)
         ue = u64(e)
         head[0] = pnext[ue]
         cur = np.int64(pnode[ue])
