@@ -515,23 +515,26 @@ class AStarGrid:
         """
         ns, ng = jps.route(self._up, self._depth, self._wp, s, t, self._from_s, self._from_g)
         a, b = int(self._from_s[ns - 1]), int(self._from_g[ng - 1])
-        wp = self._wp
-        head = np.column_stack([self._from_s[:ns] % wp - 1, self._from_s[:ns] // wp - 1])
-        tail = np.column_stack([self._from_g[:ng] % wp - 1, self._from_g[:ng] // wp - 1])[::-1]
-        if a == b:
-            cells = np.vstack([head, tail[1:]])
+        if a == b:  # the walks met (or start == goal): the path through the trees
+            up_from_goal = self._walk(self._from_g[: ng - 1])[::-1]
+            cells = np.vstack([self._walk(self._from_s[:ns]), up_from_goal])
             return cells, self._m0 * path_length_cells(cells), 0
         if self._up[a] != -2 or self._up[b] != -2:
             return None, 0.0, 0  # a tree-shaped component without the other end
         status, expansions = self._grow(lambda: self._run_jps(a, b))
         if status == 0:
             return None, 0.0, expansions
-        middle = jps.trace(self._parent, b, wp)
+        cells = jps.trace(self._parent, b, self._wp)
         cost = float(self._g[b])
         if ns > 1 or ng > 1:
+            head, tail = self._walk(self._from_s[:ns]), self._walk(self._from_g[:ng])[::-1]
             cost += self._m0 * (path_length_cells(head) + path_length_cells(tail))
-            middle = np.vstack([head[:-1], middle, tail[1:]])
-        return middle, cost, expansions
+            cells = np.vstack([head[:-1], cells, tail[1:]])
+        return cells, cost, expansions
+
+    def _walk(self, padded: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+        """Padded cell indices as (N, 2) cells (ix, iy)."""
+        return np.column_stack([padded % self._wp - 1, padded // self._wp - 1])
 
     def plan(self, start: tuple[int, int], goal: tuple[int, int]) -> GridPath:
         """The least-cost path from `start` to `goal` (cells (ix, iy)); raises a PlanningError."""
