@@ -25,10 +25,11 @@ Cost model (cells are Nav2 costs, `proto.messages`: 0 free .. 252 graded, 253 in
 
 Search (all exact): the open list is a radix heap on f rounded to 2^-20 cells, ties last in,
 first out (`openlist`). When every passable cell costs the same (Moving AI maps, weight 0,
-no inflation) `plan` runs JPS+ over precomputed jump tables (`jps`), which returns the same
-least cost while expanding only jump points; otherwise, and with landmarks or an escaping
-start, A* expands cells. `GridPath.expansions` counts the nodes taken off the open list
-(jump points for JPS+). Preparing a grid is O(cells).
+no inflation) `plan` runs JPS+ over precomputed jump tables, with dead-end trees pruned
+(`jps`): the same least cost, expanding only jump points. Otherwise, and with landmarks or
+an escaping start, A* expands cells, over precomputed masks of each cell's open moves.
+`GridPath.expansions` counts the nodes taken off the open list (jump points for JPS+).
+Preparing a grid is O(cells).
 """
 
 from __future__ import annotations

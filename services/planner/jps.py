@@ -380,8 +380,6 @@ def search(
         expansions += 1
         if cur == goal:
             return 1, expansions
-        if top + 8 > cap:
-            return -1, expansions
         gcur = g[uc]
         cy = cur // wp
         rx = gx - (cur - cy * wp)  # goal relative to this node, cells
