@@ -201,9 +201,7 @@ def _stamp_of(msg: Any) -> int:
     return int(header.stamp_ns) if header is not None else 0
 
 
-def _newest_per_key(
-    replies: list[tuple[str, bytes]], tp: type | None
-) -> list[tuple[str, bytes]]:
+def _newest_per_key(replies: list[tuple[str, bytes]], tp: type | None) -> list[tuple[str, bytes]]:
     """Of several answers per key (the publisher's own and the router's store), the newest.
 
     Replies that do not decode are kept as well, so the subscription counts them as bad.
