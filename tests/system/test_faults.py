@@ -16,8 +16,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from proto import keys
 from proto.messages import ControllerStatus, Diagnostics, Odometry
 from services.recorder.reader import iter_records
+from services.runtime.node import Node
 from services.runtime.status import collect
 from services.stack.launch import load_world
 from services.stack.mission import MissionReport, run_mission
@@ -100,17 +102,33 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
     restarted: dict[str, int] = {}
 
     def kill_each(stack: Stack) -> None:
-        for name in ("controller", "mapper", "planner", "recorder"):
-            time.sleep(2.0)
-            pid = stack.pid_of(name)
-            kills.append((name, time.time_ns()))
-            os.kill(pid, signal.SIGKILL)
+        # Each kill hits a robot under way: on a fresh clone the first plan waits for the
+        # planner's JIT compile, so a fixed delay after the goal could find it still idle.
+        state = {"s": ""}
+        with Node("faults", stack.runtime()) as node:
+            node.subscribe(
+                keys.CONTROLLER_STATUS, lambda m, k: state.update(s=m.state), mode="latest"
+            )
+            for name in ("controller", "mapper", "planner", "recorder"):
+                assert node.spin(until=lambda: state["s"] == "following", timeout_s=180), (
+                    f"the robot was not under way before killing {name}: {state['s']!r}"
+                )
+                # 0.3 s wall of walking (a few metres in lockstep): all four kills fit in
+                # the office route
+                node.spin(timeout_s=0.3)
+                kill_one(stack, name)
+                state["s"] = ""
 
-            def back(pid: int = pid, name: str = name) -> bool:
-                return stack.pid_of(name) not in (0, pid) and name in stack.alive()
+    def kill_one(stack: Stack, name: str) -> None:
+        pid = stack.pid_of(name)
+        kills.append((name, time.time_ns()))
+        os.kill(pid, signal.SIGKILL)
 
-            wait_for(back, 60, f"{name} to restart")
-            restarted[name] = time.time_ns()
+        def back() -> bool:
+            return stack.pid_of(name) not in (0, pid) and name in stack.alive()
+
+        wait_for(back, 60, f"{name} to restart")
+        restarted[name] = time.time_ns()
 
     report = run_mission(
         "office",
