@@ -117,6 +117,7 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
                 # the office route
                 node.spin(timeout_s=0.3)
                 kill_one(stack, name)
+                node.spin(timeout_s=0.3)  # drain statuses sent before the kill
                 state["s"] = ""
 
     def kill_one(stack: Stack, name: str) -> None:
