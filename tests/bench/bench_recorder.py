@@ -204,8 +204,8 @@ def run(report: Report) -> None:
         ]
         flat = sorted(flats, key=lambda r: r["rate"])[1]
         raw2 = raw_rate()
-        flat_thread = _recorder_run(
-            endpoint, tmp / "flat_thread.mcap", "scan", N_SCANS, 0, "file_thread=true"
+        flat_loop = _recorder_run(
+            endpoint, tmp / "flat_loop.mcap", "scan", N_SCANS, 0, "file_thread=false"
         )
         raw3 = raw_rate()
         grids_e2e = _recorder_run(endpoint, tmp / "grids.mcap", "grid", N_GRIDS, 0)
@@ -215,7 +215,7 @@ def run(report: Report) -> None:
     for name, r, peer_rate in (
         ("offered 50 000 msg/s", paced, (raw0 + raw1) / 2),
         ("offered flat out (median of 3 runs)", flat, (raw1 + raw2) / 2),
-        ("offered flat out, file_thread=true", flat_thread, (raw2 + raw3) / 2),
+        ("offered flat out, file_thread=false", flat_loop, (raw2 + raw3) / 2),
     ):
         rows.append([
             name, f"{r['send_rate']:,.0f}", f"{r['sent']:,}", f"{r['recorded']:,}", r["lost"],
