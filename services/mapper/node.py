@@ -217,7 +217,7 @@ class Mapper:
 
 def restore_live_map(node: Node, grid: LogOddsGrid, timeout_s: float) -> int:
     """Seed `grid` from the latest `OccupancyGrid` on the bus; returns that map's stamp (ns),
-    0 when nothing was restored."""
+    0 when nothing was restored (then the first publish is stamped now)."""
     try:
         msg = node.fetch(keys.GRID, timeout_s=timeout_s)
     except Exception as exc:  # no router, session closing: start from an empty map
@@ -243,7 +243,7 @@ def restore_live_map(node: Node, grid: LogOddsGrid, timeout_s: float) -> int:
     n = grid.restore(prev.occupancy)
     node.values["restored_cells"] = float(n)
     log.info("restored the last published map from the bus: %d observed cells", n)
-    return msg.header.stamp_ns or 1
+    return msg.header.stamp_ns
 
 
 def setup(node: Node, cfg: MapperConfig) -> None:

@@ -53,7 +53,7 @@ SAMPLING_PLANNERS: Final = (
     "bitstar",
     "prmstar",
 )
-_CLASSES: Final[dict[str, Callable[[Any], Any]]] = {
+PLANNER_CLASSES: Final[dict[str, Callable[[Any], Any]]] = {  # name -> OMPL planner class
     "rrt": og.RRT,
     "rrtstar": og.RRTstar,
     "rrtconnect": og.RRTConnect,
@@ -354,7 +354,7 @@ class SamplingOptions:
     connectivity_check: bool = True
 
     def __post_init__(self) -> None:
-        if self.planner not in _CLASSES:
+        if self.planner not in PLANNER_CLASSES:
             raise InvalidRequest(
                 f"unknown sampling planner {self.planner!r}; choose one of {SAMPLING_PLANNERS}"
             )
@@ -434,7 +434,7 @@ def plan_among_circles(
     a[0], a[1], b[0], b[1] = sx, sy, gx, gy
     ss.setStartAndGoalStates(a, b)
     ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-    planner = _CLASSES[opt.planner](si)
+    planner = PLANNER_CLASSES[opt.planner](si)
     if opt.planner in _HAS_RANGE:
         planner.setRange(opt.range_m)
     ss.setPlanner(planner)

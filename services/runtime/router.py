@@ -36,9 +36,10 @@ class LatestStore:
     """The latest sample of each key under `key_exprs`, answering queries like a storage."""
 
     def __init__(self, session: zenoh.Session, key_exprs: Sequence[str]) -> None:
-        self._latest: dict[str, tuple[bytes, Any]] = {}  # key -> (payload, encoding)
+        # key -> (its KeyExpr, payload, encoding); the KeyExpr is built once per key, not per
+        # query, as queries are answered on Zenoh's threads
+        self._latest: dict[str, tuple[zenoh.KeyExpr, bytes, Any]] = {}
         self._lock = threading.Lock()
-        self._exprs = [zenoh.KeyExpr(k) for k in key_exprs]
         self._decls: list[Any] = []
         for k in key_exprs:
             self._decls.append(session.declare_subscriber(k, self._on_sample))
@@ -50,13 +51,13 @@ class LatestStore:
             if sample.kind == zenoh.SampleKind.DELETE:
                 self._latest.pop(key, None)
             else:
-                self._latest[key] = (sample.payload.to_bytes(), sample.encoding)
+                self._latest[key] = (sample.key_expr, sample.payload.to_bytes(), sample.encoding)
 
     def _on_query(self, query: zenoh.Query) -> None:
         with self._lock:
             held = list(self._latest.items())
-        for key, (payload, encoding) in held:
-            if query.key_expr.intersects(zenoh.KeyExpr(key)):
+        for key, (key_expr, payload, encoding) in held:
+            if query.key_expr.intersects(key_expr):
                 query.reply(key, payload, encoding=encoding)
 
     def close(self) -> None:

@@ -37,6 +37,7 @@ from services.mapper.maps import load_map
 from services.planner.astar import AStarGrid, AStarOptions, step_multipliers
 from services.planner.errors import PlanningError
 from services.planner.sampling import (
+    PLANNER_CLASSES,
     SAMPLING_PLANNERS,
     CircleIndex,
     SamplingOptions,
@@ -402,15 +403,7 @@ def _peer_solve(
     a[0], a[1], b[0], b[1] = 1.0, 1.0, size - 1.0, size - 1.0
     ss.setStartAndGoalStates(a, b)
     ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-    classes: dict[str, Callable[[Any], Any]] = {
-        "rrt": og.RRT,
-        "rrtstar": og.RRTstar,
-        "rrtconnect": og.RRTConnect,
-        "informed_rrtstar": og.InformedRRTstar,
-        "bitstar": og.BITstar,
-        "prmstar": og.PRMstar,
-    }
-    p = classes[planner](si)
+    p = PLANNER_CLASSES[planner](si)  # the same OMPL classes; only the checker differs
     if hasattr(p, "setRange"):
         p.setRange(SamplingOptions().range_m)
     ss.setPlanner(p)

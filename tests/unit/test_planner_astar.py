@@ -233,22 +233,38 @@ def test_jps_costs_equal_plain_astar_on_uniform_grids(seed: int) -> None:
             continue
         jps, plain = AStarGrid(costs, opts), AStarGrid(costs, opts, jump_points=False)
         assert _uses_jps(jps) and not _uses_jps(plain)
-        for _ in range(12):
-            (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
-            s, g = (int(sx), int(sy)), (int(gx), int(gy))
-            try:
-                ref = plain.plan(s, g)
-            except NoPath:
-                with pytest.raises(NoPath):
-                    jps.plan(s, g)
-                continue
-            got = jps.plan(s, g)
-            assert got.cost == pytest.approx(ref.cost, rel=1e-12, abs=1e-12)
-            assert _check_path(got.cells, costs, opts) == pytest.approx(got.cost, rel=1e-9)
-            assert tuple(got.cells[0]) == s and tuple(got.cells[-1]) == g
-            assert got.length == pytest.approx(path_length_cells(got.cells))
-            checked += 1
+        checked += _same_as_plain(jps, plain, costs, opts, free, rng, 12)
     assert checked > 300
+
+
+def _same_as_plain(
+    jps: AStarGrid,
+    plain: AStarGrid,
+    costs: np.ndarray,
+    opts: AStarOptions,
+    free: np.ndarray,
+    rng: np.random.Generator,
+    queries: int,
+) -> int:
+    """Random queries among `free` cells: `jps` finds a path exactly when `plain` A* does,
+    of the same cost, valid and from start to goal; returns how many had a path."""
+    found = 0
+    for _ in range(queries):
+        (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
+        s, g = (int(sx), int(sy)), (int(gx), int(gy))
+        try:
+            ref = plain.plan(s, g)
+        except NoPath:
+            with pytest.raises(NoPath):
+                jps.plan(s, g)
+            continue
+        got = jps.plan(s, g)
+        assert got.cost == pytest.approx(ref.cost, rel=1e-12, abs=1e-12)
+        assert _check_path(got.cells, costs, opts) == pytest.approx(got.cost, rel=1e-9)
+        assert tuple(got.cells[0]) == s and tuple(got.cells[-1]) == g
+        assert got.length == pytest.approx(path_length_cells(got.cells))
+        found += 1
+    return found
 
 
 def test_jps_start_equals_goal_and_single_cell_grids() -> None:
@@ -383,25 +399,11 @@ def test_jps_dead_end_trees_on_a_comb_and_a_maze() -> None:
         jps, plain = AStarGrid(costs), AStarGrid(costs, jump_points=False)
         assert _uses_jps(jps) and np.count_nonzero(jps._up >= -1) > 20  # cells pruned
         free = np.argwhere(costs == 0)
-        for _ in range(150):
-            (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
-            s, g = (int(sx), int(sy)), (int(gx), int(gy))
-            ref, got = plain.plan(s, g), jps.plan(s, g)
-            assert got.cost == pytest.approx(ref.cost, rel=1e-12, abs=1e-12)
-            assert _check_path(got.cells, costs, AStarOptions()) == pytest.approx(got.cost)
-            assert tuple(got.cells[0]) == s and tuple(got.cells[-1]) == g
+        # connected: every query has a path
+        assert _same_as_plain(jps, plain, costs, AStarOptions(), free, rng, 150) == 150
     assert np.all(AStarGrid(maze)._up[AStarGrid(maze)._mult > 0] >= -1)  # a tree: no core
     split = maze.copy()
     split[:, 9] = 254  # cut the maze: tree-shaped pieces on both sides
     free = np.argwhere(split == 0)
     grid, plain = AStarGrid(split), AStarGrid(split, jump_points=False)
-    for _ in range(60):
-        (sy, sx), (gy, gx) = free[rng.integers(len(free), size=2)]
-        s, g = (int(sx), int(sy)), (int(gx), int(gy))
-        try:
-            ref = plain.plan(s, g)
-        except NoPath:
-            with pytest.raises(NoPath):
-                grid.plan(s, g)
-            continue
-        assert grid.plan(s, g).cost == pytest.approx(ref.cost, rel=1e-12)
+    _same_as_plain(grid, plain, split, AStarOptions(), free, rng, 60)
