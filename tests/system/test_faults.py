@@ -201,8 +201,14 @@ def test_with_the_controller_killed_the_watchdog_stops_the_robot(tmp_path: Path)
 
     def kill_controller(stack: Stack) -> None:
         time.sleep(4.0)  # well under way to the goal
+        pid = stack.pid_of("controller")
         kill["t"] = time.time_ns()
-        os.kill(stack.pid_of("controller"), signal.SIGKILL)
+        # Hung first, then dead: a kill -9 alone lets the supervisor bring a new controller
+        # back in well under a second on a warm machine, sometimes before the robot is at
+        # rest, and then the watchdog's stop cannot be seen.
+        os.kill(pid, signal.SIGSTOP)
+        time.sleep(2.0)
+        os.kill(pid, signal.SIGKILL)
 
     report = run_mission(
         "office",
