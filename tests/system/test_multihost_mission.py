@@ -89,10 +89,16 @@ def test_mission_over_three_hosts_stops_on_a_cut_cable_and_resumes(tmp_path: Pat
     # A command sent just before the cut may still be on its way through sim's router.
     late_cmds = [e for e in events if e["event"] == "cmd_vel"
                  and t_cut_done + 0.05 < e["t"] <= t_restore]  # fmt: skip
-    braking = next(p["t"] for p in during if p["vx"] < v0 - 0.05)
-    at_rest = next(p["t"] for p in during if abs(p["vx"]) < 0.02)
+    trace = (
+        f"{len(during)} poses on sim during the cut, vx {[round(p['vx'], 2) for p in during][::25]}"
+    )
+    braking = _first([p["t"] for p in during if p["vx"] < v0 - 0.05], f"no braking: {trace}")
+    at_rest = _first([p["t"] for p in during if abs(p["vx"]) < 0.02], f"never at rest: {trace}")
     still = [p for p in during if p["t"] > at_rest + 0.1]
-    moving_again = next(p["t"] for p in _poses(watcher, t_restore) if p["vx"] > 0.1)
+    moving_again = _first(
+        [p["t"] for p in _poses(watcher, t_restore) if p["vx"] > 0.1],
+        "not moving after the restore",
+    )
 
     # The recording on host rec: complete, and the only poses it misses fell in the outage.
     mcap = run / "recording.mcap"
@@ -142,3 +148,8 @@ def _reached_t(w: JsonLines) -> float | None:
         (e["t"] for e in list(w.events) if e["event"] == "status" and e["state"] == "reached"),
         None,
     )
+
+
+def _first(times: list[float], failure: str) -> float:
+    assert times, failure
+    return times[0]
