@@ -119,12 +119,18 @@ class SimNode:
         # In speed mode the clock is a stream of thousands of ticks per wall second, and an
         # express put blocked ~40 µs of wall time each (8 µs of CPU) while the pose stream
         # was being sent: batched like the pose it stays in order with it, at a fraction.
-        self.clock_pub = node.publisher(keys.CLOCK, express=cfg.mode != "speed")
-        self.pose_pub = node.publisher(keys.POSE)
-        self.scan_pub = node.publisher(keys.SCAN)
-        self.cloud_pub = node.publisher(keys.CLOUD) if cfg.cloud_enabled else None
-        self.contact_pub = node.publisher(keys.CONTACT)
-        self.goto_pub = node.publisher(keys.GOTO_STATUS, latched=True)
+        # In real time the world does not wait for the network, so the sensor streams drop
+        # rather than block when a link backs up (sensor QoS, as ROS's SensorDataQoS): with a
+        # blocking put, a cut cable to another host filled the router's queue within half a
+        # second and froze the simulation loop inside `put` until the link came back. Lockstep
+        # and speed runs keep every sample (the controller and the repeatability depend on it).
+        drop = cfg.mode == "realtime"
+        self.clock_pub = node.publisher(keys.CLOCK, express=cfg.mode != "speed", drop=drop)
+        self.pose_pub = node.publisher(keys.POSE, drop=drop)
+        self.scan_pub = node.publisher(keys.SCAN, drop=drop)
+        self.cloud_pub = node.publisher(keys.CLOUD, drop=drop) if cfg.cloud_enabled else None
+        self.contact_pub = node.publisher(keys.CONTACT, drop=drop)
+        self.goto_pub = node.publisher(keys.GOTO_STATUS, latched=True, drop=drop)
         self.last_cmd: VelocityCommand | None = None
         self.commands = 0
         self.answered = 0  # lockstep periods that got their command in time

@@ -73,6 +73,22 @@ start_router() { # host, secure
     echo $! >"$RUN_DIR/router-$host.pid"
 }
 
+dead_peer_fast() { # namespace: a TCP peer behind a cut cable is given up in ~0.3 s
+    # Zenoh's TCP links set SO_LINGER (10 s) and close the socket on the router's receive
+    # threads. When a link dies with bytes still unsent (a cable cut under a sensor stream),
+    # that close() blocks until the bytes drain or 10 s pass, and the host's router stops
+    # routing meanwhile, local traffic included: the simulator's poses stopped reaching a
+    # client on its own host for the whole of a 3 s cut. So the kernel, not the linger, ends
+    # such a connection: retransmissions start 10 ms after a lost segment (rto_min on the
+    # hosts' subnet) and the connection is reset once its oldest unacknowledged byte is
+    # 200 ms old (tcp_retries2=0, per namespace). Zenoh's keep-alives (every 125 ms) mean a
+    # cut is always noticed this way, before the routers' 0.5 s lease; a close then has
+    # nothing to wait for. The caller's own namespace is not touched.
+    local n="$1"
+    ip netns exec "$n" sysctl -qw net.ipv4.tcp_retries2=0
+    ip -n "$n" route change 10.77.0.0/24 dev eth0 rto_min 10ms
+}
+
 up() {
     local secure=0 routers=1
     for arg in "$@"; do
@@ -103,6 +119,7 @@ up() {
         ip link add eth0 netns "$n" type veth peer name "$h" netns "$hub"
         ip -n "$n" addr add "$(host_addr "$h")/24" dev eth0
         ip -n "$n" link set eth0 up
+        dead_peer_fast "$n"
         ip -n "$hub" link set "$h" master br0
         ip -n "$hub" link set "$h" up
     done
