@@ -40,6 +40,7 @@ known-free area swallowed (each free cell sampled at 8 x 8 points).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -124,6 +125,35 @@ def _edge_distance(keep: np.ndarray, mu: float, mv: float, win: int) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
+def _occupied_cells(occ: np.ndarray, n_occ: int) -> np.ndarray:
+    """Flat indices (row-major) of the `n_occ` occupied cells, in raster order."""
+    flat = occ.reshape(occ.size)
+    cells = np.empty(n_occ, np.int64)
+    n = 0
+    for i in range(flat.size):
+        if flat[i]:
+            cells[n] = i
+            n += 1
+    return cells
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _set_bits(bits: np.ndarray, first: int, last: int) -> None:
+    """Set bits first..last (inclusive) of an int64 bit set (bit i: word i >> 6, bit i & 63)."""
+    w0, w1 = first >> 6, last >> 6
+    lo = -1 << (first & 63)  # bits (first & 63)..63
+    b1 = last & 63
+    hi = -1 if b1 == 63 else (1 << (b1 + 1)) - 1  # bits 0..(last & 63)
+    if w0 == w1:
+        bits[w0] |= lo & hi
+        return
+    bits[w0] |= lo
+    for k in range(w0 + 1, w1):
+        bits[k] = -1
+    bits[w1] |= hi
+
+
+@numba.njit(cache=True, nogil=True)
 def _climb_cover(
     occ: np.ndarray,
     depth: np.ndarray,
@@ -132,7 +162,7 @@ def _climb_cover(
     bulge: float,
     max_out: int,
     max_climb: int,
-    n_occ: int,
+    cells: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Greedy cover anchored on uncovered cells, shallowest first; centres climb inward.
 
@@ -141,24 +171,24 @@ def _climb_cover(
     still holds u's whole square; the circle gets that allowed radius. When that leaves a
     lone cell's circle, a circle on the edge shared with an uncovered 4-neighbour (holding
     both squares) is taken instead if it bulges no more than `bulge` (two-cell-thick walls).
+    `cells` are the occupied cells' flat indices in raster order (`_occupied_cells`).
     Returns circle centres (u, v) and radii in cell units.
     """
     h, w = occ.shape
-    # Occupied cells (`n_occ` of them) shallowest first: one pass over the grid gathers them
-    # with their depth bucket, then a counting sort over that short list (stable: raster
-    # order within a bucket).
+    n_occ = cells.size
+    # Occupied cells shallowest first: their depth buckets, then a counting sort (stable:
+    # raster order within a bucket).
     dmax = 0
-    cells = np.empty(n_occ, np.int64)
     keys = np.empty(n_occ, np.int32)
-    n_seen = 0
-    for iy in range(h):
-        for ix in range(w):
-            if occ[iy, ix]:
-                k = int(depth[iy, ix])
-                cells[n_seen] = iy * w + ix
-                keys[n_seen] = k
-                dmax = max(dmax, k)
-                n_seen += 1
+    row, row_end = 0, w  # `depth` may be a strided view: walk the rows (cells are raster order)
+    for t in range(n_occ):
+        c = cells[t]
+        while c >= row_end:
+            row += 1
+            row_end += w
+        k = int(depth[row, c - row_end + w])
+        keys[t] = k
+        dmax = max(dmax, k)
     starts = np.zeros(dmax + 2, np.int64)
     for t in range(n_occ):
         starts[keys[t] + 1] += 1
@@ -169,7 +199,10 @@ def _climb_cover(
         k = keys[t]
         order[starts[k]] = cells[t]
         starts[k] += 1
-    covered = np.zeros((h, w), np.bool_)
+    # Covered cells as a bit set (a 2048² map: 512 KB, against 4 MB as bytes): the anchors are
+    # visited depth bucket by depth bucket, each bucket sweeping the whole grid, and most are
+    # found covered; as bytes those look-ups missed the cache and cost most of the loop.
+    covered = np.zeros((h * w + 63) >> 6, np.int64)
     out_x = np.empty(max_out, np.float64)
     out_y = np.empty(max_out, np.float64)
     out_r = np.empty(max_out, np.float64)
@@ -178,10 +211,10 @@ def _climb_cover(
     r_pair = math.sqrt(1.25) + 1e-6  # circle around a 2 x 1 pair of squares
     for t in range(n_occ):
         idx = order[t]
+        if (covered[idx >> 6] >> (idx & 63)) & 1:
+            continue
         uy = idx // w
         ux = idx - uy * w
-        if covered[uy, ux]:
-            continue
         cx, cy = ux, uy
         for _ in range(max_climb):
             best = depth[cy, cx]
@@ -210,7 +243,13 @@ def _climb_cover(
             # A lone cell's circle: try a 2 x 1 circle with an uncovered 4-neighbour.
             for dx, dy in ((1, 0), (0, 1), (-1, 0), (0, -1)):
                 vx, vy = ux + dx, uy + dy
-                if 0 <= vx < w and 0 <= vy < h and occ[vy, vx] and not covered[vy, vx]:
+                vi = vy * w + vx
+                if (
+                    0 <= vx < w
+                    and 0 <= vy < h
+                    and occ[vy, vx]
+                    and not (covered[vi >> 6] >> (vi & 63)) & 1
+                ):
                     pu = ux + 0.5 + 0.5 * dx
                     pv = uy + 0.5 + 0.5 * dy
                     if r_pair <= _edge_distance(keep, pu, pv, 3) + bulge:
@@ -229,8 +268,8 @@ def _climb_cover(
             x1 = min(math.floor(mu + ex) - 1, w - 1)
             # Free squares are marked too: only occupied ones are ever looked up, and a plain
             # run of stores is faster than testing each cell first.
-            for jx in range(x0, x1 + 1):
-                covered[jy, jx] = True
+            if x1 >= x0:
+                _set_bits(covered, jy * w + x0, jy * w + x1)
         if n == max_out:
             return out_x[:0], out_y[:0], out_r[:0]
         out_x[n] = mu
@@ -420,6 +459,30 @@ def _component_circles(
 # Our cover
 
 
+class _Gather:
+    """`_occupied_cells` on its own thread (small grids: on the caller's, a thread costs more)."""
+
+    _MIN_CELLS = 1 << 18
+
+    def __init__(self, occ: BoolGrid, n_occ: int) -> None:
+        self._cells: npt.NDArray[np.int64] | None = None
+        self._thread: threading.Thread | None = None
+        if occ.size < self._MIN_CELLS:
+            self._cells = _occupied_cells(occ, n_occ)
+        else:
+            self._thread = threading.Thread(target=self._run, args=(occ, n_occ), daemon=True)
+            self._thread.start()
+
+    def _run(self, occ: BoolGrid, n_occ: int) -> None:
+        self._cells = _occupied_cells(occ, n_occ)
+
+    def result(self) -> npt.NDArray[np.int64]:
+        if self._thread is not None:
+            self._thread.join()
+        assert self._cells is not None, "the gather thread failed"
+        return self._cells
+
+
 def cover_circles(
     occupied: npt.ArrayLike,
     resolution_m: float,
@@ -455,15 +518,19 @@ def cover_circles(
             raise CircleParameterError(f"avoid has shape {av.shape}, expected {mask.shape}")
         keep_out = np.where(av > 0, 0, 1).astype(np.uint8) | mask
     padded = cv2.copyMakeBorder(keep_out, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    occ = mask.view(np.bool_)
+    # The occupied cells are gathered on a second thread while OpenCV computes the distance
+    # transform (both release the GIL): on a 2048² map the gather is a fifth of the work.
+    gather = _Gather(occ, n_occ)
     # Depth only sizes the circles (coverage is tested exactly), so the 5x5 chamfer distance,
     # 5x faster than the exact one, is used, scaled down to stay below the true distance (its
     # over-estimate is under 2%).
     depth = np.asarray(cv2.distanceTransform(padded, cv2.DIST_L2, 5), np.float32)[1:-1, 1:-1]
-    occ = mask.view(np.bool_)
+    cells = gather.result()
     slack = _DEFAULT_SLACK_CELLS if slack_m is None else slack_m / resolution_m
     budget = n_occ if max_circles is None else min(max_circles, n_occ)
     for _ in range(24):
-        u, v, r = _climb_cover(occ, depth, padded, 1 / 1.03, slack, budget, _MAX_CLIMB, n_occ)
+        u, v, r = _climb_cover(occ, depth, padded, 1 / 1.03, slack, budget, _MAX_CLIMB, cells)
         if len(r):
             return _to_map(u, v, r, resolution_m, origin_xy, origin_yaw)
         slack = max(2.0 * slack, 0.25)
