@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from services.mapper.circles import (
     CircleParameterError,
+    _set_bits,
     circle_metrics,
     cover_circles,
     thesis_circles,
@@ -178,3 +179,22 @@ def test_metrics_count_free_area_and_reject_bad_input():
         cover_circles(occ, 1.0, slack_m=-1.0)
     c, r = cover_circles(np.zeros((3, 3), bool), 1.0)
     assert c.shape == (0, 2) and r.shape == (0,)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.integers(0, 255), st.integers(0, 255), st.integers(0, 1))
+def test_cover_bit_set_sets_exactly_the_run(a: int, b: int, preset: int) -> None:
+    # The cover marks covered cells in an int64 bit set; runs start and end on any bit of
+    # any word (bit 63 included), and bits already set stay set.
+    first, last = min(a, b), max(a, b)
+    bits = np.full(4, -1 if preset else 0, np.int64)
+    bits[1] = 0x5555555555555555  # a pattern inside the range and around it
+    before = _unpack(bits)
+    _set_bits(bits, first, last)
+    expected = before.copy()
+    expected[first : last + 1] = True
+    assert np.array_equal(_unpack(bits), expected)
+
+
+def _unpack(bits: np.ndarray) -> np.ndarray:
+    return np.unpackbits(bits.view(np.uint8), bitorder="little").astype(bool)
