@@ -15,6 +15,16 @@ time passes), so the command answers the current pose instead of one period ago.
 simulator's clock stands still (it is waiting), the last command is resent every
 `resend_after_s` of wall time, so an answer lost while the simulator's subscription was still
 propagating through the router cannot stall lockstep.
+
+Lockstep also keeps wall-clock latency out of simulated time, so a mission on a static map
+repeats to the bit on a loaded machine as on an idle one (a live map's updates, and the replans
+they cause, still come at wall-clock moments: those missions are safe but not bit-exact). A
+tick waits up to `lockstep_defer_s` (not `max_defer_s`) for its pose; a new goal's ticks wait
+for the planner's answer to it (a path or a refusal, up to `plan_wait_s` of wall time) instead
+of answering "idle" while the world runs on; and at the simulator's first period, before any
+goal or path, the controller does not answer at all, so the world waits (up to the
+simulator's `lockstep_start_timeout_s`) and the first goal lands at the same simulated instant
+in every run.
 """
 
 from __future__ import annotations
@@ -57,6 +67,9 @@ class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     rate_hz: float = 20.0  # command rate on the stack clock
     max_defer_s: float = 0.02  # wall time a tick may wait for the pose of its own period
     resend_after_s: float = 0.25  # wall time after which a stalled clock's answer is resent
+    # Lockstep only (the simulator's Clock says so): the world waits for every answer.
+    lockstep_defer_s: float = 0.5  # wall time a tick may wait for the pose of its own period
+    plan_wait_s: float = 0.8  # wall time a new goal's ticks may wait for the planner's answer
     heading_pd: HeadingPDConfig = msgspec.field(default_factory=HeadingPDConfig)
     pursuit: PursuitConfig = msgspec.field(default_factory=PursuitConfig)
     goal: GoalConfig = msgspec.field(default_factory=GoalConfig)
@@ -110,6 +123,10 @@ class ControllerNode:
         node.subscribe(keys.CLOCK, self.on_clock, mode="latest")
         self._map_stamp_ns = 0  # stamp of the latest cost grid
         self._sim_started = False
+        self._lockstep = False  # the simulator's Clock says lockstep
+        self._sim_step = -1  # its control period (0 = the first)
+        self._awaiting: str | None = None  # lockstep: a new goal whose path has not come yet
+        self._awaiting_wall = 0.0
         self._last_state = "idle"
         self._refused_costmap = False
         node.every(1.0 / cfg.rate_hz, self.on_tick)
@@ -136,6 +153,8 @@ class ControllerNode:
             self._control()
 
     def on_clock(self, msg: Clock, key: str) -> None:
+        self._lockstep = msg.mode == "lockstep"
+        self._sim_step = msg.step
         # The first simulator reading re-phases the node's timers, which then first fire one
         # period later; answer this reading at once so a lockstep simulator never waits.
         if not self._sim_started and self.node.clock.is_sim:
@@ -146,6 +165,8 @@ class ControllerNode:
                 self._control()
 
     def on_goal(self, msg: PositionGoal, key: str) -> None:
+        if self._lockstep and msg.goal_id != self.follower.goal_id:
+            self._awaiting, self._awaiting_wall = msg.goal_id, time.monotonic()
         self.goals[msg.goal_id] = msg
         while len(self.goals) > 64:
             self.goals.pop(next(iter(self.goals)))
@@ -157,6 +178,15 @@ class ControllerNode:
         if ident == self._path_id:
             return  # the same path again (a latched re-delivery)
         self._path_id = ident
+        answer = msg.goal_id == self._awaiting  # the planner's answer a lockstep tick awaits
+        if answer:
+            self._awaiting = None
+        self._take_path(msg)
+        pose, pending = self.pose, self._pending_ns
+        if answer and pending is not None and pose is not None and pose.header.stamp_ns >= pending:
+            self._control()
+
+    def _take_path(self, msg: Path) -> None:
         if msg.status != "ok":
             # A refused new goal leaves the current path alone; a failed replan of the goal
             # being followed (or a failure while idle) stops the robot.
@@ -215,7 +245,8 @@ class ControllerNode:
     def on_wall(self, now_ns: int) -> None:
         wall = time.monotonic()
         if self._pending_ns is not None:
-            if wall - self._pending_wall >= self.cfg.max_defer_s:
+            defer_s = self.cfg.lockstep_defer_s if self._lockstep else self.cfg.max_defer_s
+            if wall - self._pending_wall >= defer_s:
                 self._control()
             return
         last = self._last_cmd
@@ -228,7 +259,27 @@ class ControllerNode:
             self._last_cmd_wall = wall
             self.cmd_pub.put(last)
 
+    def _withheld(self) -> bool:
+        """Lockstep: keep this period's answer back (the simulator waits for it)?"""
+        if not self._lockstep:
+            return False
+        if self._awaiting is not None:
+            if time.monotonic() - self._awaiting_wall < self.cfg.plan_wait_s:
+                return True
+            log.warning(
+                "no path for goal %r after %.1f s: answering without it",
+                self._awaiting,
+                self.cfg.plan_wait_s,
+            )
+            self._awaiting = None
+        # The world's first period: nothing to do yet, so let it wait for the first goal.
+        return self._sim_step == 0 and self.follower.path is None and not self.goals
+
     def _control(self) -> None:
+        if self._withheld():
+            if self._pending_ns is None:
+                self._pending_ns, self._pending_wall = self.node.clock.now_ns(), time.monotonic()
+            return
         self._pending_ns = None
         now = self.node.clock.now_ns()
         self.follower.hold(self._hold_reason(now))

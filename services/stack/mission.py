@@ -33,6 +33,8 @@ from services.stack.goal import PLANNERS, finite
 from services.stack.stackfile import DEFAULT_STACK, load_stack
 from services.stack.supervise import Stack
 
+LOCKSTEP_START_TIMEOUT_S = 60.0  # wall seconds the world may wait at its start for the goal
+
 
 @dataclass
 class MissionReport:
@@ -136,6 +138,11 @@ def run_mission(
         start=start,
         controller=controller,
     )
+    if lockstep:
+        # The world waits at its first period for the goal (the controller holds its first
+        # answer until a goal comes): a slow start-up gets a minute instead of the default
+        # 10 s, so the goal lands at the same simulated instant in every run.
+        overrides["sim"].append(f"lockstep_start_timeout_s={LOCKSTEP_START_TIMEOUT_S}")
     report = MissionReport(
         success=False,
         reason="",

@@ -9,6 +9,8 @@ no contact events, and a walked clearance of at least the margin minus the gait 
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +18,8 @@ import pytest
 from mcap.reader import make_reader
 
 from proto import keys
+from proto.messages import Odometry
+from services.recorder.reader import iter_records
 from services.stack.mission import MissionReport, run_mission
 from tests.support import SHARED_DATA
 
@@ -147,3 +151,37 @@ def test_impossible_goals_fail_with_their_status(
     report = lockstep_mission(str(world), goal, tmp_path, map_mode="static", timeout_s=60)
     assert not report.success
     assert report.reason.startswith(f"planner: {status}"), report.reason
+
+
+def _trajectory(mcap: str) -> list[tuple[int, float, float, float, float, float, float]]:
+    """Every recorded pose of the robot (stamp, x, y, yaw, vx, vy, wz), in stamp order."""
+    poses = {}
+    for _, _, _, m in iter_records(mcap, include=[keys.POSE.key()]):
+        assert isinstance(m, Odometry)
+        poses[m.header.stamp_ns] = (m.header.stamp_ns, m.x, m.y, m.yaw, m.vx, m.vy, m.wz)
+    return [poses[t] for t in sorted(poses)]
+
+
+def test_a_lockstep_mission_repeats_to_the_bit_on_a_loaded_machine(tmp_path: Path) -> None:
+    # The same static-map A* mission twice, the second with two CPU burners beside the
+    # stack: lockstep keeps wall-clock latency (planning, a slow process) out of simulated
+    # time, so the walked trajectory is the same to the last bit.
+    a = lockstep_mission("office", None, tmp_path / "a", planner="astar", map_mode="static")
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        b = lockstep_mission("office", None, tmp_path / "b", planner="astar", map_mode="static")
+    finally:
+        for p in burners:
+            p.kill()
+            p.wait()
+    assert_safe_success(a)
+    assert_safe_success(b)
+    ta, tb = _trajectory(a.mcap), _trajectory(b.mcap)
+    end = min(ta[-1][0], tb[-1][0])  # the runs stop at different wall moments after arrival
+    ta, tb = [p for p in ta if p[0] <= end], [p for p in tb if p[0] <= end]
+    assert len(ta) > 1000  # the whole walk, at 100 Hz
+    assert [p[0] for p in ta] == [p[0] for p in tb], "the runs recorded different pose stamps"
+    first_diff = next((i for i, (p, q) in enumerate(zip(ta, tb, strict=True)) if p != q), None)
+    assert first_diff is None, f"trajectories part at {ta[first_diff]} vs {tb[first_diff]}"
+    # The goal landed at the same simulated instant and the robot arrived at the same one.
+    assert a.time_s == b.time_s
