@@ -156,8 +156,11 @@ class ControllerNode:
         self._lockstep = msg.mode == "lockstep"
         self._sim_step = msg.step
         # The first simulator reading re-phases the node's timers, which then first fire one
-        # period later; answer this reading at once so a lockstep simulator never waits.
-        if not self._sim_started and self.node.clock.is_sim:
+        # period later; answer this reading at once so a lockstep simulator never waits. It
+        # may come before the node's own clock has taken it in (another handler), and the
+        # answer needs that clock's stamp: then it is only marked pending, and answered once
+        # the clock follows the simulator (`_withheld`).
+        if not self._sim_started:
             self._sim_started = True
             self._pending_ns, self._pending_wall = msg.header.stamp_ns, time.monotonic()
             pose = self.pose
@@ -263,6 +266,8 @@ class ControllerNode:
         """Lockstep: keep this period's answer back (the simulator waits for it)?"""
         if not self._lockstep:
             return False
+        if not self.node.clock.is_sim:
+            return True  # an answer stamped on the wall clock would not count
         if self._awaiting is not None:
             if time.monotonic() - self._awaiting_wall < self.cfg.plan_wait_s:
                 return True
