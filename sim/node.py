@@ -20,8 +20,11 @@ waits up to `lockstep_timeout_s` (wall) for a command with T <= `header.stamp_ns
 simulates [T, T + period) with that command. If none arrives in time it counts a missed
 deadline (`lockstep_missed` in diagnostics, and a log line) and simulates the period with zero
 velocity. Until a first period has been answered it waits up to `lockstep_start_timeout_s`
-per period, so a slow start costs wall time but not simulated time. While a `goto` walk is active
-the walker drives and lockstep does not wait. Simulated time starts at `start_time_s` (1 s).
+per period, so a slow start costs wall time but not simulated time, and resends that period's
+Clock and pose every `lockstep_resend_s` (they are not latched: a controller whose
+subscriptions came up after them would otherwise wait for a clock that never comes). While a
+`goto` walk is active the walker drives and lockstep does not wait. Simulated time starts at
+`start_time_s` (1 s).
 """
 
 from __future__ import annotations
@@ -79,6 +82,7 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     cloud_rate_hz: Pos = 5.0
     lockstep_timeout_s: Pos = 1.0  # wall seconds to wait for each period's command
     lockstep_start_timeout_s: Pos = 10.0  # the same, until a first period has been answered
+    lockstep_resend_s: Pos = 0.25  # until then, Clock and pose are resent this often (wall s)
     goto_speed_mps: Pos = 0.5
     goto_turn_rate_radps: Pos = 0.6
 
@@ -300,11 +304,20 @@ class SimNode:
             return c is not None and period_start_ns <= c.header.stamp_ns < end_ns
 
         node.spin_once(0.0)
+        resend = time.monotonic() + self.cfg.lockstep_resend_s
         while not ready() and not node.stopping:
-            left = deadline - time.monotonic()
+            now = time.monotonic()
+            left = deadline - now
             if left <= 0:
                 break
-            node.spin_once(left)
+            if first and now >= resend:
+                # Until the controller has answered once, its subscriptions may have come up
+                # after this period's Clock and pose were sent (they are not latched): send
+                # them again, so a controller that starts late still sees the world's time.
+                self._publish_clock()
+                self._publish_pose()
+                resend = now + self.cfg.lockstep_resend_s
+            node.spin_once(min(left, max(resend - now, 0.0)) if first else left)
         if node.stopping:
             return
         if ready():

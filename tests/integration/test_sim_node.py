@@ -231,11 +231,14 @@ def _lockstep_run(
                 60,
                 f"{periods} lockstep periods",
             )
-        poses = [
-            (p.header.stamp_ns, p.x, p.y, p.yaw, p.vx, p.vy, p.wz)
+        # One pose per stamp: until its first answer the simulator resends the first
+        # period's pose (the same reading) every lockstep_resend_s.
+        by_stamp = {
+            p.header.stamp_ns: (p.header.stamp_ns, p.x, p.y, p.yaw, p.vx, p.vy, p.wz)
             for p in probe.poses
             if p.header.stamp_ns <= end
-        ]
+        }
+        poses = [by_stamp[t] for t in sorted(by_stamp)]
         scans = [s.ranges.data for s in probe.scans if s.header.stamp_ns < end]
         missed = max((d.values.get("lockstep_missed", 0.0) for d in probe.diag), default=0.0)
         assert missed == 0.0
