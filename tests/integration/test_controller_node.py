@@ -3,8 +3,9 @@
 The test plays the simulator's part of the lockstep contract: publish Clock and Pose for a
 50 ms period, wait for a VelocityCommand stamped at or after that clock reading, integrate the
 command for the period, repeat. It checks that the controller answers every period (also when
-idle), follows an "ok" path to "reached", ignores and reports failed plans, stops on a stale
-pose, and that its gate stops the robot before lethal cost.
+idle, after the world's first period: that one waits for a goal), follows an "ok" path to
+"reached", ignores and reports failed plans, stops on a stale pose, and that its gate stops
+the robot before lethal cost.
 """
 
 from __future__ import annotations
@@ -90,7 +91,8 @@ class Lockstep:
         # still propagating the subscriptions, so the period's Clock/Pose are repeated (as a
         # simulator's start-up would) until an answer comes.
         for _ in range(6):
-            self.clock_pub.put(Clock(header=Header(stamp_ns=t), mode="lockstep"))
+            step = (t - T0_NS) // PERIOD_NS
+            self.clock_pub.put(Clock(header=Header(stamp_ns=t), mode="lockstep", step=step))
             if publish_pose:
                 self.pose_stamp_ns = t
                 p = self.pose
@@ -105,6 +107,10 @@ class Lockstep:
         self.pose = Pose(float(nxt[0]), float(nxt[1]), float(nxt[2]))
         self.t_ns += PERIOD_NS
         return cmd
+
+    def advance_at_rest(self) -> None:
+        """Simulate one period without an answer, as the simulator does after its timeout."""
+        self.t_ns += PERIOD_NS
 
     def put_path(
         self, waypoints: list[tuple[float, float]], goal_id: str, status: str = "ok"
@@ -144,7 +150,13 @@ def test_lockstep_idle_then_follow_to_reached_then_failed_plan(
 ) -> None:
     with Node("ctltest", runtime) as node:
         sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
-        for _ in range(5):  # idle: every period is answered, with zero
+        # The world's first period, with no goal or path yet: the controller holds its answer
+        # (the world waits for the mission, so the first goal lands at the same simulated
+        # instant in every run); the simulator moves on at rest after its start timeout.
+        with pytest.raises(AssertionError, match="no command answered"):
+            sim.step()
+        sim.advance_at_rest()
+        for _ in range(5):  # idle after that: every period is answered, with zero
             cmd = sim.step()
             assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
         assert sim.state() == "idle"
