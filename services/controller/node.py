@@ -21,10 +21,10 @@ repeats to the bit on a loaded machine as on an idle one (a live map's updates, 
 they cause, still come at wall-clock moments: those missions are safe but not bit-exact). A
 tick waits up to `lockstep_defer_s` (not `max_defer_s`) for its pose; a new goal's ticks wait
 for the planner's answer to it (a path or a refusal, up to `plan_wait_s` of wall time) instead
-of answering "idle" while the world runs on; and at the simulator's first period, before any
-goal or path, the controller does not answer at all, so the world waits (up to the
-simulator's `lockstep_start_timeout_s`) and the first goal lands at the same simulated instant
-in every run.
+of answering "idle" while the world runs on; and at the simulator's first period, until the
+planner's first path (or refusal), the controller does not answer at all, so the world waits
+(up to the simulator's `lockstep_start_timeout_s`) and the first goal's path takes effect at
+the same simulated instant in every run.
 """
 
 from __future__ import annotations
@@ -127,6 +127,7 @@ class ControllerNode:
         self._sim_step = -1  # its control period (0 = the first)
         self._awaiting: str | None = None  # lockstep: a new goal whose path has not come yet
         self._awaiting_wall = 0.0
+        self._planner_spoke = False  # any path (or refusal) has come from the planner
         self._last_state = "idle"
         self._refused_costmap = False
         node.every(1.0 / cfg.rate_hz, self.on_tick)
@@ -181,9 +182,13 @@ class ControllerNode:
         if ident == self._path_id:
             return  # the same path again (a latched re-delivery)
         self._path_id = ident
-        answer = msg.goal_id == self._awaiting  # the planner's answer a lockstep tick awaits
-        if answer:
+        first_answer = not self._planner_spoke
+        self._planner_spoke = True
+        # The planner's answer that a held lockstep tick awaits?
+        awaited = msg.goal_id == self._awaiting
+        if awaited:
             self._awaiting = None
+        answer = first_answer or awaited
         self._take_path(msg)
         pose, pending = self.pose, self._pending_ns
         if answer and pending is not None and pose is not None and pose.header.stamp_ns >= pending:
@@ -277,8 +282,10 @@ class ControllerNode:
                 self.cfg.plan_wait_s,
             )
             self._awaiting = None
-        # The world's first period: nothing to do yet, so let it wait for the first goal.
-        return self._sim_step == 0 and self.follower.path is None and not self.goals
+        # The world's first period: nothing to do yet, so let it wait for the planner's first
+        # answer (a goal alone is not enough: it may have come before this clock, and its
+        # path is what the first answer must carry).
+        return self._sim_step == 0 and not self._planner_spoke
 
     def _control(self) -> None:
         if self._withheld():
