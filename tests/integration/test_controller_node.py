@@ -3,7 +3,7 @@
 The test plays the simulator's part of the lockstep contract: publish Clock and Pose for a
 50 ms period, wait for a VelocityCommand stamped at or after that clock reading, integrate the
 command for the period, repeat. It checks that the controller answers every period (also when
-idle, after the world's first period: that one waits for a goal), follows an "ok" path to
+idle, after the world's first period: that one waits for a first path), follows an "ok" path to
 "reached", ignores and reports failed plans, stops on a stale pose, and that its gate stops
 the robot before lethal cost.
 """
@@ -150,9 +150,10 @@ def test_lockstep_idle_then_follow_to_reached_then_failed_plan(
 ) -> None:
     with Node("ctltest", runtime) as node:
         sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
-        # The world's first period, with no goal or path yet: the controller holds its answer
-        # (the world waits for the mission, so the first goal lands at the same simulated
-        # instant in every run); the simulator moves on at rest after its start timeout.
+        # The world's first period, with no path yet: the controller holds its answer (the
+        # world waits for the planner's first answer, so a mission's path takes effect at the
+        # same simulated instant in every run); the simulator moves on at rest after its
+        # start timeout.
         with pytest.raises(AssertionError, match="no command answered"):
             sim.step()
         sim.advance_at_rest()
