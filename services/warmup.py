@@ -53,13 +53,8 @@ def main() -> int:
 
     # Grid search: graded costs (A*), uniform costs (JPS+), landmarks, the thesis variant.
     h, w = costs.shape
-    start, goal = (
-        (int((2.0 - grid.origin_x) / 0.05), int((2.0 - grid.origin_y) / 0.05)),
-        (
-            w // 2,
-            h // 2,
-        ),
-    )
+    start = (int((2.0 - grid.origin_x) / 0.05), int((2.0 - grid.origin_y) / 0.05))
+    goal = (w // 2, h // 2)
     uniform = np.where(costs >= LETHAL_OBSTACLE, LETHAL_OBSTACLE, 0).astype(np.uint8)
     for c, options in ((costs, None), (uniform, AStarOptions(weight=0.0))):
         search = AStarGrid(c, options)

@@ -124,10 +124,10 @@ class SimNode:
         # express put blocked ~40 µs of wall time each (8 µs of CPU) while the pose stream
         # was being sent: batched like the pose it stays in order with it, at a fraction.
         # In real time the world does not wait for the network, so the sensor streams drop
-        # rather than block when a link backs up (sensor QoS, as ROS's SensorDataQoS): with a
-        # blocking put, a cut cable to another host filled the router's queue within half a
-        # second and froze the simulation loop inside `put` until the link came back. Lockstep
-        # and speed runs keep every sample (the controller and the repeatability depend on it).
+        # rather than block when a link backs up (sensor QoS, as ROS's SensorDataQoS): a
+        # blocking put waits for room in a congested link's queue, and the simulation loop
+        # with it. Lockstep and speed runs keep every sample (the controller and the
+        # repeatability depend on it).
         drop = cfg.mode == "realtime"
         self.clock_pub = node.publisher(keys.CLOCK, express=cfg.mode != "speed", drop=drop)
         self.pose_pub = node.publisher(keys.POSE, drop=drop)
@@ -317,7 +317,7 @@ class SimNode:
                 self._publish_clock()
                 self._publish_pose()
                 resend = now + self.cfg.lockstep_resend_s
-            node.spin_once(min(left, max(resend - now, 0.0)) if first else left)
+            node.spin_once(min(left, resend - now) if first else left)
         if node.stopping:
             return
         if ready():

@@ -150,8 +150,7 @@ class ControllerNode:
         if prev is not None and msg.header.stamp_ns > prev.header.stamp_ns:
             self._pose_interval_ns = msg.header.stamp_ns - prev.header.stamp_ns
         self.pose = msg
-        if self._pending_ns is not None and msg.header.stamp_ns >= self._pending_ns:
-            self._control()
+        self._answer_pending()
 
     def on_clock(self, msg: Clock, key: str) -> None:
         self._lockstep = msg.mode == "lockstep"
@@ -182,16 +181,18 @@ class ControllerNode:
         if ident == self._path_id:
             return  # the same path again (a latched re-delivery)
         self._path_id = ident
-        first_answer = not self._planner_spoke
         self._planner_spoke = True
-        # The planner's answer that a held lockstep tick awaits?
-        awaited = msg.goal_id == self._awaiting
-        if awaited:
+        if msg.goal_id == self._awaiting:
             self._awaiting = None
-        answer = first_answer or awaited
         self._take_path(msg)
+        # A tick held for the planner (its pose already here) is answered now, if no longer
+        # held; `_control` decides.
+        self._answer_pending()
+
+    def _answer_pending(self) -> None:
+        """Answer the pending tick once the pose of its period has come."""
         pose, pending = self.pose, self._pending_ns
-        if answer and pending is not None and pose is not None and pose.header.stamp_ns >= pending:
+        if pending is not None and pose is not None and pose.header.stamp_ns >= pending:
             self._control()
 
     def _take_path(self, msg: Path) -> None:

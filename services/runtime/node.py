@@ -340,8 +340,8 @@ class Node:
         if self.clock._follow_sim and not self._own_clock:
             self.subscribe(keys.CLOCK, self._on_clock, mode="latest")
         # Diagnostics are a periodic snapshot (the next one supersedes a lost one), so they
-        # drop rather than block when a link backs up: a blocking put here stalled the whole
-        # service behind a congested or cut link.
+        # drop rather than block when a link backs up: a blocking put would hold the service's
+        # loop behind a congested link.
         self._diag_pub = self.publisher(keys.diagnostics(self.service), drop=True)
         self._wall_timers.append(
             Timer(int(self.runtime.diagnostics_period_s * NS_PER_S), self._publish_diagnostics)

@@ -33,7 +33,7 @@ from services.stack.goal import PLANNERS, finite
 from services.stack.stackfile import DEFAULT_STACK, load_stack
 from services.stack.supervise import Stack
 
-LOCKSTEP_START_TIMEOUT_S = 60.0  # wall seconds the world may wait at its start for the goal
+LOCKSTEP_START_TIMEOUT_S = 60.0  # wall seconds the world may wait at its start for a path
 
 
 @dataclass
@@ -139,9 +139,10 @@ def run_mission(
         controller=controller,
     )
     if lockstep:
-        # The world waits at its first period for the goal (the controller holds its first
-        # answer until a goal comes): a slow start-up gets a minute instead of the default
-        # 10 s, so the goal lands at the same simulated instant in every run.
+        # The world waits at its first period for the goal's path (the controller holds its
+        # first answer until the planner's first answer): a slow start-up gets a minute
+        # instead of the default 10 s, so the path takes effect at the same simulated instant
+        # in every run.
         overrides["sim"].append(f"lockstep_start_timeout_s={LOCKSTEP_START_TIMEOUT_S}")
     report = MissionReport(
         success=False,
