@@ -19,6 +19,7 @@ from proto.messages import (
     ControllerStatus,
     CostGrid,
     Diagnostics,
+    HeightGrid,
     LaserScan,
     Message,
     OccupancyGrid,
@@ -77,12 +78,14 @@ CLOCK = Topic("sim", "clock", Clock)
 POSE = Topic("sim", "pose", Odometry)
 SCAN = Topic("sim", "scan", LaserScan)
 CLOUD = Topic("sim", "cloud", PointCloud)
+DEPTH = Topic("sim", "depth", PointCloud)  # forward-down depth camera, sensor frame
 CONTACT = Topic("sim", "contact", ContactEvent)
 GOTO_STATUS = Topic("sim", "goto_status", ControllerStatus)
 # Mapper
 GRID = Topic("mapper", "grid", OccupancyGrid)
 COSTMAP = Topic("mapper", "costmap", CostGrid)
 CIRCLES = Topic("mapper", "circles", CircleSet)
+HEIGHT = Topic("mapper", "height", HeightGrid)
 # Planner
 PATH = Topic("planner", "path", Path)
 PLAN = Service("planner", "plan", PlanRequest, PlanReply)
@@ -98,11 +101,13 @@ TOPICS: Final[tuple[Topic, ...]] = (
     POSE,
     SCAN,
     CLOUD,
+    DEPTH,
     CONTACT,
     GOTO_STATUS,
     GRID,
     COSTMAP,
     CIRCLES,
+    HEIGHT,
     PATH,
     CMD_VEL,
     CONTROLLER_STATUS,

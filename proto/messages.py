@@ -183,6 +183,22 @@ class OccupancyGrid(Message, frozen=True, kw_only=True):
     data: Array
 
 
+class HeightGrid(Message, frozen=True, kw_only=True):
+    """Obstacle heights, float32 (height, width), same geometry as `OccupancyGrid` (and the
+    same extent as the mapper's grid): the top (m above the floor) of the highest occupied voxel
+    of each cell's column within the obstacle band `[band_min_m, band_max_m]`; 0 where the
+    column holds no occupied voxel. Voxels are `voxel_m` tall, so a top is exact to a voxel."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    resolution_m: Positive = 0.05  # cell edge, m
+    origin: Pose2D = msgspec.field(default_factory=Pose2D)  # map pose of cell (0,0)'s corner
+    data: Array
+    band_min_m: NonNegative = 0.0  # m above the floor: lowest voxel's bottom
+    band_max_m: NonNegative = 0.0  # m above the floor: highest voxel's top
+    voxel_m: Positive = 0.05  # voxel height, m
+    source_stamp_ns: Count = 0  # stamp of the occupancy grid this column set projects to
+
+
 class CostGrid(Message, frozen=True, kw_only=True):
     """Nav2 costs, uint8 (height, width), same geometry conventions as `OccupancyGrid`."""
 

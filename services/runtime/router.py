@@ -29,7 +29,14 @@ from proto import keys
 from services.runtime.config import REPO_ROOT
 
 ROUTER_CONFIG = REPO_ROOT / "deploy" / "zenoh" / "router.json5"
-STORED: tuple[keys.Topic, ...] = (keys.GRID, keys.COSTMAP, keys.CIRCLES, keys.GOAL, keys.PATH)
+STORED: tuple[keys.Topic, ...] = (
+    keys.GRID,
+    keys.COSTMAP,
+    keys.CIRCLES,
+    keys.HEIGHT,
+    keys.GOAL,
+    keys.PATH,
+)
 
 
 class LatestStore:
