@@ -11,11 +11,14 @@ a yaw hinge, driven by velocity servos. What it models, and what it does not:
 - A lateral gait sway (default 3 cm at 1.5 Hz) is added to the body-frame lateral velocity while
   walking, so trajectories wobble as a real biped's do. Legs and footsteps are not modelled.
 - A watchdog (default 0.5 s of simulated time) zeroes the command when none arrives.
-- 2D lidar and 3D lidar (16 channels over ±15°, hitting the floor too) cast rays against the
-  static world with `sim.rays.RayCaster`: the same hits as one full-range `mj_multiRay` call,
-  bit for bit, at a fraction of the cost (a compiled kernel running MuJoCo's own ray-geom
-  tests on the few obstacles along each beam). Gaussian range noise comes from a seeded
-  generator, so runs repeat bit for bit.
+- 2D lidar, 3D lidar (16 channels over ±15°, hitting the floor too) and a depth camera
+  looking forward and down at the ground ahead of the feet cast rays against the static
+  world with `sim.rays.RayCaster`: the same hits as one full-range `mj_multiRay` call, bit
+  for bit, at a fraction of the cost (a compiled kernel running MuJoCo's own ray-geom tests
+  on the few obstacles along each beam). Gaussian noise (range noise for the lidars, depth
+  noise growing with the square of depth for the camera) comes from a seeded generator, so
+  runs repeat bit for bit. The robot's own body is excluded from every cast, so
+  it never appears in its sensors.
 
 Time (`time_ns`) is `start_time_s` plus an integer count of physics steps, so periods never
 drift.
@@ -89,6 +92,21 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     cloud_azimuth_step_deg: Pos = 1.0
     cloud_range_max_m: Pos = 20.0
     cloud_noise_m: NonNeg = 0.01
+    # Depth camera looking forward and down at the ground ahead of the feet (like the
+    # RealSense on Digit's pelvis): a pinhole camera, depth along its optical axis.
+    depth_height_m: Pos = 1.0  # optical centre above the floor
+    depth_forward_m: float = 0.15  # ahead of the body axis
+    depth_pitch_deg: Annotated[float, msgspec.Meta(ge=0.0, le=90.0)] = 45.0  # down from level
+    depth_hfov_deg: Annotated[float, msgspec.Meta(gt=0.0, lt=170.0)] = 87.0
+    depth_vfov_deg: Annotated[float, msgspec.Meta(gt=0.0, lt=170.0)] = 58.0
+    depth_width_px: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 64
+    depth_height_px: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 48
+    depth_range_min_m: NonNeg = 0.2
+    depth_range_max_m: Pos = 4.0
+    # Depth noise grows with the square of depth (stereo disparity error):
+    # sigma(z) = depth_noise_m + depth_noise_quad_per_m * z^2
+    depth_noise_m: NonNeg = 0.002
+    depth_noise_quad_per_m: NonNeg = 0.002
 
 
 class Pose(NamedTuple):
@@ -110,6 +128,27 @@ class Contact:
     y: float
     other: str  # obstacle geom name
     depth_m: float  # penetration (positive = overlap)
+
+
+def depth_rays(c: SimConfig) -> FloatArray:
+    """Pinhole pixel rays (rows * cols, 3) in the camera frame, x component 1, row-major
+    from the top-left pixel (y left, z up), through the pixel centres."""
+    half_w = math.tan(math.radians(c.depth_hfov_deg) / 2)
+    half_h = math.tan(math.radians(c.depth_vfov_deg) / 2)
+    u = (np.arange(c.depth_width_px) + 0.5) / c.depth_width_px * 2 - 1  # -1 left .. 1 right
+    v = (np.arange(c.depth_height_px) + 0.5) / c.depth_height_px * 2 - 1  # -1 top .. 1 bottom
+    V, U = np.meshgrid(v, u, indexing="ij")
+    return np.stack([np.ones(U.size), -U.ravel() * half_w, -V.ravel() * half_h], axis=1).astype(
+        np.float64
+    )
+
+
+def depth_ray_range_m(c: SimConfig) -> float:
+    """Casting range of the depth camera: its corner pixel's ray reaches the far depth limit
+    at this distance, plus room for noise."""
+    half_w = math.tan(math.radians(c.depth_hfov_deg) / 2)
+    half_h = math.tan(math.radians(c.depth_vfov_deg) / 2)
+    return c.depth_range_max_m * math.sqrt(1 + half_w**2 + half_h**2) + 0.5
 
 
 def _unique(names: list[str]) -> list[str]:
@@ -161,6 +200,7 @@ def build_spec(world: World, config: SimConfig) -> mujoco.MjSpec:
             mass="{c.mass_kg}" group="{GROUP_ROBOT}" friction="{c.friction} 0.005 0.0001"/>
       <site name="lidar" pos="0 0 {c.lidar_height_m}"/>
       <site name="cloud" pos="0 0 {c.cloud_height_m}"/>
+      <site name="depth" pos="{c.depth_forward_m} 0 {c.depth_height_m}"/>
     </body>
   </worldbody>
   <actuator>
@@ -229,6 +269,7 @@ class Simulator:
         self.robot_geom = self.model.geom("robot").id
         self._lidar_site = self.model.site("lidar").id
         self._cloud_site = self.model.site("cloud").id
+        self._depth_site = self.model.site("depth").id
         self._steps = 0
         self._cmd: tuple[float, float, float] = (0.0, 0.0, 0.0)  # clamped, body frame
         self._cmd_ns: int | None = None  # sim time of the last command (None = never)
@@ -262,6 +303,23 @@ class Simulator:
         self._cloud_dirs_body = np.stack(
             [np.cos(E) * np.cos(A), np.cos(E) * np.sin(A), np.sin(E)], axis=-1
         ).reshape(-1, 3)
+        self.depth_caster = RayCaster(
+            self.model,
+            self.data,
+            depth_ray_range_m(c),
+            (GROUP_OBSTACLE, GROUP_FLOOR),
+            self.robot_body,
+        )
+        # Pixel rays in the camera frame (x forward along the optical axis, y left, z up), each
+        # scaled so its x component is 1: a hit at distance d along the unit ray has depth
+        # d / |ray|, and the point is the ray times its depth.
+        self._depth_rays_cam = depth_rays(c)
+        pitch = math.radians(c.depth_pitch_deg)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        tilt = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])  # Ry(pitch), nose down
+        norms = np.linalg.norm(self._depth_rays_cam, axis=1)
+        self._depth_norms = norms
+        self._depth_dirs_body = (self._depth_rays_cam / norms[:, None]) @ tilt.T
 
     # ------------------------------------------------------------------ time and commands
     @property
@@ -390,6 +448,19 @@ class Simulator:
         p = self._sensor_origin(self._cloud_site)
         return float(p[0]), float(p[1]), float(p[2]), self.pose().yaw
 
+    def depth_pose(self) -> tuple[float, float, float, float, float, float]:
+        """Depth camera pose in map: x, y, z (m), roll, pitch (positive = looking down), yaw
+        (rad); its points are in this frame (x along the optical axis, y left, z up)."""
+        p = self._sensor_origin(self._depth_site)
+        return (
+            float(p[0]),
+            float(p[1]),
+            float(p[2]),
+            0.0,
+            math.radians(self.config.depth_pitch_deg),
+            self.pose().yaw,
+        )
+
     def _world_dirs(self, dirs_body: FloatArray) -> FloatArray:
         yaw = float(self.data.qpos[2])
         c, s = math.cos(yaw), math.sin(yaw)
@@ -426,6 +497,26 @@ class Simulator:
         r = dist + noise
         keep = (dist >= 0) & (r <= c.cloud_range_max_m) & (r > 0)
         return (self._cloud_dirs_body[keep] * r[keep, None]).astype(np.float32)
+
+    def depth_exact(self) -> FloatArray:
+        """Noise-free depth (m, along the optical axis) per pixel, float64 (rows * cols,),
+        row-major from the top-left pixel; -1 where no surface lies within range."""
+        origin = self._sensor_origin(self._depth_site)
+        dist, _ = self.depth_caster.cast(self.data, origin, self._world_dirs(self._depth_dirs_body))
+        return np.where(dist >= 0, dist / self._depth_norms, -1.0)
+
+    def depth(self) -> npt.NDArray[np.float32]:
+        """Depth camera points as float32 (N, 3) in the camera frame (x forward along the
+        optical axis, y left, z up), with depth noise; pixels whose depth lies outside
+        [depth_range_min_m, depth_range_max_m] give no point, as a real camera reports no
+        depth there."""
+        c = self.config
+        z = self.depth_exact()
+        sigma = c.depth_noise_m + c.depth_noise_quad_per_m * z * z
+        noise = self._rng.normal(0.0, 1.0, len(z)) * sigma if sigma.any() else 0.0
+        zn = z + noise
+        keep = (z >= 0) & (zn >= c.depth_range_min_m) & (zn <= c.depth_range_max_m)
+        return (self._depth_rays_cam[keep] * zn[keep, None]).astype(np.float32)
 
     def contacts(self) -> list[Contact]:
         """Current contacts between the robot's body and obstacles."""

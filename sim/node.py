@@ -5,7 +5,8 @@
                   [--config STACK.toml] [--set key=value ...] [--robot R] [--connect EP ...]
 
 Publishes (keys in `proto.keys`): `CLOCK` every control period, `POSE` at `pose_rate_hz`
-(Odometry, velocities in the body frame), `SCAN` at `scan_rate_hz`, `CLOUD` when enabled,
+(Odometry, velocities in the body frame), `SCAN` at `scan_rate_hz`, `CLOUD` and `DEPTH` (the
+depth camera's points in its own frame, with its pose) when enabled,
 `CONTACT` (at most once per control period while the body touches an obstacle) and
 `GOTO_STATUS`. Listens to `CMD_VEL` (body-frame velocities; the watchdog stops the robot 0.5 s
 of simulated time after the last one) and `GOTO` (a straight-line walk by the built-in walker;
@@ -80,6 +81,8 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     scan_rate_hz: Pos = 10.0
     cloud_enabled: bool = False
     cloud_rate_hz: Pos = 5.0
+    depth_enabled: bool = False
+    depth_rate_hz: Pos = 10.0
     lockstep_timeout_s: Pos = 1.0  # wall seconds to wait for each period's command
     lockstep_start_timeout_s: Pos = 10.0  # the same, until a first period has been answered
     lockstep_resend_s: Pos = 0.25  # until then, Clock and pose are resent this often (wall s)
@@ -116,6 +119,7 @@ class SimNode:
             )
         self.scan_ns = _period_ns(cfg.scan_rate_hz, "scan_rate_hz", self.pose_ns)
         self.cloud_ns = _period_ns(cfg.cloud_rate_hz, "cloud_rate_hz", self.pose_ns)
+        self.depth_ns = _period_ns(cfg.depth_rate_hz, "depth_rate_hz", self.pose_ns)
         self.walker = GotoWalker(
             WalkerConfig(speed_mps=cfg.goto_speed_mps, turn_rate_radps=cfg.goto_turn_rate_radps)
         )
@@ -133,6 +137,7 @@ class SimNode:
         self.pose_pub = node.publisher(keys.POSE, drop=drop)
         self.scan_pub = node.publisher(keys.SCAN, drop=drop)
         self.cloud_pub = node.publisher(keys.CLOUD, drop=drop) if cfg.cloud_enabled else None
+        self.depth_pub = node.publisher(keys.DEPTH, drop=drop) if cfg.depth_enabled else None
         self.contact_pub = node.publisher(keys.CONTACT, drop=drop)
         self.goto_pub = node.publisher(keys.GOTO_STATUS, latched=True, drop=drop)
         self.last_cmd: VelocityCommand | None = None
@@ -233,6 +238,19 @@ class SimNode:
             PointCloud(
                 header=self._header("lidar3d"),
                 sensor_pose=Pose3D(x=x, y=y, z=z, yaw=yaw),
+                points=Array.from_numpy(pts, "<f4"),
+            )
+        )
+
+    def _publish_depth(self) -> None:
+        if self.depth_pub is None:
+            return
+        pts = self.sim.depth()
+        x, y, z, roll, pitch, yaw = self.sim.depth_pose()
+        self.depth_pub.put(
+            PointCloud(
+                header=self._header("depth"),
+                sensor_pose=Pose3D(x=x, y=y, z=z, roll=roll, pitch=pitch, yaw=yaw),
                 points=Array.from_numpy(pts, "<f4"),
             )
         )
@@ -349,6 +367,7 @@ class SimNode:
         self._publish_pose()
         self._publish_scan()
         self._publish_cloud()
+        self._publish_depth()
         wall0, sim0 = time.monotonic(), sim.time_ns
         rate_wall, rate_sim = wall0, sim0
         behind_logged = False
@@ -374,6 +393,8 @@ class SimNode:
                 self._publish_scan()
             if rel % self.cloud_ns == 0:
                 self._publish_cloud()
+            if rel % self.depth_ns == 0:
+                self._publish_depth()
             now = time.monotonic()
             if now - rate_wall >= 1.0:
                 node.values["sim_time_s"] = t / NS_PER_S

@@ -231,6 +231,19 @@ class World:
             )
         return out
 
+    def nearest_obstacle(self, point: npt.ArrayLike) -> str:
+        """Name of the obstacle whose surface is nearest to `point` (x, y), "" if none."""
+        q = np.asarray(point, dtype=np.float64).reshape(1, 2)
+        db = _box_sdf(q, self.boxes)[0] if len(self.boxes) else np.empty(0)
+        dc = _cylinder_sdf(q, self.cylinders)[0] if len(self.cylinders) else np.empty(0)
+        if not (len(db) or len(dc)):
+            return ""
+        ib = int(np.argmin(db)) if len(db) else -1
+        ic = int(np.argmin(dc)) if len(dc) else -1
+        if ic < 0 or (ib >= 0 and db[ib] <= dc[ic]):
+            return self.box_names[ib]
+        return self.cylinder_names[ic]
+
     def distance_field(
         self,
         resolution_m: float,

@@ -6,8 +6,14 @@ one more client: the walked trajectory (pose), contacts, the planner's path and 
 controller's status. It ends when the controller reports `reached` for the goal, when the
 planner reports a failure (goal in collision, no path...), or at the timeout. The report gives
 success, reason, times, path length, the least clearance of the walked trajectory to any
-obstacle surface (from the world's exact geometry), contacts, cross-track error, planning time,
-and the MCAP and .rrd paths; the exit code is 0 only on success.
+obstacle surface, contacts, cross-track error, planning time, and the MCAP and .rrd paths; the
+exit code is 0 only on success.
+
+A contact is a collision, and a mission with a collision failed, whatever else happened: its
+report says `success: false`, reason `collision`, and lists the contacts (obstacle geom,
+simulated time, place, depth). The clearance is proved against the world's true geometry
+(`World.distance_to_obstacles`: every box and cylinder of the world file, however low), not
+against the map the robot built, and names the obstacle it was least from.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from services.stack.stackfile import DEFAULT_STACK, load_stack
 from services.stack.supervise import Stack
 
 LOCKSTEP_START_TIMEOUT_S = 60.0  # wall seconds the world may wait at its start for a path
+MAX_LISTED_COLLISIONS = 50  # contact events listed in the report (all are counted)
 
 
 @dataclass
@@ -48,8 +55,13 @@ class MissionReport:
     wall_time_s: float = 0.0
     path_length_m: float = 0.0  # planned path
     walked_length_m: float = 0.0
-    min_clearance_m: float = math.inf  # walked trajectory to obstacle surfaces (robot centre)
-    contacts: int = 0
+    # Least distance (m) from the walked trajectory (robot centre) to the world's true
+    # obstacle surfaces, and where it happened.
+    min_clearance_m: float = math.inf
+    min_clearance_at: tuple[float, float] | None = None  # m, map frame
+    min_clearance_to: str = ""  # the nearest obstacle's name there
+    contacts: int = 0  # contact events (at most one per control period)
+    collisions: list[dict[str, Any]] = field(default_factory=list)  # the first MAX_LISTED
     cross_track_mean_m: float = 0.0
     cross_track_max_m: float = 0.0
     planning_time_ms: float = 0.0
@@ -71,6 +83,7 @@ class MissionReport:
 @dataclass
 class _Watch:
     goal_id: str
+    stop_on_collision: bool = False
     poses: list[tuple[int, float, float]] = field(default_factory=list)
     contacts: list[ContactEvent] = field(default_factory=list)
     paths: list[PathMsg] = field(default_factory=list)
@@ -84,6 +97,9 @@ class _Watch:
 
     def on_contact(self, m: ContactEvent, key: str) -> None:
         self.contacts.append(m)
+        if self.stop_on_collision and self.outcome is None:
+            self.outcome = (False, "collision")
+            self.t_end_ns = m.header.stamp_ns
 
     def on_path(self, m: PathMsg, key: str) -> None:
         if m.goal_id != self.goal_id:
@@ -116,8 +132,12 @@ def run_mission(
     run_dir: Path | None = None,
     convert_rrd: bool = True,
     during: Callable[[Stack], object] | None = None,
+    stop_on_collision: bool = False,
 ) -> MissionReport:
     """Run one mission and return its report (never raises for a failed mission).
+
+    `stop_on_collision` ends the mission at its first contact (it has failed by then) instead
+    of watching on to the goal or the timeout.
 
     `during(stack)`, if given, runs in a thread from the moment the goal is sent (fault
     injection in tests); the mission waits for it before stopping the stack.
@@ -154,7 +174,7 @@ def run_mission(
     )
     report.run_dir = str(run_dir)
     report.mcap = str(launch.mcap_path(run_dir))
-    watch = _Watch(goal_id=f"mission-{time.time_ns()}")
+    watch = _Watch(goal_id=f"mission-{time.time_ns()}", stop_on_collision=stop_on_collision)
     t_wall0 = time.monotonic()
     # Missions are headless: the recording is converted to .rrd afterwards instead of live.
     with Stack(stack, run_dir, overrides, skip=("viz",)) as running:
@@ -191,13 +211,34 @@ def run_mission(
 def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
     assert watch.outcome is not None
     report.success, report.reason = watch.outcome
+    report.contacts = len(watch.contacts)
+    report.collisions = [
+        {
+            "t_s": c.header.stamp_ns / 1e9,
+            "x": c.x,
+            "y": c.y,
+            "other": c.other,
+            "depth_m": c.depth_m,
+        }
+        for c in watch.contacts[:MAX_LISTED_COLLISIONS]
+    ]
+    if watch.contacts:
+        first = watch.contacts[0]
+        names = sorted({c.other for c in watch.contacts})
+        if report.reason != "collision":  # what the mission would have ended with
+            before = "goal reached" if report.success else report.reason
+            report.notes.append(f"without the collision: {before}")
+        report.success = False
+        report.reason = (
+            f"collision: {len(watch.contacts)} contact events with {', '.join(names)}, the first "
+            f"at t={first.header.stamp_ns / 1e9:.2f} s, ({first.x:.2f}, {first.y:.2f})"
+        )
     report.time_s = max(0.0, (watch.t_end_ns - watch.t_goal_ns) / 1e9)
     ok_paths = [p for p in watch.paths if p.status == "ok"]
     if ok_paths:
         report.path_length_m = ok_paths[0].length_m
         report.planning_time_ms = ok_paths[0].planning_time_ms
         report.replans = len(ok_paths) - 1
-    report.contacts = len(watch.contacts)
     if watch.cross_track:
         report.cross_track_mean_m = float(np.mean(watch.cross_track))
         report.cross_track_max_m = float(np.max(watch.cross_track))
@@ -206,7 +247,11 @@ def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
         report.walked_length_m = (
             float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if len(xy) > 1 else 0.0
         )
-        report.min_clearance_m = float(np.min(world.distance_to_obstacles(xy)))
+        d = world.distance_to_obstacles(xy)
+        i = int(np.argmin(d))
+        report.min_clearance_m = float(d[i])
+        report.min_clearance_at = (float(xy[i, 0]), float(xy[i, 1]))
+        report.min_clearance_to = world.nearest_obstacle(xy[i])
         report.final_distance_m = float(
             math.hypot(xy[-1, 0] - report.goal[0], xy[-1, 1] - report.goal[1])
         )
@@ -239,6 +284,7 @@ def run(args: argparse.Namespace) -> int:
         map_mode=args.map,
         stack_path=args.stack,
         convert_rrd=not args.no_rrd,
+        stop_on_collision=args.stop_on_collision,
     )
     if args.json:
         print(report.json())
@@ -249,8 +295,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"  world {r.world}, goal {r.goal}, planner {r.planner}, controller {r.controller}")
         print(f"  time {r.time_s:.1f} s simulated ({r.wall_time_s:.1f} s wall)")
         print(f"  path {r.path_length_m:.2f} m in {r.planning_time_ms:.1f} ms, {r.replans} replans")
-        print(f"  walked {r.walked_length_m:.2f} m, min clearance {r.min_clearance_m:.3f} m")
+        print(
+            f"  walked {r.walked_length_m:.2f} m, min clearance {r.min_clearance_m:.3f} m "
+            f"(true geometry; to {r.min_clearance_to or '-'})"
+        )
         print(f"  contacts {r.contacts}")
+        for c in r.collisions[:10]:
+            print(
+                f"    t={c['t_s']:.2f} s at ({c['x']:.2f}, {c['y']:.2f}): {c['other']}, "
+                f"depth {c['depth_m'] * 1e3:.1f} mm"
+            )
         print(f"  cross-track mean {r.cross_track_mean_m:.3f} m, max {r.cross_track_max_m:.3f} m")
         print(f"  mcap {report.mcap}")
         print(f"  rrd  {report.rrd or '(not converted)'}")
@@ -275,5 +329,10 @@ def register(sub: Any) -> None:
     p.add_argument("--map", choices=("live", "static"), default="live", help="mapper mode")
     p.add_argument("--stack", type=Path, default=DEFAULT_STACK, help="stack file")
     p.add_argument("--no-rrd", action="store_true", help="skip converting the MCAP to .rrd")
+    p.add_argument(
+        "--stop-on-collision",
+        action="store_true",
+        help="end the mission at its first contact (a contact fails it in any case)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)

@@ -53,6 +53,7 @@ class Probe:
         self.goto: list[ControllerStatus] = []
         self.diag: list[Diagnostics] = []
         self.clouds: list[PointCloud] = []
+        self.depths: list[PointCloud] = []
         node.subscribe(keys.POSE, lambda m, k: self.poses.append(m), mode="queue")
         node.subscribe(keys.CLOCK, lambda m, k: self.clocks.append(m), mode="queue")
         node.subscribe(keys.SCAN, lambda m, k: self.scans.append(m), mode="queue")
@@ -60,6 +61,7 @@ class Probe:
         node.subscribe(keys.GOTO_STATUS, lambda m, k: self.goto.append(m), mode="queue")
         node.subscribe(keys.diagnostics("sim"), lambda m, k: self.diag.append(m), mode="queue")
         node.subscribe(keys.CLOUD, lambda m, k: self.clouds.append(m), mode="queue")
+        node.subscribe(keys.DEPTH, lambda m, k: self.depths.append(m), mode="queue")
 
     def spin_until(self, pred: Callable[[], bool], timeout_s: float, what: str) -> None:
         if not self.node.spin(until=pred, timeout_s=timeout_s):
@@ -128,7 +130,7 @@ def test_realtime_sim_publishes_and_obeys_commands_and_the_watchdog(router_endpo
             assert probe.poses[-1].x > 0.1 + 0.25 - 0.02  # face at x = 0.1, radius 0.25
 
 
-def test_goto_walks_to_the_target_and_reports_reached_with_the_3d_lidar_on(
+def test_goto_walks_to_the_target_and_reports_reached_with_the_3d_lidar_and_depth_on(
     router_endpoint: str,
 ) -> None:
     rt = runtime_for(router_endpoint, robot="gt1")
@@ -143,8 +145,18 @@ def test_goto_walks_to_the_target_and_reports_reached_with_the_3d_lidar_on(
             "10",
             "--set",
             "cloud_enabled=true",
+            "--set",
+            "depth_enabled=true",
         ):
-            probe.spin_until(lambda: bool(probe.poses and probe.clouds), 20, "pose and cloud")
+            probe.spin_until(
+                lambda: bool(probe.poses and probe.clouds and probe.depths), 20, "pose and clouds"
+            )
+            depth = probe.depths[-1]
+            assert depth.header.frame_id == "depth"
+            assert depth.sensor_pose.z == pytest.approx(1.0)
+            assert depth.sensor_pose.pitch == pytest.approx(math.radians(45.0))
+            dpts = depth.points.to_numpy((None, 3))
+            assert len(dpts) > 1000 and float(dpts[:, 0].max()) <= 4.0
             cloud = probe.clouds[-1]
             pts = cloud.points.to_numpy((None, 3))
             assert cloud.sensor_pose.z == pytest.approx(1.45)

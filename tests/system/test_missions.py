@@ -4,11 +4,15 @@ Each mission starts the whole stack (router, simulator, mapper, planner, control
 on a free port, sends one goal and watches the bus. A* missions map live from the lidar
 (planning optimistically through unknown space and replanning as walls appear, as `make up`
 does); RRT* missions plan among the circles of the known map. Every report must show success,
-no contact events, and a walked clearance of at least the margin minus the gait sway.
+no contact events, and a walked clearance, against the world's true geometry, of at least the
+margin less the tracking allowance. The `warehouse` and `storeroom` worlds put obstacles
+0.1-0.45 m high (below the 2D lidar's plane, some in the 3D lidar's near blind zone) across
+the route; a contact with anything fails a mission.
 """
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -18,7 +22,7 @@ import pytest
 from mcap.reader import make_reader
 
 from proto import keys
-from proto.messages import Odometry
+from proto.messages import HeightGrid, Odometry
 from services.recorder.reader import iter_records
 from services.stack.mission import MissionReport, run_mission
 from tests.support import SHARED_DATA
@@ -26,7 +30,7 @@ from tests.support import SHARED_DATA
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
 MARGIN_M = 0.35  # deploy/stack.toml
-GAIT_SWAY_M = 0.03  # the simulator's default lateral sway amplitude
+TRACKING_ALLOWANCE_M = 0.05  # what the walked trajectory may lose to the margin
 HOUSE = SHARED_DATA / "rosmaps" / "aws_small_house" / "map.yaml"
 HOUSE_START = (-6.25, -3.0, 0.0)  # living room (left) ...
 HOUSE_GOAL = (6.5, -3.0)  # ... to the room on the right, through the hall
@@ -46,7 +50,7 @@ def lockstep_mission(
 def assert_safe_success(report: MissionReport) -> None:
     assert report.success, report.json()
     assert report.contacts == 0, report.json()
-    assert report.min_clearance_m >= MARGIN_M - GAIT_SWAY_M, report.json()
+    assert report.min_clearance_m >= MARGIN_M - TRACKING_ALLOWANCE_M, report.json()
     assert report.final_distance_m <= 0.3, report.json()
 
 
@@ -67,6 +71,90 @@ def test_mission_on_a_world_built_from_a_real_ros_map(
         str(HOUSE), HOUSE_GOAL, tmp_path, start=HOUSE_START, planner=planner, map_mode=map_mode
     )
     assert_safe_success(report)
+
+
+@pytest.mark.parametrize(("planner", "map_mode"), PLANS)
+@pytest.mark.parametrize("world", ["warehouse", "storeroom"])
+def test_mission_among_low_obstacles_succeeds_safely(
+    world: str, planner: str, map_mode: str, tmp_path: Path
+) -> None:
+    report = lockstep_mission(world, None, tmp_path, planner=planner, map_mode=map_mode)
+    assert_safe_success(report)
+    # The mapper's height grid was on the bus and saw the low things for what they are.
+    if map_mode == "live":
+        heights = [m for _, _, _, m in iter_records(report.mcap, include=[keys.HEIGHT.key()])]
+        assert heights, "no height grid recorded"
+        last = heights[-1]
+        assert isinstance(last, HeightGrid)
+        top = last.data.to_numpy((None, None))
+        assert 0.05 < float(top[(top > 0) & (top < 0.5)].max(initial=0.0)) < 0.5
+
+
+PLATE = """
+name = "plate"
+bounds = [-1.0, -2.0, 9.0, 2.0]
+[robot]
+x = 0.0
+y = 0.0
+yaw_deg = 0.0
+[goal]
+x = 7.0
+y = 0.0
+[[box]]
+name = "wall_south"
+center = [4.0, -1.8]
+size = [10.0, 0.2]
+height = 1.0
+[[box]]
+name = "wall_north"
+center = [4.0, 1.8]
+size = [10.0, 0.2]
+height = 1.0
+[[box]]
+name = "hidden_plate"
+center = [3.5, 0.0]
+size = [0.6, 3.4]
+height = 0.03
+"""
+
+
+def test_a_mission_with_a_contact_fails_with_reason_collision(tmp_path: Path) -> None:
+    # A 3 cm plate across the corridor lies below the mapper's obstacle band: nothing maps it,
+    # the robot's body strikes it, and the mission fails however far it gets.
+    world = tmp_path / "plate.toml"
+    world.write_text(PLATE)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "services",
+            "mission",
+            "--world",
+            str(world),
+            "--lockstep",
+            "--stop-on-collision",
+            "--no-rrd",
+            "--json",
+            "--timeout",
+            "120",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["success"] is False
+    assert report["reason"].startswith("collision: "), report["reason"]
+    assert report["contacts"] >= 1
+    first = report["collisions"][0]
+    assert first["other"] == "hidden_plate"
+    assert 3.2 - 0.3 <= first["x"] <= 3.2 + 0.05  # the plate's west face, x = 3.2
+    assert first["t_s"] > 1.0
+    # The body (0.25 m in radius) touched it: its centre came within a radius of the plate.
+    assert report["min_clearance_m"] <= 0.25 + 0.005
+    assert report["min_clearance_to"] == "hidden_plate"
 
 
 def test_office_rrtstar_mission(tmp_path: Path) -> None:

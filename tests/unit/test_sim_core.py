@@ -359,3 +359,75 @@ def test_place_puts_the_robot_at_rest_anywhere() -> None:
     assert sim.pose().x == pytest.approx(-1.0, abs=1e-9)
     x, y, _, _ = sim.lidar_pose()
     assert (x, y) == pytest.approx((-1.0, 1.5))
+
+
+LOW_BOX = """
+[robot]
+x = 0.0
+y = 0.0
+[[box]]
+name = "low_box"
+center = [1.6, 0.3]
+size = [0.4, 0.6]
+height = 0.2
+"""
+
+
+def _camera_to_map(sim: Simulator, pts: np.ndarray) -> np.ndarray:
+    """Depth points (camera frame) in the map frame, with the camera pose the sim reports."""
+    from services.mapper.occupancy import rotation_rpy
+
+    x, y, z, roll, pitch, yaw = sim.depth_pose()
+    return pts.astype(np.float64) @ rotation_rpy(roll, pitch, yaw).T + np.array([x, y, z])
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.5])
+def test_depth_camera_points_lie_on_the_true_surfaces(yaw: float) -> None:
+    cfg = SimConfig(depth_noise_m=0.0, depth_noise_quad_per_m=0.0)
+    world = parse_world(LOW_BOX, "low.toml")
+    sim = Simulator(world, cfg, start=(0.0, 0.0, yaw))
+    pts = sim.depth()
+    assert pts.dtype == np.float32 and pts.shape == (cfg.depth_width_px * cfg.depth_height_px, 3)
+    w = _camera_to_map(sim, pts)
+    # Every point is on the floor (z = 0) or on the low box's surface (float32 rounding).
+    on_floor = np.abs(w[:, 2]) < 1e-5
+    box_d = world.distance_to_obstacles(w[:, :2])
+    on_box = (np.abs(box_d) < 1e-5) & (w[:, 2] <= 0.2 + 1e-5) | (
+        (np.abs(w[:, 2] - 0.2) < 1e-5) & (box_d <= 1e-5)
+    )
+    assert (on_floor | on_box).all()
+    # The camera looks at the ground ahead of the feet: from ~0.3 m to a few metres ahead.
+    x, y, *_ = sim.depth_pose()
+    ahead = (w[:, 0] - x) * math.cos(yaw) + (w[:, 1] - y) * math.sin(yaw)
+    assert 0.2 < ahead.min() < 0.6 and ahead.max() > 3.0
+    # Depth (along the optical axis) stays within the camera's range.
+    assert pts[:, 0].min() >= cfg.depth_range_min_m and pts[:, 0].max() <= cfg.depth_range_max_m
+    if yaw == 0.0:
+        # The low box lies 1.6 m ahead, below the 2D lidar's plane: the camera sees its top.
+        assert (np.abs(w[:, 2] - 0.2) < 1e-5).sum() > 20
+
+
+def test_depth_camera_never_sees_the_robot_and_matches_mujocos_own_cast() -> None:
+    # The camera sits inside the body's cylinder; its rays must pass through the body.
+    cfg = SimConfig()
+    assert math.hypot(cfg.depth_forward_m, 0.0) < cfg.radius_m
+    sim = Simulator(parse_world(LOW_BOX, "low.toml"), cfg, start=(0.2, -0.1, 0.4))
+    origin = np.array(sim.data.site_xpos[sim.model.site("depth").id])
+    dirs = sim._world_dirs(sim._depth_dirs_body)
+    d_fast, g_fast = sim.depth_caster.cast(sim.data, origin, dirs)
+    d_ref, g_ref = sim.depth_caster.cast(sim.data, origin, dirs, reference=True)
+    assert d_fast.tobytes() == d_ref.tobytes() and g_fast.tobytes() == g_ref.tobytes()
+    assert sim.robot_geom not in set(g_fast.tolist())
+    assert (g_fast >= 0).all()  # the floor is everywhere below the camera
+
+
+def test_depth_noise_grows_with_depth_and_repeats_with_the_seed() -> None:
+    world = parse_world(LOW_BOX, "low.toml")
+    clean = Simulator(world, SimConfig(depth_noise_m=0.0, depth_noise_quad_per_m=0.0)).depth()
+    a = Simulator(world, SimConfig(seed=3)).depth()
+    b = Simulator(world, SimConfig(seed=3)).depth()
+    assert a.tobytes() == b.tobytes()
+    assert a.shape == clean.shape  # no pixel is near a range limit in this scene
+    err = a[:, 0].astype(np.float64) - clean[:, 0]
+    near, far = clean[:, 0] < 1.0, clean[:, 0] > 2.0
+    assert np.std(err[far]) > 2 * np.std(err[near]) > 0
