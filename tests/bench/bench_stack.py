@@ -29,6 +29,11 @@ MISSIONS: list[tuple[str, tuple[float, float] | None, str, str]] = [
     ("forest", None, "astar", "live"),
     ("forest", None, "rrtstar", "static"),
     ("corridor", None, "astar", "live"),
+    # Obstacles 0.1-0.45 m high across the route, below the 2D lidar's plane.
+    ("warehouse", None, "astar", "live"),
+    ("warehouse", None, "rrtstar", "static"),
+    ("storeroom", None, "astar", "live"),
+    ("storeroom", None, "rrtstar", "static"),
 ]
 MARGIN_M = 0.35
 RES_M = 0.05
