@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "services.stack.goal",
     "services.stack.mission",
     "services.replay.cli",
+    "services.export.cli",
     "services.mapper.cli",
     "services.planner.cli",
     "sim.cli",

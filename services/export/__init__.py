@@ -1,0 +1,1 @@
+"""Exports of footpath recordings to other tools' formats (Foxglove)."""
