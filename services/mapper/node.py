@@ -2,8 +2,21 @@
 
 Static mode (`map_file` set): loads the map once and publishes all three, latched, so a planner
 that starts late fetches them at once. Live mode (`map_file` empty): integrates the
-simulator's scans (keys.SCAN) and clouds (keys.CLOUD) into a log-odds grid and republishes the
-three products at most every `publish_period_s` (stack clock), only when something changed.
+simulator's 2-D scans (keys.SCAN), 3-D lidar clouds (keys.CLOUD) and depth-camera clouds
+(keys.DEPTH) into a height-aware voxel grid (`voxels.VoxelGrid`: a beam clears only the voxels
+it passes through, so the 2-D scan no longer erases what lies below its plane) and republishes
+the three products, which are built from the grid's 2-D projection, at most every
+`publish_period_s` (stack clock), only when something changed.
+
+Every grid publish also publishes the height grid (keys.HEIGHT, latched): per cell the top of
+the highest occupied voxel, 0 where none. A static map file has no heights, so in static mode
+every occupied cell gets the band's top (an obstacle of unknown height is never one to step
+over) and every other cell 0.
+
+Bad sensor data never stops the mapper and never reaches the map: non-finite, absurd (beyond
+`absurd_range_m`, or behind the depth camera), too near and malformed points, empty clouds and
+unusable sensor poses are counted in the diagnostics' values (`<source>_<kind>`, source one of
+scan, cloud, depth) and logged once per source and kind.
 
 Live mode plans through unknown space optimistically: unknown cells travel as -1 in the grid
 and cost `live_unknown_cost` (default 0, free) in the cost grid, while the inflation of known
@@ -18,16 +31,26 @@ circles may grow into it (`static_circles_into_unknown`), which takes fewer circ
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Sequence
 from typing import Literal
 
 import msgspec
+import numpy as np
 
 from proto import keys
-from proto.messages import NO_INFORMATION, Header, LaserScan, PointCloud
+from proto.arrays import Array
+from proto.messages import (
+    NO_INFORMATION,
+    Header,
+    HeightGrid,
+    LaserScan,
+    PointCloud,
+    Pose2D,
+)
 from services.mapper.maps import GridMap, InvalidMap, from_message, load_map, to_message
-from services.mapper.occupancy import LogOddsGrid, LogOddsParams
+from services.mapper.occupancy import LogOddsParams
 from services.mapper.products import (
     SafetySettings,
     build_circles,
@@ -35,6 +58,7 @@ from services.mapper.products import (
     circle_message,
     cost_message,
 )
+from services.mapper.voxels import VoxelGrid, VoxelStats
 from services.runtime.config import ConfigError
 from services.runtime.node import Node
 from services.runtime.service import service_main
@@ -77,14 +101,22 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     p_min: float = 0.12
     p_max: float = 0.97
     keep_before_hit_m: float = 0.1
+    # Height band of the voxel grid (m above the floor): floor + epsilon up to the robot's top.
+    band_min_m: float = 0.05
+    band_max_m: float = 1.65
+    voxel_m: float = 0.05  # voxel height
+    graze_tol_m: float = 0.03  # rays this far over a top voxel's recorded surface spare it
+    min_observed_voxels: int = 1  # fewer observed voxels (and no obstacle): column unknown
     use_scan: bool = True
     use_cloud: bool = True
+    use_depth: bool = True
     scan_max_range_m: float = 20.0
     no_return_clear_m: float = 5.0
-    cloud_z_min_m: float = 0.1  # obstacle band: above the floor ...
-    cloud_z_max_m: float = 1.6  # ... below the robot's top
     cloud_max_range_m: float = 10.0
     cloud_min_range_m: float = 0.3  # nearer points are the robot itself
+    depth_max_range_m: float = 4.0  # the depth camera's useful range
+    depth_min_range_m: float = 0.2
+    absurd_range_m: float = 1000.0  # points farther than this are sensor garbage, not free rays
     publish_period_s: float = 0.5
     # Live mode: on start, take up the last map this robot's mapper published, if the bus
     # still has it (the router keeps it) and it has this grid's extent: a restarted mapper
@@ -123,24 +155,39 @@ class Mapper:
         self.grid_pub = node.publisher(keys.GRID, latched=True)
         self.cost_pub = node.publisher(keys.COSTMAP, latched=True)
         self.circle_pub = node.publisher(keys.CIRCLES, latched=True)
+        self.height_pub = node.publisher(keys.HEIGHT, latched=True)
         self.dirty = False
-        self.live: LogOddsGrid | None = None
-        self.scans = 0
-        self.clouds = 0
+        self.live: VoxelGrid | None = None
+        self.inserted = {"scan": 0, "cloud": 0, "depth": 0}
+        self._logged: set[tuple[str, str]] = set()  # (source, kind) already logged
         # Stamp of the newest scan or cloud in the live grid: the map's products carry it, so
         # readers know how old the map's content is (a mapper that lags behind its sensors
         # publishes maps that look old, not fresh).
         self.data_stamp_ns = 0
 
-    def publish(self, grid: GridMap, stamp_ns: int = 0) -> None:
-        """Publish grid, cost grid and circles computed from `grid`, stamped `stamp_ns`
-        (default: the newest sensor data in a live grid, else now)."""
+    def publish(self, grid: GridMap, heights: np.ndarray, stamp_ns: int = 0) -> None:
+        """Publish grid, height grid, cost grid and circles computed from `grid` (and its
+        float32 heights), stamped `stamp_ns` (default: the newest sensor data in a live grid,
+        else now)."""
         t0 = time.perf_counter()
         stamp = stamp_ns or self.data_stamp_ns or self.node.clock.now_ns()
         grid_msg = self.grid_pub.put(to_message(grid, Header(stamp_ns=stamp)))
+        src = grid_msg.header.stamp_ns
+        c = self.cfg
+        self.height_pub.put(
+            HeightGrid(
+                header=Header(stamp_ns=stamp),
+                resolution_m=grid.resolution_m,
+                origin=Pose2D(x=grid.origin_x, y=grid.origin_y, yaw=grid.origin_yaw),
+                data=Array.from_numpy(np.ascontiguousarray(heights, np.float32), dtype="<f4"),
+                band_min_m=c.band_min_m,
+                band_max_m=c.band_max_m,
+                voxel_m=c.voxel_m,
+                source_stamp_ns=src,
+            )
+        )
         costs = build_costs(grid, self.settings)
         t1 = time.perf_counter()
-        src = grid_msg.header.stamp_ns
         self.cost_pub.put(
             cost_message(grid, costs, self.settings.cost_method, Header(stamp_ns=stamp), src)
         )
@@ -166,58 +213,131 @@ class Mapper:
 
     # -- live mode -------------------------------------------------------------------------
 
+    def _bad(self, source: str, kind: str, n: float, detail: str = "") -> None:
+        """Count `n` bad readings of one kind; log the first time a source shows it."""
+        key = f"{source}_{kind}"
+        v = self.node.values
+        v[key] = v.get(key, 0.0) + n
+        if (source, kind) not in self._logged:
+            self._logged.add((source, kind))
+            log.warning("%s: %s (counted in %s, logged once)%s", source, kind, key, detail)
+
+    def _account(self, source: str, s: VoxelStats, stamp_ns: int) -> None:
+        if s.pose_rejected:
+            self._bad(source, "pose_rejected", 1, ": sensor pose not finite or off the map")
+            return
+        for kind in ("invalid", "absurd", "too_near", "outside_grid"):
+            n = getattr(s, kind)
+            if n:
+                self._bad(source, kind, n)
+        v = self.node.values
+        for kind in ("no_return", "outside_band"):
+            v[f"{source}_{kind}"] = v.get(f"{source}_{kind}", 0.0) + getattr(s, kind)
+        self.inserted[source] += 1
+        v[f"{source}s"] = float(self.inserted[source])
+        if s.rays:
+            self.dirty = True
+        self.data_stamp_ns = max(self.data_stamp_ns, stamp_ns)
+
     def on_scan(self, msg: LaserScan, key: str) -> None:
         assert self.live is not None
         c = self.cfg
+        if math.prod(msg.ranges.shape) == 0:
+            self._bad("scan", "empty", 1)
+            return
+        try:
+            ranges = msg.ranges.to_numpy((None,))
+        except ValueError as exc:
+            self._bad("scan", "malformed", 1, f": {exc}")
+            return
+        p = msg.sensor_pose
         s = self.live.insert_scan(
-            msg.ranges.to_numpy((None,)),
+            ranges,
             msg.angle_min_rad,
             msg.angle_increment_rad,
             msg.range_min_m,
             msg.range_max_m,
-            msg.sensor_pose.x,
-            msg.sensor_pose.y,
-            msg.sensor_pose.yaw,
+            (p.x, p.y, p.z, p.roll, p.pitch, p.yaw),
             max_range_m=c.scan_max_range_m,
             no_return_clear_m=c.no_return_clear_m,
         )
-        self.scans += 1
-        self.dirty = True
-        self.data_stamp_ns = max(self.data_stamp_ns, msg.header.stamp_ns)
-        v = self.node.values
-        v["scans"] = float(self.scans)
-        v["scan_invalid"] = v.get("scan_invalid", 0.0) + s.invalid
-        v["scan_no_return"] = v.get("scan_no_return", 0.0) + s.no_return
+        self._account("scan", s, msg.header.stamp_ns)
 
-    def on_cloud(self, msg: PointCloud, key: str) -> None:
+    def _insert_cloud(
+        self, source: str, msg: PointCloud, max_m: float, min_m: float, forward: bool
+    ) -> None:
         assert self.live is not None
-        c = self.cfg
+        if math.prod(msg.points.shape) == 0:
+            self._bad(source, "empty", 1)
+            return
+        try:
+            pts = msg.points.to_numpy((None, 3))
+        except ValueError as exc:
+            self._bad(source, "malformed", 1, f": {exc}")
+            return
         p = msg.sensor_pose
         s = self.live.insert_cloud(
-            msg.points.to_numpy((None, 3)),
+            pts,
             (p.x, p.y, p.z, p.roll, p.pitch, p.yaw),
-            c.cloud_z_min_m,
-            c.cloud_z_max_m,
-            max_range_m=c.cloud_max_range_m,
-            min_range_m=c.cloud_min_range_m,
+            max_range_m=max_m,
+            min_range_m=min_m,
+            absurd_range_m=max(self.cfg.absurd_range_m, max_m),
+            forward_only=forward,
         )
-        self.clouds += 1
-        self.dirty = True
-        self.data_stamp_ns = max(self.data_stamp_ns, msg.header.stamp_ns)
-        v = self.node.values
-        v["clouds"] = float(self.clouds)
-        v["cloud_invalid"] = v.get("cloud_invalid", 0.0) + s.invalid
-        v["cloud_outside_band"] = v.get("cloud_outside_band", 0.0) + s.outside_band
+        self._account(source, s, msg.header.stamp_ns)
+
+    def on_cloud(self, msg: PointCloud, key: str) -> None:
+        c = self.cfg
+        self._insert_cloud("cloud", msg, c.cloud_max_range_m, c.cloud_min_range_m, False)
+
+    def on_depth(self, msg: PointCloud, key: str) -> None:
+        c = self.cfg
+        self._insert_cloud("depth", msg, c.depth_max_range_m, c.depth_min_range_m, True)
 
     def on_timer(self, now_ns: int) -> None:
         if self.dirty and self.live is not None:
             self.dirty = False
-            self.publish(self.live.to_gridmap(source="live"))
+            t0 = time.perf_counter()
+            grid = self.live.to_gridmap(source="live")
+            heights = self.live.heights()
+            self.node.values["project_ms"] = (time.perf_counter() - t0) * 1e3
+            self.publish(grid, heights)
 
 
-def restore_live_map(node: Node, grid: LogOddsGrid, timeout_s: float) -> int:
-    """Seed `grid` from the latest `OccupancyGrid` on the bus; returns that map's stamp (ns),
-    0 when nothing was restored (then the first publish is stamped now)."""
+def _restored_heights(
+    node: Node, grid: VoxelGrid, stamp_ns: int, timeout_s: float
+) -> np.ndarray | None:
+    """The height grid published with the map of stamp `stamp_ns`, if the bus has it and it
+    fits this grid (extent, band and voxels); None otherwise."""
+    try:
+        msg = node.fetch(keys.HEIGHT, timeout_s=timeout_s)
+    except Exception as exc:  # no router, session closing: restore without heights
+        log.warning("no height grid to restore: %s", exc)
+        return None
+    if msg is None:
+        return None
+    fits = (
+        msg.source_stamp_ns == stamp_ns
+        and msg.data.shape == (grid.height, grid.width)
+        and abs(msg.band_min_m - grid.band_min_m) < 1e-6
+        and abs(msg.band_max_m - grid.band_max_m) < 1e-6
+        and abs(msg.voxel_m - grid.voxel_m) < 1e-6
+    )
+    if not fits:
+        log.info("the height grid on the bus does not belong to that map: obstacles fill the band")
+        return None
+    try:
+        return msg.data.to_numpy((grid.height, grid.width)).astype(np.float32)
+    except ValueError as exc:
+        log.warning("not restoring the height grid on the bus: %s", exc)
+        return None
+
+
+def restore_live_map(node: Node, grid: VoxelGrid, timeout_s: float) -> int:
+    """Seed `grid` from the latest `OccupancyGrid` (and the `HeightGrid` published with it) on
+    the bus; returns that map's stamp (ns), 0 when nothing was restored (then the first
+    publish is stamped now). Obstacle columns come back up to their published height (the
+    whole band without one), free ones as weakly free (`VoxelGrid.restore`)."""
     try:
         msg = node.fetch(keys.GRID, timeout_s=timeout_s)
     except Exception as exc:  # no router, session closing: start from an empty map
@@ -240,9 +360,14 @@ def restore_live_map(node: Node, grid: LogOddsGrid, timeout_s: float) -> int:
     if not same:
         log.info("the map on the bus has another extent than this live grid: not restored")
         return 0
-    n = grid.restore(prev.occupancy)
+    heights = _restored_heights(node, grid, msg.header.stamp_ns, timeout_s)
+    n = grid.restore(prev.occupancy, heights)
     node.values["restored_cells"] = float(n)
-    log.info("restored the last published map from the bus: %d observed cells", n)
+    log.info(
+        "restored the last published map from the bus: %d observed cells, %s",
+        n,
+        "with its heights" if heights is not None else "obstacles filling the band",
+    )
     return msg.header.stamp_ns
 
 
@@ -262,17 +387,26 @@ def setup(node: Node, cfg: MapperConfig) -> None:
             grid.height,
             grid.resolution_m,
         )
-        mapper.publish(grid)
+        occupied = grid.occupied(cfg.occupied_threshold)
+        mapper.publish(grid, np.where(occupied, cfg.band_max_m, 0.0).astype(np.float32))
         return
     try:
-        mapper.live = LogOddsGrid(
+        mapper.live = VoxelGrid(
             round(cfg.width_m / cfg.resolution_m),
             round(cfg.height_m / cfg.resolution_m),
             cfg.resolution_m,
             cfg.origin_x,
             cfg.origin_y,
-            LogOddsParams(p_hit=cfg.p_hit, p_miss=cfg.p_miss, p_min=cfg.p_min, p_max=cfg.p_max),
+            band_min_m=cfg.band_min_m,
+            band_max_m=cfg.band_max_m,
+            voxel_m=cfg.voxel_m,
+            params=LogOddsParams(
+                p_hit=cfg.p_hit, p_miss=cfg.p_miss, p_min=cfg.p_min, p_max=cfg.p_max
+            ),
             keep_before_hit_m=cfg.keep_before_hit_m,
+            graze_tol_m=cfg.graze_tol_m,
+            occupied_threshold=cfg.occupied_threshold,
+            min_observed_voxels=cfg.min_observed_voxels,
         )
     except ValueError as exc:
         raise ConfigError(f"mapper live grid: {exc}") from None
@@ -283,10 +417,12 @@ def setup(node: Node, cfg: MapperConfig) -> None:
         node.subscribe(keys.SCAN, mapper.on_scan, mode="queue", depth=50)
     if cfg.use_cloud:
         node.subscribe(keys.CLOUD, mapper.on_cloud, mode="queue", depth=10)
+    if cfg.use_depth:
+        node.subscribe(keys.DEPTH, mapper.on_depth, mode="queue", depth=10)
     node.every(cfg.publish_period_s, mapper.on_timer)
     # An empty (all unknown) or restored map at once, so late planners see the live grid's
     # extent; a restored one keeps its stamp, as its content is that old.
-    mapper.publish(mapper.live.to_gridmap(source="live"), restored_stamp_ns)
+    mapper.publish(mapper.live.to_gridmap(source="live"), mapper.live.heights(), restored_stamp_ns)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,5 +1,6 @@
-"""The mapper as real processes on a real router: static map serving, live scans and clouds,
-and the `footpath map` command."""
+"""The mapper as real processes on a real router: static map serving (with its height grid),
+live scans, clouds and depth clouds into the height-aware grid and the height grid, bad sensor
+data counted, and the `footpath map` command."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from proto import keys
 from proto.arrays import Array
@@ -19,6 +21,9 @@ from proto.messages import (
     LETHAL_OBSTACLE,
     CircleSet,
     CostGrid,
+    Diagnostics,
+    Header,
+    HeightGrid,
     LaserScan,
     OccupancyGrid,
     PointCloud,
@@ -28,6 +33,7 @@ from services.mapper.maps import from_message, load_map
 from services.runtime.node import Node
 from tests import support
 from tests.support import python_process, stop_process, wait_for
+from tests.unit.test_mapper_voxels import depth_camera_points
 
 
 def _fetch_all(node: Node, timeout_s: float = 20.0) -> dict[str, object]:
@@ -75,6 +81,13 @@ def test_static_map_is_served_to_late_joiners(router_endpoint, shared_data):
         assert costs.source_stamp_ns == grid.header.stamp_ns
         assert circles.method == "thesis" and circles.margin_m == 0.35
         assert circles.centers.to_numpy((None, 2)).shape[0] == circles.radii.shape[0] > 0
+        # A map file has no heights: its obstacles stand to the band's top, the rest is 0.
+        with Node("mapwait2", support.runtime_for(router_endpoint)) as node:
+            hg = node.fetch(keys.HEIGHT, timeout_s=10)
+        assert isinstance(hg, HeightGrid) and hg.source_stamp_ns == grid.header.stamp_ns
+        h = hg.data.to_numpy((10, 10))
+        assert (h[expected.occupied()] == hg.band_max_m).all() and hg.band_max_m == 1.65
+        assert (h[~expected.occupied()] == 0).all()
     finally:
         assert stop_process(proc) == 0
 
@@ -182,6 +195,112 @@ def _live_mode_builds_the_map(router_endpoint):
         assert c[outside[1], outside[0]] == 0  # unknown is plannable in live mode
         assert (c == LETHAL_OBSTACLE).any()
         assert products_of(circles)[-1].radii.shape[0] > 0
+    finally:
+        assert stop_process(proc) == 0
+
+
+def test_live_mode_maps_a_low_box_from_depth_clouds_and_publishes_its_height():
+    with support.router() as router_endpoint:
+        _depth_into_height_grid(router_endpoint)
+
+
+def _depth_into_height_grid(router_endpoint):
+    proc = python_process(
+        [
+            "-m",
+            "services.mapper",
+            "--connect",
+            router_endpoint,
+            "--set",
+            "width_m=10.0",
+            "--set",
+            "height_m=10.0",
+            "--set",
+            "publish_period_s=0.2",
+        ]
+    )
+    try:
+        with Node("depthfeed", support.runtime_for(router_endpoint)) as node:
+            grids: list[OccupancyGrid] = []
+            heights: list[HeightGrid] = []
+            diags: list[Diagnostics] = []
+            node.subscribe(keys.GRID, lambda m, k: grids.append(m), mode="queue", fetch_latest=True)
+            node.subscribe(keys.HEIGHT, lambda m, k: heights.append(m), mode="queue")
+            node.subscribe(keys.diagnostics("mapper"), lambda m, k: diags.append(m), mode="queue")
+            depth_pub = node.publisher(keys.DEPTH)
+            scan_pub = node.publisher(keys.SCAN)
+            node.spin(until=lambda: bool(grids), timeout_s=30)
+            # A 0.2 m box 1.2-1.6 m ahead of a camera 1 m up pitched 50 deg down, and a 2-D
+            # scan 0.5 m up that passes over it to a wall 3 m away.
+            box = (1.2, -0.2, 1.6, 0.2, 0.2)
+            cam = (0.0, 0.0, 1.0, 0.0, math.radians(50), 0.0)
+            pts = depth_camera_points([box], cam, cols=160, rows=120)
+            depth = PointCloud(
+                header=Header(stamp_ns=1_000),
+                sensor_pose=Pose3D(x=0.0, y=0.0, z=1.0, pitch=math.radians(50)),
+                points=Array.from_numpy(pts, dtype="<f4"),
+            )
+            scan = LaserScan(
+                header=Header(stamp_ns=2_000),
+                sensor_pose=Pose3D(x=0.0, y=0.0, z=0.5),
+                angle_min_rad=-0.5,
+                angle_increment_rad=0.01,
+                range_min_m=0.05,
+                range_max_m=20.0,
+                ranges=Array.from_numpy(np.full(101, 3.0), dtype="<f4"),
+            )
+            bad = np.array([[np.nan, 0, 0], [1e30, 0, 0], [-1.0, 0.0, 0.0]], np.float32)
+            garbage = PointCloud(
+                sensor_pose=Pose3D(z=1.0), points=Array.from_numpy(bad, dtype="<f4")
+            )
+            empty = PointCloud(points=Array.from_numpy(np.zeros((0, 3)), dtype="<f4"))
+            off_map = PointCloud(
+                sensor_pose=Pose3D(x=500.0, z=1.0), points=Array.from_numpy(pts, dtype="<f4")
+            )
+            for msg in (garbage, empty, off_map):
+                depth_pub.put(msg)
+
+            def box_seen() -> bool:
+                depth_pub.put(depth)
+                scan_pub.put(scan)
+                node.spin_once(0.2)
+                if not grids or not heights:
+                    return False
+                g = from_message(grids[-1])
+                ix, iy = g.world_to_cell((1.4, 0.0))
+                h = heights[-1].data.to_numpy((200, 200))
+                return bool(g.occupancy[iy, ix] >= 50 and h[iy, ix] > 0)
+
+            wait_for(box_seen, 30, "the depth camera's low box in the grid and the height grid")
+            for _ in range(20):  # the scan keeps sweeping over the box
+                scan_pub.put(scan)
+                node.spin_once(0.05)
+            stamp = grids[-1].header.stamp_ns
+            node.spin(
+                until=lambda: (
+                    any(h.source_stamp_ns > stamp for h in heights)
+                    and any("depth_absurd" in d.values for d in diags)
+                ),
+                timeout_s=10,
+            )
+        g = from_message(grids[-1])
+        hg = heights[-1]
+        assert hg.source_stamp_ns == grids[-1].header.stamp_ns
+        assert (hg.band_min_m, hg.band_max_m, hg.voxel_m) == (0.05, 1.65, 0.05)
+        assert (hg.origin.x, hg.origin.y, hg.resolution_m) == (-5.0, -5.0, 0.05)
+        h = hg.data.to_numpy((200, 200))
+        ix, iy = g.world_to_cell((1.4, 0.0))
+        assert g.occupancy[iy, ix] >= 50 and 0.2 <= h[iy, ix] <= 0.25 + 1e-6
+        # The floor before the box and the scan's room: known free, height 0.
+        fx, fy = g.world_to_cell((0.9, 0.0))
+        assert 0 <= g.occupancy[fy, fx] < 50 and h[fy, fx] == 0
+        wx, wy = g.world_to_cell((2.99, 0.0))
+        assert g.occupancy[wy, wx] >= 50 and h[wy, wx] == pytest.approx(0.55)
+        assert ((h > 0) == (g.occupancy >= 50)).all()
+        # The bad clouds were counted, not mapped.
+        v = diags[-1].values
+        assert v["depth_invalid"] >= 1 and v["depth_absurd"] >= 2
+        assert v["depth_empty"] >= 1 and v["depth_pose_rejected"] >= 1
     finally:
         assert stop_process(proc) == 0
 
