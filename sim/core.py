@@ -1,16 +1,31 @@
 """The simulator's pure core: a Digit-sized walker in MuJoCo with lidars, no Zenoh, no I/O.
 
 `Simulator(world, config)` builds a MuJoCo model from a `World` with the model-editing API
-(`mujoco.MjSpec`): a 1.6 m, 48 kg collision cylinder of 0.25 m radius on planar x/y slides and
-a yaw hinge, driven by velocity servos. What it models, and what it does not:
+(`mujoco.MjSpec`). The `walker` setting picks the robot:
 
-- Commands are body-frame velocities (vx, vy, wz), like Digit's `action-move`, clamped to the
-  configured limits. The setpoint is ramped at bounded accelerations (a walker cannot change
-  speed or turn instantly), and the servos push with bounded force, so walls stop the body:
-  contact is resolved by MuJoCo, never by teleporting.
-- A lateral gait sway (default 3 cm at 1.5 Hz) is added to the body-frame lateral velocity while
-  walking, so trajectories wobble as a real biped's do. Legs and footsteps are not modelled.
-- A watchdog (default 0.5 s of simulated time) zeroes the command when none arrives.
+- `stepping`: a Digit-sized biped on feet. `sim.biped` (an angular-momentum linear inverted
+  pendulum over footsteps placed one step ahead, see there) gives the pelvis (CoM) and both
+  soles; MuJoCo holds the robot as kinematic bodies (pelvis and torso capsules, thigh and shin
+  capsules per leg, box soles of 0.2 x 0.1 m), each on a free joint whose position is set from
+  the model every physics step, followed by `mj_kinematics` and `mj_collision` (no
+  integration: the reduced-order model is the robot's dynamics). Joints rather than mocap
+  bodies because MuJoCo never collides mocap bodies with static geoms, and the contacts are
+  the point: a sole or a leg touching an obstacle is a `Contact` naming the part and the
+  geom. The robot's parts do not collide with each other nor with the floor. Pelvis or torso
+  pressed into an obstacle pushes the CoM back out and stops its motion into it (a wall stops
+  the body); soles and legs only report. Touchdowns accumulate in `footsteps`; the gait state,
+  capture point and stopping distance are in `walker_state()`. When the watchdog trips, the
+  walker makes a capture stop (the setpoint drops to zero at once and the footstep controller
+  brings it to rest in the steps it needs); `watchdog_stop` holds the prediction made then.
+- `cylinder` (kept for comparison): a 1.6 m, 48 kg collision cylinder of 0.25 m radius on
+  planar x/y slides and a yaw hinge driven by velocity servos behind a setpoint ramped at
+  bounded accelerations; the servos push with bounded force, so walls stop the body (contact
+  resolved by MuJoCo). A lateral sway (default 3 cm at 1.5 Hz) is added to the body-frame
+  lateral velocity while walking. Legs and footsteps are not modelled.
+
+Both: commands are body-frame velocities (vx, vy, wz), like Digit's `action-move`, clamped to
+the configured limits; the pose is the pelvis's in `map`; a watchdog (default 0.5 s of
+simulated time) zeroes the command when none arrives.
 - 2D lidar, 3D lidar (16 channels over ±15°, hitting the floor too) and a depth camera
   looking forward and down at the ground ahead of the feet cast rays against the static
   world with `sim.rays.RayCaster`: the same hits as one full-range `mj_multiRay` call, bit
@@ -28,13 +43,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated, NamedTuple
+from typing import Annotated, Literal, NamedTuple
 
 import msgspec
 import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from sim.biped import Biped, BipedConfig, FootPose, Side, StopPrediction
 from sim.rays import RayCaster
 from sim.world import World
 
@@ -46,6 +62,14 @@ NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 GROUP_OBSTACLE = 0  # static obstacles
 GROUP_FLOOR = 1
 GROUP_ROBOT = 2
+WalkerKind = Literal["stepping", "cylinder"]
+# The stepping robot's parts: MuJoCo body = geom name = the part a contact names.
+LEG_PARTS = ("thigh", "shin")
+PARTS = (
+    "pelvis",
+    "torso",
+    *(f"{side}_{part}" for side in ("left", "right") for part in (*LEG_PARTS, "foot")),
+)
 
 
 class SimConfigError(ValueError):
@@ -59,6 +83,15 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     control_period_s: Pos = 0.05  # one lockstep period (the controller runs at 20 Hz)
     seed: int = 0  # sensor noise generator
     start_time_s: NonNeg = 0.0  # simulated time at the start, a whole number of control periods
+    walker: WalkerKind = "cylinder"  # the robot: a biped on feet, or the planar cylinder
+    gait: BipedConfig = msgspec.field(default_factory=BipedConfig)  # the stepping walker
+    # Stepping robot's envelope (capsules within the 0.25 m footprint; legs hip to ankle)
+    hip_width_m: Pos = 0.2  # between the hip joints
+    thigh_length_m: Pos = 0.45
+    shin_length_m: Pos = 0.45
+    leg_radius_m: Pos = 0.06
+    ankle_height_m: Pos = 0.08  # ankle joint above the sole's bottom
+    sole_thickness_m: Pos = 0.04
     # Body (Digit-sized)
     mass_kg: Pos = 48.0
     radius_m: Pos = 0.25  # collision cylinder
@@ -69,7 +102,7 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     vx_max: float = 1.0  # m/s
     vy_max: NonNeg = 0.3  # m/s, either side
     wz_max: NonNeg = 0.8  # rad/s, either way
-    # Setpoint acceleration limits (how fast the walker changes gait speed)
+    # Cylinder: setpoint acceleration limits (how fast the walker changes gait speed)
     accel_lin_mps2: Pos = 1.0
     accel_yaw_radps2: Pos = 2.0
     # Velocity servos: tracking time constant and the largest acceleration their force allows
@@ -128,6 +161,33 @@ class Contact:
     y: float
     other: str  # obstacle geom name
     depth_m: float  # penetration (positive = overlap)
+    part: str = "body"  # robot part: "body" (the cylinder) or one of PARTS
+    z: float = 0.0  # m, contact point height
+
+
+@dataclass(frozen=True)
+class FootstepEvent:
+    """A sole's touchdown (stepping walker)."""
+
+    side: Side
+    x: float  # m, sole centre, map frame
+    y: float
+    yaw: float  # rad
+    stamp_ns: int  # simulated time of the touchdown
+
+
+class WalkerState(NamedTuple):
+    """The gait now, and what stopping would take (map frame, SI units)."""
+
+    walker: WalkerKind
+    mode: str  # stepping: standing | starting | walking; cylinder: standing | walking
+    stance: str  # left | right | double (both feet down) | none (cylinder)
+    capture_x: float  # m, instantaneous capture point CoM + v / w (cylinder: where it stops)
+    capture_y: float
+    stop_distance_m: float  # farthest the pelvis gets from here when stopping now
+    rest_x: float  # m, where it comes to rest when stopping now
+    rest_y: float
+    step_phase: float  # 0..1 through the current step (0 when not walking)
 
 
 def depth_rays(c: SimConfig) -> FloatArray:
@@ -161,15 +221,71 @@ def _unique(names: list[str]) -> list[str]:
     return out
 
 
-def build_spec(world: World, config: SimConfig) -> mujoco.MjSpec:
-    """The MuJoCo model of `world` with the robot at the origin (its pose lives in qpos)."""
-    c = config
+def _sites_xml(c: SimConfig) -> str:
+    return f"""
+      <site name="lidar" pos="0 0 {c.lidar_height_m}"/>
+      <site name="cloud" pos="0 0 {c.cloud_height_m}"/>
+      <site name="depth" pos="{c.depth_forward_m} 0 {c.depth_height_m}"/>"""
+
+
+def _robot_xml(c: SimConfig) -> str:
+    if c.walker == "cylinder":
+        half_h = c.height_m / 2
+        return f"""
+    <body name="robot" pos="0 0 0">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="y" type="slide" axis="0 1 0"/>
+      <joint name="yaw" type="hinge" axis="0 0 1"/>
+      <geom name="robot" type="cylinder" size="{c.radius_m} {half_h}" pos="0 0 {half_h}"
+            mass="{c.mass_kg}" group="{GROUP_ROBOT}" friction="{c.friction} 0.005 0.0001"/>
+      {_sites_xml(c)}
+    </body>"""
+    # Stepping: kinematic parts, each on a free joint posed from the biped model. They collide
+    # with obstacles (contype 1 meets the obstacles' conaffinity 1) but not with each other
+    # nor with the floor (conaffinity 0, and the floor has contype 0).
+    g = c.gait
+    H = g.com_height_m
+    top = c.height_m - 0.16  # the torso capsule's top cap reaches the robot's height
+    robot = f'group="{GROUP_ROBOT}" contype="1" conaffinity="0" mass="1"'
+    leg = ""
+    for side in ("left", "right"):
+        for part, length in (("thigh", c.thigh_length_m), ("shin", c.shin_length_m)):
+            leg += f"""
+    <body name="{side}_{part}"><freejoint/>
+      <geom name="{side}_{part}" type="capsule" size="{c.leg_radius_m} {length / 2}" {robot}/>
+    </body>"""
+        leg += f"""
+    <body name="{side}_foot"><freejoint/>
+      <geom name="{side}_foot" type="box" {robot}
+            size="{g.sole_length_m / 2} {g.sole_width_m / 2} {c.sole_thickness_m / 2}"/>
+    </body>"""
+    return f"""
+    <body name="robot" pos="0 0 0"><freejoint/>
+      <geom name="pelvis" type="capsule" size="0.12" {robot}
+            fromto="0 {-c.hip_width_m / 2} {H} 0 {c.hip_width_m / 2} {H}"/>
+      <geom name="torso" type="capsule" size="0.16" {robot}
+            fromto="0 0 {H + 0.2} 0 0 {top}"/>
+      {_sites_xml(c)}
+    </body>{leg}"""
+
+
+def _actuator_xml(c: SimConfig) -> str:
     kv_lin = c.mass_kg / c.servo_time_constant_s
     inertia_z = 0.5 * c.mass_kg * c.radius_m**2
     kv_yaw = inertia_z / (c.servo_time_constant_s / 2.5)  # stiffer: rubbing a wall must not spin it
     f_lin = c.mass_kg * c.servo_max_accel_mps2
     f_yaw = inertia_z * 16.0  # 16 rad/s² of authority; the setpoint ramp is the real limit
-    half_h = c.height_m / 2
+    return f"""<actuator>
+    <velocity name="vx" joint="x" kv="{kv_lin}" forcelimited="true" forcerange="{-f_lin} {f_lin}"/>
+    <velocity name="vy" joint="y" kv="{kv_lin}" forcelimited="true" forcerange="{-f_lin} {f_lin}"/>
+    <velocity name="wz" joint="yaw" kv="{kv_yaw}" forcelimited="true"
+              forcerange="{-f_yaw} {f_yaw}"/>
+  </actuator>"""
+
+
+def build_spec(world: World, config: SimConfig) -> mujoco.MjSpec:
+    """The MuJoCo model of `world` with the robot at the origin (its pose lives in qpos)."""
+    c = config
     # The floor is a thin box rather than an infinite plane: mj_multiRay drops geoms whose
     # bounding sphere lies beyond its cutoff, and a plane's bounding radius is 0. It sits in
     # a static body of its own: a geom that collides with nothing is left out of its body's
@@ -192,23 +308,9 @@ def build_spec(world: World, config: SimConfig) -> mujoco.MjSpec:
       <geom name="floor" type="box" size="{fx} {fy} 0.05" pos="{fcx} {fcy} -0.05"
             group="{GROUP_FLOOR}" contype="0" conaffinity="0"/>
     </body>
-    <body name="robot" pos="0 0 0">
-      <joint name="x" type="slide" axis="1 0 0"/>
-      <joint name="y" type="slide" axis="0 1 0"/>
-      <joint name="yaw" type="hinge" axis="0 0 1"/>
-      <geom name="robot" type="cylinder" size="{c.radius_m} {half_h}" pos="0 0 {half_h}"
-            mass="{c.mass_kg}" group="{GROUP_ROBOT}" friction="{c.friction} 0.005 0.0001"/>
-      <site name="lidar" pos="0 0 {c.lidar_height_m}"/>
-      <site name="cloud" pos="0 0 {c.cloud_height_m}"/>
-      <site name="depth" pos="{c.depth_forward_m} 0 {c.depth_height_m}"/>
-    </body>
+    {_robot_xml(c)}
   </worldbody>
-  <actuator>
-    <velocity name="vx" joint="x" kv="{kv_lin}" forcelimited="true" forcerange="{-f_lin} {f_lin}"/>
-    <velocity name="vy" joint="y" kv="{kv_lin}" forcelimited="true" forcerange="{-f_lin} {f_lin}"/>
-    <velocity name="wz" joint="yaw" kv="{kv_yaw}" forcelimited="true"
-              forcerange="{-f_yaw} {f_yaw}"/>
-  </actuator>
+  {_actuator_xml(c) if c.walker == "cylinder" else ""}
 </mujoco>"""
     spec = mujoco.MjSpec.from_string(xml)
     wb = spec.worldbody
@@ -263,10 +365,31 @@ class Simulator:
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
         x0, y0, yaw0 = start if start is not None else world.start
-        self.data.qpos[:3] = [x0, y0, yaw0]
-        mujoco.mj_forward(self.model, self.data)
         self.robot_body = self.model.body("robot").id
-        self.robot_geom = self.model.geom("robot").id
+        self.stepping = c.walker == "stepping"
+        self.footsteps: list[FootstepEvent] = []  # every touchdown so far (stepping)
+        # The watchdog's capture stop: (sim time of the trip, the prediction made then).
+        self.watchdog_stop: tuple[int, StopPrediction] | None = None
+        self._was_tripped = True
+        self._quat = np.zeros(4)
+        if self.stepping:
+            try:
+                self.biped: Biped | None = Biped(c.gait, c.timestep_s, x0, y0, yaw0)
+            except ValueError as exc:
+                raise SimConfigError(str(exc)) from exc
+            m = self.model
+            self.part_geoms = {int(m.geom(n).id): n for n in PARTS}
+            self.robot_geom = int(m.geom("pelvis").id)
+            self._qadr = {
+                name: int(m.jnt_qposadr[m.body(name).jntadr[0]]) for name in ("robot", *PARTS[2:])
+            }
+            self._pose_robot()
+        else:
+            self.biped = None
+            self.robot_geom = int(self.model.geom("robot").id)
+            self.part_geoms = {self.robot_geom: "body"}
+            self.data.qpos[:3] = [x0, y0, yaw0]
+            mujoco.mj_forward(self.model, self.data)
         self._lidar_site = self.model.site("lidar").id
         self._cloud_site = self.model.site("cloud").id
         self._depth_site = self.model.site("depth").id
@@ -360,12 +483,17 @@ class Simulator:
     def place(self, x: float, y: float, yaw: float) -> None:
         """Put the robot at rest at (x, y, yaw) (map frame), e.g. to start another run; the
         command is cleared and the watchdog tripped until the next one."""
-        self.data.qpos[:3] = [x, y, yaw]
-        self.data.qvel[:] = 0.0
-        self.data.ctrl[:] = 0.0
         self._setpoint = (0.0, 0.0, 0.0)
         self._cmd, self._cmd_ns = (0.0, 0.0, 0.0), None
         self._sway_scale = 0.0
+        self._was_tripped = True
+        if self.biped is not None:
+            self.biped.place(x, y, yaw)
+            self._pose_robot()
+            return
+        self.data.qpos[:3] = [x, y, yaw]
+        self.data.qvel[:] = 0.0
+        self.data.ctrl[:] = 0.0
         mujoco.mj_forward(self.model, self.data)
 
     def step_period(self, cmd: tuple[float, float, float] | None = None) -> Pose:
@@ -390,6 +518,9 @@ class Simulator:
             self._physics_step()
 
     def _physics_step(self) -> None:
+        if self.biped is not None:
+            self._walk_step()
+            return
         # Plain floats and precomputed constants: this runs 100 times per simulated second,
         # and numpy's per-call overhead on 3-vectors would cost more than the MuJoCo step.
         now_ns = self.start_ns + self._steps * self.step_ns
@@ -421,8 +552,180 @@ class Simulator:
         mujoco.mj_step(self.model, self.data)
         self._steps += 1
 
+    # ------------------------------------------------------------------ stepping walker
+    def _walk_step(self) -> None:
+        b = self.biped
+        assert b is not None
+        now_ns = self.start_ns + self._steps * self.step_ns
+        tripped = self._cmd_ns is None or now_ns - self._cmd_ns > self._watchdog_ns
+        if tripped and not self._was_tripped and b.mode != "standing":
+            self.watchdog_stop = (now_ns, b.stop_prediction())
+        self._was_tripped = tripped
+        # A tripped watchdog makes a capture stop: no ramp, the footsteps that stop it soonest.
+        fs = b.step((0.0, 0.0, 0.0) if tripped else self._cmd, capture=tripped)
+        self._steps += 1
+        if fs is not None:
+            self.footsteps.append(
+                FootstepEvent(
+                    fs.side, fs.x, fs.y, fs.yaw, self.start_ns + self._steps * self.step_ns
+                )
+            )
+            b.footsteps.clear()
+        self._pose_robot()
+        self._push_out()
+
+    def _set_free(
+        self, name: str, x: float, y: float, z: float, qw: float, qz_: tuple[float, float, float]
+    ) -> None:
+        a = self._qadr[name]
+        q = self.data.qpos
+        q[a], q[a + 1], q[a + 2] = x, y, z
+        q[a + 3], q[a + 4], q[a + 5], q[a + 6] = qw, qz_[0], qz_[1], qz_[2]
+
+    def _segment(
+        self, name: str, p0: tuple[float, float, float], p1: tuple[float, float, float]
+    ) -> None:
+        """Pose a capsule (axis = its body's z) between p0 and p1, p0 the upper end."""
+        dx, dy, dz = p0[0] - p1[0], p0[1] - p1[1], p0[2] - p1[2]
+        n = math.sqrt(dx * dx + dy * dy + dz * dz)
+        ux, uy, uz = dx / n, dy / n, dz / n
+        # The shortest rotation taking +z to u: q = (1 + uz, -uy, ux, 0), normalised; u
+        # points up the leg (a capsule is symmetric), far from its singularity at u = -z.
+        qn = math.sqrt((1 + uz) ** 2 + uy * uy + ux * ux)
+        self._set_free(
+            name,
+            (p0[0] + p1[0]) / 2,
+            (p0[1] + p1[1]) / 2,
+            (p0[2] + p1[2]) / 2,
+            (1 + uz) / qn,
+            (-uy / qn, ux / qn, 0.0),
+        )
+
+    def _pose_robot(self) -> None:
+        """Every part's pose from the biped model, then MuJoCo's kinematics and collisions."""
+        b = self.biped
+        assert b is not None
+        c = self.config
+        yaw = b.yaw
+        self._set_free("robot", b.cx, b.cy, 0.0, math.cos(yaw / 2), (0.0, 0.0, math.sin(yaw / 2)))
+        cy_, sy_ = math.cos(yaw), math.sin(yaw)
+        hip_z = c.gait.com_height_m - 0.05
+        l1, l2 = c.thigh_length_m, c.shin_length_m
+        for side, foot in b.foot_poses().items():
+            sign = 1.0 if side == "left" else -1.0
+            fz = foot.z + c.sole_thickness_m / 2
+            self._set_free(
+                f"{side}_foot",
+                foot.x,
+                foot.y,
+                fz,
+                math.cos(foot.yaw / 2),
+                (0.0, 0.0, math.sin(foot.yaw / 2)),
+            )
+            half = sign * c.hip_width_m / 2
+            hip = (b.cx - sy_ * half, b.cy + cy_ * half, hip_z)
+            ankle = (foot.x, foot.y, foot.z + c.ankle_height_m)
+            knee = _knee(hip, ankle, l1, l2, math.cos(foot.yaw), math.sin(foot.yaw))
+            self._segment(f"{side}_thigh", hip, knee)
+            self._segment(f"{side}_shin", knee, ankle)
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_collision(self.model, self.data)
+
+    def _push_out(self) -> None:
+        """Pelvis or torso inside an obstacle: move the robot (CoM and feet together) back out
+        along the deepest contact's normal, so a wall stops the body. The gait's state
+        relative to its feet is kept: changing the CoM's velocity instead would leave a
+        state the footstep limits cannot capture, and the pendulum would fall."""
+        b = self.biped
+        assert b is not None
+        d = self.data
+        best = None
+        for i in range(d.ncon):
+            con = d.contact[i]
+            g1, g2 = int(con.geom1), int(con.geom2)
+            part = self.part_geoms.get(g1) or self.part_geoms.get(g2)
+            if part not in ("pelvis", "torso") or con.dist >= 0:
+                continue
+            if best is None or con.dist < best[0]:
+                sign = -1.0 if g1 in self.part_geoms else 1.0  # frame[0:3] points geom1 -> geom2
+                best = (float(con.dist), sign * float(con.frame[0]), sign * float(con.frame[1]))
+        if best is None:
+            return
+        depth, nx, ny = -best[0], best[1], best[2]
+        n = math.hypot(nx, ny)
+        if n < 1e-9:
+            return
+        b.shift(nx / n * depth, ny / n * depth)
+
+    def walker_state(self) -> WalkerState:
+        """The gait, the capture point and what stopping now would take."""
+        b = self.biped
+        if b is not None:
+            pred = b.stop_prediction()
+            xi = b.capture_point()
+            stance = b.stance if b.mode == "walking" else "double"
+            phase = b.k / b.n_step if b.mode == "walking" else 0.0
+            return WalkerState(
+                "stepping",
+                b.mode,
+                stance,
+                xi[0],
+                xi[1],
+                pred.distance_m,
+                pred.rest_x,
+                pred.rest_y,
+                phase,
+            )
+        p = self.pose()
+        # The cylinder's setpoint ramps down at the acceleration limit: v^2 / 2a along v.
+        speed = math.hypot(p.vx, p.vy)
+        dist = speed * speed / (2 * self.config.accel_lin_mps2)
+        c, s = math.cos(p.yaw), math.sin(p.yaw)
+        ux, uy = (
+            ((c * p.vx - s * p.vy) / speed, (s * p.vx + c * p.vy) / speed)
+            if speed > 0
+            else (0.0, 0.0)
+        )
+        rx, ry = p.x + ux * dist, p.y + uy * dist
+        mode = "walking" if speed > 1e-3 or abs(p.wz) > 1e-3 else "standing"
+        return WalkerState("cylinder", mode, "none", rx, ry, dist, rx, ry, 0.0)
+
+    def feet(self) -> dict[Side, FootPose]:
+        """Both soles now (stepping walker; empty for the cylinder)."""
+        return self.biped.foot_poses() if self.biped is not None else {}
+
+    def feet_clearance(self) -> float:
+        """Least planar distance (m) from the soles' outlines to an obstacle (stepping walker;
+        +inf for the cylinder, which has no feet)."""
+        if self.biped is None:
+            return math.inf
+        g = self.config.gait
+        hl, hw = g.sole_length_m / 2, g.sole_width_m / 2
+        pts = []
+        for f in self.biped.foot_poses().values():
+            c, s = math.cos(f.yaw), math.sin(f.yaw)
+            for u, v in (
+                (hl, hw),
+                (hl, 0),
+                (hl, -hw),
+                (0, -hw),
+                (-hl, -hw),
+                (-hl, 0),
+                (-hl, hw),
+                (0, hw),
+            ):
+                pts.append((f.x + c * u - s * v, f.y + s * u + c * v))
+        return float(self.world.distance_to_obstacles(np.array(pts)).min())
+
     # ------------------------------------------------------------------ state and sensors
+    def _yaw(self) -> float:
+        return self.biped.yaw if self.biped is not None else float(self.data.qpos[2])
+
     def pose(self) -> Pose:
+        b = self.biped
+        if b is not None:
+            bvx, bvy = b.body_velocity()
+            return Pose(x=b.cx, y=b.cy, yaw=b.yaw, vx=bvx, vy=bvy, wz=b.wz)
         q, v = self.data.qpos, self.data.qvel
         yaw = float(q[2])
         c, s = math.cos(yaw), math.sin(yaw)
@@ -462,7 +765,7 @@ class Simulator:
         )
 
     def _world_dirs(self, dirs_body: FloatArray) -> FloatArray:
-        yaw = float(self.data.qpos[2])
+        yaw = self._yaw()
         c, s = math.cos(yaw), math.sin(yaw)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return dirs_body @ R.T
@@ -519,21 +822,27 @@ class Simulator:
         return (self._depth_rays_cam[keep] * zn[keep, None]).astype(np.float32)
 
     def contacts(self) -> list[Contact]:
-        """Current contacts between the robot's body and obstacles."""
+        """Current contacts between the robot (any part) and obstacles."""
         d = self.data
+        parts = self.part_geoms
         out: list[Contact] = []
         for i in range(d.ncon):
             con = d.contact[i]
             g1, g2 = int(con.geom1), int(con.geom2)
-            if self.robot_geom not in (g1, g2):
+            if g1 in parts:
+                part, other = parts[g1], g2
+            elif g2 in parts:
+                part, other = parts[g2], g1
+            else:
                 continue
-            other = g2 if g1 == self.robot_geom else g1
             out.append(
                 Contact(
                     x=float(con.pos[0]),
                     y=float(con.pos[1]),
                     other=self.model.geom(other).name,
                     depth_m=float(-con.dist),
+                    part=part,
+                    z=float(con.pos[2]),
                 )
             )
         return out
@@ -542,3 +851,29 @@ class Simulator:
         """Distance (m) from the robot's centre to the nearest obstacle surface (exact)."""
         p = self.pose()
         return float(self.world.distance_to_obstacles(np.array([[p.x, p.y]]))[0])
+
+
+def _knee(
+    hip: tuple[float, float, float],
+    ankle: tuple[float, float, float],
+    l1: float,
+    l2: float,
+    fx: float,
+    fy: float,
+) -> tuple[float, float, float]:
+    """Two-link leg: the knee for thigh `l1` and shin `l2` (m) from hip to ankle, bent
+    towards the foot's forward direction (fx, fy); a straight leg where out of reach."""
+    dx, dy, dz = ankle[0] - hip[0], ankle[1] - hip[1], ankle[2] - hip[2]
+    d = math.sqrt(dx * dx + dy * dy + dz * dz)
+    ux, uy, uz = dx / d, dy / d, dz / d
+    d = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2)
+    a = (l1 * l1 - l2 * l2 + d * d) / (2 * d)  # along the hip-ankle line
+    b = math.sqrt(max(l1 * l1 - a * a, 0.0))  # off it, forward
+    dot = fx * ux + fy * uy
+    nx, ny, nz = fx - dot * ux, fy - dot * uy, -dot * uz
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz) or 1.0
+    return (
+        hip[0] + a * ux + b * nx / nn,
+        hip[1] + a * uy + b * ny / nn,
+        hip[2] + a * uz + b * nz / nn,
+    )
