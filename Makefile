@@ -13,6 +13,11 @@ $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev,bench]'
+	@# Graphviz renders `footpath graph --png`; as root, install it from the system's packages.
+	@command -v dot >/dev/null || { [ "$$(id -u)" = 0 ] && \
+		{ apt-get install -y -qq graphviz >/dev/null 2>&1 || \
+		  { apt-get update -qq && apt-get install -y -qq graphviz >/dev/null; }; } || \
+		echo "note: install graphviz for 'footpath graph --png'"; }
 	$(PY) -m services.warmup  # compile the JIT kernels into numba's cache once
 	touch $(STAMP)
 

@@ -2,15 +2,20 @@
 
 Every chunk is a single `[a-z0-9_]+` word. A `Topic` binds a producer and a topic name to the
 message type carried there, so a subscriber (or the recorder) can decode any key strictly into
-its registered type. Diagnostics use the topic name `diagnostics` under any producer, and
-liveliness tokens use `alive`; both are spelled here too.
+its registered type, and declares how it is delivered: latched or not (the last sample kept on
+the bus for late joiners, by its publisher and by the router's store), `reliable` (Zenoh's
+BLOCK congestion control: a slow link slows the publisher, nothing is dropped) or `sensor`
+(DROP in real time, like ROS's sensor QoS, BLOCK in lockstep and speed runs), recorded or not,
+and which security roles may publish it (none named = any member). Which node publishes and
+subscribes to what is declared in `proto.graph`. Diagnostics use the topic name `diagnostics`
+under any producer, and liveliness tokens use `alive`; both are spelled here too.
 """
 
 from __future__ import annotations
 
 import re
 from dataclasses import dataclass
-from typing import Final
+from typing import Final, Literal
 
 from proto.messages import (
     CircleSet,
@@ -48,16 +53,32 @@ def check_chunk(chunk: str, what: str = "chunk") -> str:
     return chunk
 
 
+Delivery = Literal["reliable", "sensor"]
+ClockMode = Literal["realtime", "speed", "lockstep"]
+
+
 @dataclass(frozen=True)
 class Topic:
-    """A producer/topic pair and the message type its samples carry."""
+    """A producer/topic pair, the message type its samples carry, and its delivery."""
 
     producer: str
     name: str
     type: type[Message]
+    latched: bool = False  # last sample kept for late joiners (publisher and router store)
+    delivery: Delivery = "reliable"
+    recorded: bool = True  # the recorder writes it to MCAP
+    publishers: tuple[str, ...] = ()  # security roles allowed to publish; () = any member
 
     def key(self, robot: str = DEFAULT_ROBOT) -> str:
         return f"{ROOT}/{check_chunk(robot, 'robot')}/{self.producer}/{self.name}"
+
+    def drops(self, clock_mode: ClockMode) -> bool:
+        """Whether samples are dropped rather than block the publisher under congestion."""
+        return self.delivery == "sensor" and clock_mode == "realtime"
+
+    def pattern(self) -> str:
+        """Key expression of this topic for every robot."""
+        return f"{ROOT}/*/{self.producer}/{self.name}"
 
 
 @dataclass(frozen=True)
@@ -74,27 +95,28 @@ class Service:
 
 
 # Simulator
-CLOCK = Topic("sim", "clock", Clock)
-POSE = Topic("sim", "pose", Odometry)
-SCAN = Topic("sim", "scan", LaserScan)
-CLOUD = Topic("sim", "cloud", PointCloud)
-DEPTH = Topic("sim", "depth", PointCloud)  # forward-down depth camera, sensor frame
-CONTACT = Topic("sim", "contact", ContactEvent)
-GOTO_STATUS = Topic("sim", "goto_status", ControllerStatus)
+CLOCK = Topic("sim", "clock", Clock, delivery="sensor")
+POSE = Topic("sim", "pose", Odometry, delivery="sensor")
+SCAN = Topic("sim", "scan", LaserScan, delivery="sensor")
+CLOUD = Topic("sim", "cloud", PointCloud, delivery="sensor")
+DEPTH = Topic("sim", "depth", PointCloud, delivery="sensor")  # forward-down depth camera
+CONTACT = Topic("sim", "contact", ContactEvent, delivery="sensor")
+GOTO_STATUS = Topic("sim", "goto_status", ControllerStatus, latched=True, delivery="sensor")
 # Mapper
-GRID = Topic("mapper", "grid", OccupancyGrid)
-COSTMAP = Topic("mapper", "costmap", CostGrid)
-CIRCLES = Topic("mapper", "circles", CircleSet)
-HEIGHT = Topic("mapper", "height", HeightGrid)
+GRID = Topic("mapper", "grid", OccupancyGrid, latched=True)
+COSTMAP = Topic("mapper", "costmap", CostGrid, latched=True)
+CIRCLES = Topic("mapper", "circles", CircleSet, latched=True)
+HEIGHT = Topic("mapper", "height", HeightGrid, latched=True)
 # Planner
-PATH = Topic("planner", "path", Path)
+PATH = Topic("planner", "path", Path, latched=True, publishers=("cli", "planner"))
 PLAN = Service("planner", "plan", PlanRequest, PlanReply)
 # Controller
-CMD_VEL = Topic("controller", "cmd_vel", VelocityCommand)
+CMD_VEL = Topic("controller", "cmd_vel", VelocityCommand, publishers=("controller",))
 CONTROLLER_STATUS = Topic("controller", "status", ControllerStatus)
 # Navigation requests from users (CLI, mission runner)
-GOAL = Topic("nav", "goal", PositionGoal)
-GOTO = Topic("nav", "goto", PositionGoal)  # straight-line walk executed by the simulator
+GOAL = Topic("nav", "goal", PositionGoal, latched=True, publishers=("cli", "planner"))
+# Straight-line walk executed by the simulator: it moves the robot, so it is guarded as goals are.
+GOTO = Topic("nav", "goto", PositionGoal, publishers=("cli", "planner"))
 
 TOPICS: Final[tuple[Topic, ...]] = (
     CLOCK,
@@ -124,8 +146,8 @@ _BY_SUFFIX: Final[dict[tuple[str, str], type[Message]]] = {
 
 
 def diagnostics(producer: str) -> Topic:
-    """The diagnostics topic of one service."""
-    return Topic(check_chunk(producer, "service"), DIAGNOSTICS_NAME, Diagnostics)
+    """The diagnostics topic of one service (1 Hz; dropped rather than block, in any mode)."""
+    return Topic(check_chunk(producer, "service"), DIAGNOSTICS_NAME, Diagnostics, delivery="sensor")
 
 
 def alive_key(robot: str, service: str) -> str:

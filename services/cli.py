@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "services.runtime.status",
     "services.stack.goal",
     "services.stack.mission",
+    "services.stack.graph",
     "services.replay.cli",
     "services.export.cli",
     "services.mapper.cli",

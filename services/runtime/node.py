@@ -34,7 +34,7 @@ from typing import Any, Generic, Literal, TypeVar
 import msgspec
 import zenoh
 
-from proto import codec, keys
+from proto import codec, graph, keys
 from proto.keys import Service, Topic
 from proto.messages import Clock, Diagnostics, Header, Message
 from services.runtime.clock import NS_PER_S, StackClock, Timer
@@ -390,9 +390,23 @@ class Node:
 
     # ---------------------------------------------------------------- wiring
     def publisher(
-        self, topic: Topic, *, latched: bool = False, express: bool = False, drop: bool = False
+        self,
+        topic: Topic,
+        *,
+        latched: bool | None = None,
+        express: bool = False,
+        drop: bool = False,
     ) -> Publisher[Any]:
-        pub: Publisher[Any] = Publisher(self, topic, latched=latched, express=express, drop=drop)
+        """A publisher of `topic`; `latched` defaults to the topic's declaration. A declared
+        service may only publish what `proto.graph` lists for it (`GraphError`)."""
+        graph.check_publish(self.service, topic)
+        pub: Publisher[Any] = Publisher(
+            self,
+            topic,
+            latched=topic.latched if latched is None else latched,
+            express=express,
+            drop=drop,
+        )
         self._pubs.append(pub)
         return pub
 
@@ -406,7 +420,9 @@ class Node:
         fetch_latest: bool = False,
         robot: str | None = None,
     ) -> Subscription[Any]:
-        """Subscribe to `topic` of `robot` (default: this node's robot)."""
+        """Subscribe to `topic` of `robot` (default: this node's robot); a declared service
+        may only read what `proto.graph` lists for it (`GraphError`)."""
+        graph.check_read(self.service, topic)
         key = topic.key(robot or self.robot)
         sub: Subscription[Any] = Subscription(
             self, key, topic.type, handler, mode, depth or (1 if mode == "latest" else 10_000)
@@ -446,6 +462,7 @@ class Node:
 
     def fetch(self, topic: Topic, timeout_s: float = 2.0, robot: str | None = None) -> Any | None:
         """Blocking query for a latched topic's latest message (None if nobody answered)."""
+        graph.check_read(self.service, topic)
         key = topic.key(robot or self.robot)
         best: Any | None = None
         for k, payload in self._replies(key, timeout_s):
@@ -460,6 +477,7 @@ class Node:
 
     def serve(self, service: Service, handler: Callable[[Any], Message]) -> None:
         """Answer queries on `service` with `handler(request) -> reply`, run on the loop."""
+        graph.check_serve(self.service, service)
         srv = _Served(service, handler)
 
         def on_query(query: zenoh.Query) -> None:

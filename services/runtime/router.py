@@ -4,12 +4,12 @@
 
 Services connect to it as clients; it routes between them and exits 0 on SIGINT/SIGTERM.
 
-It also keeps the latest sample of every latched topic (`STORED`: map, cost grid, circles, goal,
-path, of any robot) and answers queries for them, as a Zenoh storage would. A latched
-publisher answers such queries itself, but only while it runs: with the store, a service that
-restarts after a crash (the mapper, say) still finds the last map, goal and path on the bus,
-even when the process that published them is the one that died. Where both answer, readers
-take the newer (`Node.fetch`).
+It also keeps the latest sample of every latched topic (`STORED`, derived from the declared
+graph in `proto`: maps, heights, cost grid, circles, goal, path, goto status, of any robot) and
+answers queries for them, as a Zenoh storage would. A latched publisher answers such queries
+itself, but only while it runs: with the store, a service that restarts after a crash (the
+mapper, say) still finds the last map, goal and path on the bus, even when the process that
+published them is the one that died. Where both answer, readers take the newer (`Node.fetch`).
 """
 
 from __future__ import annotations
@@ -25,18 +25,11 @@ from typing import Any
 
 import zenoh
 
-from proto import keys
+from proto import graph, keys
 from services.runtime.config import REPO_ROOT
 
 ROUTER_CONFIG = REPO_ROOT / "deploy" / "zenoh" / "router.json5"
-STORED: tuple[keys.Topic, ...] = (
-    keys.GRID,
-    keys.COSTMAP,
-    keys.CIRCLES,
-    keys.HEIGHT,
-    keys.GOAL,
-    keys.PATH,
-)
+STORED: tuple[keys.Topic, ...] = graph.stored_topics()  # every latched topic
 
 
 class LatestStore:

@@ -46,7 +46,7 @@ def _path(goal_id: str) -> PathMsg:
 
 def _publish_and_leave(endpoint: str, goal_id: str, store: bool = True) -> None:
     """A short-lived node that publishes a goal and a path (latched), then exits."""
-    with Node("cli", runtime_for(endpoint)) as node:
+    with Node("store_probe", runtime_for(endpoint)) as node:
         goal = node.publisher(keys.GOAL, latched=True)
         path = node.publisher(keys.PATH, latched=True)
         # the router's store is a subscriber: wait until the session knows of it
@@ -62,7 +62,7 @@ def _publish_and_leave(endpoint: str, goal_id: str, store: bool = True) -> None:
 def test_latest_goal_and_path_outlive_their_publisher() -> None:
     with _router() as endpoint:
         _publish_and_leave(endpoint, "g-old")
-        with Node("planner", runtime_for(endpoint)) as node:
+        with Node("store_reader", runtime_for(endpoint)) as node:
             goal = node.fetch(keys.GOAL, timeout_s=2.0)
             path = node.fetch(keys.PATH, timeout_s=2.0)
         assert isinstance(goal, PositionGoal) and (goal.goal_id, goal.x, goal.y) == ("g-old", 3, 4)
@@ -72,7 +72,7 @@ def test_latest_goal_and_path_outlive_their_publisher() -> None:
 
 def test_the_newer_of_publisher_and_store_wins() -> None:
     with _router() as endpoint:
-        with Node("cli", runtime_for(endpoint)) as pub_node:
+        with Node("store_probe", runtime_for(endpoint)) as pub_node:
             goal = pub_node.publisher(keys.GOAL, latched=True)
             goal.put(PositionGoal(header=Header(stamp_ns=10), goal_id="first", x=1.0, y=1.0))
             time.sleep(0.3)
@@ -80,7 +80,7 @@ def test_the_newer_of_publisher_and_store_wins() -> None:
             # reply claiming an older stamp must not win over it:
             goal.put(PositionGoal(header=Header(stamp_ns=20), goal_id="second", x=2.0, y=2.0))
             time.sleep(0.3)
-            with Node("planner", runtime_for(endpoint)) as node:
+            with Node("store_reader", runtime_for(endpoint)) as node:
                 got = node.fetch(keys.GOAL, timeout_s=2.0)
                 seen: list[str] = []
                 node.subscribe(
@@ -96,5 +96,5 @@ def test_the_newer_of_publisher_and_store_wins() -> None:
 def test_without_the_store_the_latest_goes_with_its_publisher() -> None:
     with _router("--no-store") as endpoint:
         _publish_and_leave(endpoint, "g-gone", store=False)
-        with Node("planner", runtime_for(endpoint)) as node:
+        with Node("store_reader", runtime_for(endpoint)) as node:
             assert node.fetch(keys.GOAL, timeout_s=1.0) is None

@@ -179,7 +179,7 @@ def test_only_the_controller_drives_and_only_cli_or_planner_command(
     diag_from: set[str] = set()
     # The simulator stand-in sits on router B; the controller on A, rogues on both.
     with (
-        Node("sim", role_runtime("sim", b)) as sim,
+        Node("sim_standin", role_runtime("sim", b)) as sim,
         Node("controller", role_runtime("controller", a)) as ctl,
         Node("cli", role_runtime("cli", b)) as cli,
         Node("planner", role_runtime("planner", a)) as planner,
