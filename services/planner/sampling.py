@@ -1,22 +1,21 @@
-"""OMPL sampling planners among circles, with exact (not sampled) strict safety.
+"""Sampling planners among circles, with exact (not sampled) strict safety.
 
-The world is the mapper's circle set: centres (N, 2) and radii (N,) in metres, plus
-rectangular bounds. A point is strictly safe when its distance to every circle's edge is at
-least `margin_m`, i.e. |p - c| ≥ r + margin for every circle.
+The world is the mapper's circle set (`geometry.CircleIndex`): a point is strictly safe when
+|p - c| ≥ r + margin for every circle, an edge when every point of it is.
 
-- Edges are checked exactly: a custom `ob.MotionValidator` computes segment-to-centre
-  distances for the circles registered in the grid cells the segment crosses (a spatial index
-  over the inflated circles, numba-compiled), so Python is crossed once per edge rather than
-  once per 5 cm, and no edge can clip a circle between two sampled points.
-- Before OMPL runs, a raster connectivity check proves disconnection: a cell is marked blocked
-  only if an inflated circle covers it entirely, so the raster's free set contains the true
-  free space; start and goal in different 8-connected raster regions is `NoPath` at once.
-- Determinism: `RNG.setSeed` is called before anything is constructed. With an iteration
-  budget (`max_iterations`) the result depends only on the seed; the time budget stops a run
-  early on a slow machine (and then varies). PRM* is the exception: it grows its roadmap on
-  a second thread, so it runs on OMPL's own timer only and is not seed-determined.
-- Simplification: OMPL's path simplifier (which validates through the same exact motion
-  validator) followed by a greedy shortcut pass that only keeps exactly-checked segments.
+- Two engines run the same planners (`SAMPLING_PLANNERS`): `compiled` (the default,
+  `compiled.py`: the whole planning loop in numba, no Python crossing per state or edge) and
+  `ompl` (OMPL itself, the reference every compiled planner is tested against; its edges go
+  through an `ob.MotionValidator` that runs the same exact check, one Python crossing per
+  edge). OMPL is imported only when the `ompl` engine runs.
+- Before any planner runs, a raster connectivity check proves disconnection: start and goal
+  in different 8-connected regions of the cells not wholly inside an inflated circle is
+  `NoPath` at once (the raster's free set contains the true free space).
+- Determinism: with an iteration budget (`max_iterations`) the result depends only on the
+  seed; the time budget stops a run early on a slow machine (and then varies). OMPL's PRM*
+  grows its roadmap on a second thread and runs on OMPL's own timer only.
+- Simplification: greedy string pulling over exactly-checked segments (after OMPL's own path
+  simplifier, which validates through the same exact check, on the `ompl` engine).
 - The returned path's minimum clearance is computed exactly (segment-to-circle distance over
   every circle) and a path below the margin is never returned.
 """
@@ -26,23 +25,26 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Final
 
-import cv2
-import numba as nb
 import numpy as np
 import numpy.typing as npt
-from ompl import base as ob
-from ompl import geometric as og
-from ompl import util as ou
 
+from services.planner import compiled
 from services.planner.errors import (
     GoalInCollision,
     InvalidRequest,
     NoPath,
     StartInCollision,
     Timeout,
+)
+from services.planner.geometry import (
+    CircleIndex,
+    _segment_free,
+    path_clearance,
+    polyline_length,
+    segment_clearances,
 )
 
 SAMPLING_PLANNERS: Final = (
@@ -53,273 +55,39 @@ SAMPLING_PLANNERS: Final = (
     "bitstar",
     "prmstar",
 )
-PLANNER_CLASSES: Final[dict[str, Callable[[Any], Any]]] = {  # name -> OMPL planner class
-    "rrt": og.RRT,
-    "rrtstar": og.RRTstar,
-    "rrtconnect": og.RRTConnect,
-    "informed_rrtstar": og.InformedRRTstar,
-    "bitstar": og.BITstar,
-    "prmstar": og.PRMstar,
+ENGINES: Final = ("compiled", "ompl")
+_OMPL_CLASS_NAMES: Final = {
+    "rrt": "RRT",
+    "rrtstar": "RRTstar",
+    "rrtconnect": "RRTConnect",
+    "informed_rrtstar": "InformedRRTstar",
+    "bitstar": "BITstar",
+    "prmstar": "PRMstar",
 }
 _HAS_RANGE: Final = frozenset({"rrt", "rrtstar", "rrtconnect", "informed_rrtstar"})
 _HAS_COST: Final = frozenset({"rrtstar", "informed_rrtstar", "bitstar"})
+_ANYTIME: Final = frozenset({"rrtstar", "informed_rrtstar", "bitstar", "prmstar"})
 
-ou.setLogLevel(ou.LogLevel.LOG_WARN)
-
-
-# ------------------------------------------------------------------------ exact geometry
-@nb.njit(cache=True, error_model="numpy")
-def _segment_free(
-    ax: float,
-    ay: float,
-    bx: float,
-    by: float,
-    data: npt.NDArray[np.float64],
-    first: npt.NDArray[np.int64],
-    items: npt.NDArray[np.int32],
-    meta: npt.NDArray[np.float64],
-) -> bool:
-    """True when segment a-b keeps |p - c|² ≥ R² for every indexed circle (data: cx, cy, R²).
-
-    `meta` = (x0, y0, cell, nx, ny). Visits exactly the cells the segment passes through,
-    row by row; a circle is registered in every cell its inflated disk's bounding box touches,
-    so any circle the segment comes too close to is seen in at least one visited cell.
-    """
-    x0 = meta[0]
-    y0 = meta[1]
-    cell = meta[2]
-    nx = int(meta[3])
-    ny = int(meta[4])
-    dx = bx - ax
-    dy = by - ay
-    dd = dx * dx + dy * dy
-    ylo = min(ay, by)
-    yhi = max(ay, by)
-    iy0 = max(math.floor((ylo - y0) / cell), 0)
-    iy1 = min(math.floor((yhi - y0) / cell), ny - 1)
-    for iy in range(iy0, iy1 + 1):
-        # x-extent of the segment within this row's band [yb0, yb1]
-        yb0 = max(y0 + iy * cell, ylo)
-        yb1 = min(y0 + (iy + 1) * cell, yhi)
-        if dy != 0.0:
-            xa = ax + (yb0 - ay) / dy * dx
-            xb = ax + (yb1 - ay) / dy * dx
-        else:
-            xa = ax
-            xb = bx
-        xlo = min(xa, xb)
-        xhi = max(xa, xb)
-        ix0 = max(math.floor((xlo - x0) / cell), 0)
-        ix1 = min(math.floor((xhi - x0) / cell), nx - 1)
-        for ix in range(ix0, ix1 + 1):
-            k = iy * nx + ix
-            for j in range(first[k], first[k + 1]):
-                i = items[j]
-                cx = data[i, 0]
-                cy = data[i, 1]
-                t = 0.0
-                if dd > 0.0:
-                    t = ((cx - ax) * dx + (cy - ay) * dy) / dd
-                    t = min(1.0, max(0.0, t))
-                px = ax + t * dx - cx
-                py = ay + t * dy - cy
-                if px * px + py * py < data[i, 2]:
-                    return False
-    return True
+__all__ = [
+    "ENGINES",
+    "SAMPLING_PLANNERS",
+    "CircleIndex",
+    "SamplingOptions",
+    "SamplingResult",
+    "_segment_free",
+    "ompl_planner_class",
+    "path_clearance",
+    "plan_among_circles",
+    "polyline_length",
+    "segment_clearances",
+]
 
 
-@nb.njit(cache=True)
-def _raster_blocked(
-    data: npt.NDArray[np.float64], x0: float, y0: float, res: float, nx: int, ny: int
-) -> npt.NDArray[np.uint8]:
-    """1 where a cell lies entirely inside an inflated circle (all four corners within R)."""
-    out = np.zeros((ny, nx), np.uint8)
-    for i in range(data.shape[0]):
-        cx = data[i, 0]
-        cy = data[i, 1]
-        r = math.sqrt(data[i, 2])
-        ix0 = max(math.floor((cx - r - x0) / res), 0)
-        ix1 = min(math.floor((cx + r - x0) / res), nx - 1)
-        iy0 = max(math.floor((cy - r - y0) / res), 0)
-        iy1 = min(math.floor((cy + r - y0) / res), ny - 1)
-        for iy in range(iy0, iy1 + 1):
-            ya = y0 + iy * res - cy
-            yb = ya + res
-            fy = max(ya * ya, yb * yb)  # farthest corner, y part
-            for ix in range(ix0, ix1 + 1):
-                xa = x0 + ix * res - cx
-                xb = xa + res
-                if max(xa * xa, xb * xb) + fy <= data[i, 2]:
-                    out[iy, ix] = 1
-    return out
+def ompl_planner_class(planner: str) -> Callable[[Any], Any]:
+    """OMPL's class for one of `SAMPLING_PLANNERS` (imports OMPL)."""
+    from ompl import geometric as og  # noqa: PLC0415 (only the reference engine needs OMPL)
 
-
-def segment_clearances(
-    waypoints: npt.ArrayLike, centers: npt.ArrayLike, radii: npt.ArrayLike
-) -> npt.NDArray[np.float64]:
-    """Exact least distance from each segment of a polyline to any circle's edge, m (M-1,)."""
-    p = np.asarray(waypoints, np.float64).reshape(-1, 2)
-    c = np.asarray(centers, np.float64).reshape(-1, 2)
-    r = np.asarray(radii, np.float64).reshape(-1)
-    if len(p) < 2:
-        p = np.vstack([p, p])
-    if len(c) == 0:
-        return np.full(len(p) - 1, np.inf)
-    starts, ends = p[:-1], p[1:]
-    out = np.empty(len(starts))
-    chunk = max(1, 2_000_000 // len(c))  # bound the (segments x circles) temporaries
-    for s in range(0, len(starts), chunk):
-        a, b = starts[s : s + chunk], ends[s : s + chunk]
-        d = b - a  # (M, 2)
-        dd = np.einsum("ij,ij->i", d, d)[:, None]
-        rel = c[None, :, :] - a[:, None, :]  # (M, N, 2)
-        t = np.einsum("mnk,mk->mn", rel, d) / np.where(dd > 0, dd, 1.0)
-        t = np.clip(t, 0.0, 1.0)
-        closest = a[:, None, :] + t[..., None] * d[:, None, :]
-        dist = np.linalg.norm(closest - c[None, :, :], axis=2) - r[None, :]
-        out[s : s + len(a)] = dist.min(axis=1)
-    return out
-
-
-def path_clearance(waypoints: npt.ArrayLike, centers: npt.ArrayLike, radii: npt.ArrayLike) -> float:
-    """Exact least distance from any point of the polyline to any circle's edge, m (inf if none)."""
-    return float(np.min(segment_clearances(waypoints, centers, radii)))
-
-
-def polyline_length(waypoints: npt.ArrayLike) -> float:
-    p = np.asarray(waypoints, np.float64).reshape(-1, 2)
-    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1))) if len(p) > 1 else 0.0
-
-
-class CircleIndex:
-    """Circles inflated by a margin, in a uniform grid for exact point and segment queries."""
-
-    def __init__(
-        self,
-        centers: npt.ArrayLike,
-        radii: npt.ArrayLike,
-        margin_m: float,
-        bounds: tuple[float, float, float, float],
-        cell_m: float | None = None,
-    ) -> None:
-        c = np.asarray(centers, np.float64).reshape(-1, 2)
-        r = np.asarray(radii, np.float64).reshape(-1)
-        if len(c) != len(r):
-            raise InvalidRequest(f"{len(c)} circle centres but {len(r)} radii")
-        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(r)) and np.all(r >= 0)):
-            raise InvalidRequest("circle centres and radii must be finite, radii >= 0")
-        if not (math.isfinite(margin_m) and margin_m >= 0):
-            raise InvalidRequest(f"margin must be finite and >= 0, got {margin_m}")
-        xmin, ymin, xmax, ymax = (float(v) for v in bounds)
-        if not (xmax > xmin and ymax > ymin):
-            raise InvalidRequest(f"bounds {bounds} are empty (need xmin < xmax, ymin < ymax)")
-        self.centers, self.radii, self.margin_m = c, r, float(margin_m)
-        self.bounds = (xmin, ymin, xmax, ymax)
-        inflated = r + margin_m
-        self.data = np.column_stack([c, inflated * inflated]) if len(c) else np.zeros((0, 3))
-        if cell_m is None:  # about two inflated radii, at most 256 cells a side
-            typical = float(np.median(inflated)) if len(c) else 1.0
-            cell_m = max(2.0 * typical, max(xmax - xmin, ymax - ymin) / 256.0, 1e-3)
-        self.cell_m = float(cell_m)
-        nx = max(1, math.ceil((xmax - xmin) / cell_m))
-        ny = max(1, math.ceil((ymax - ymin) / cell_m))
-        self.meta = np.array([xmin, ymin, cell_m, nx, ny], np.float64)
-        # register every circle in each cell its inflated bounding box touches (CSR layout)
-        ix0 = np.clip(np.floor((c[:, 0] - inflated - xmin) / cell_m), 0, nx - 1).astype(np.int64)
-        ix1 = np.clip(np.floor((c[:, 0] + inflated - xmin) / cell_m), 0, nx - 1).astype(np.int64)
-        iy0 = np.clip(np.floor((c[:, 1] - inflated - ymin) / cell_m), 0, ny - 1).astype(np.int64)
-        iy1 = np.clip(np.floor((c[:, 1] + inflated - ymin) / cell_m), 0, ny - 1).astype(np.int64)
-        cells: list[npt.NDArray[np.int64]] = []
-        owners: list[npt.NDArray[np.int64]] = []
-        for i in range(len(c)):
-            gy, gx = np.mgrid[iy0[i] : iy1[i] + 1, ix0[i] : ix1[i] + 1]
-            cells.append((gy * nx + gx).ravel())
-            owners.append(np.full(gy.size, i, np.int64))
-        cell_ids = np.concatenate(cells) if cells else np.zeros(0, np.int64)
-        owner_ids = np.concatenate(owners) if owners else np.zeros(0, np.int64)
-        order = np.argsort(cell_ids, kind="stable")
-        self.items = owner_ids[order].astype(np.int32)
-        counts = np.bincount(cell_ids, minlength=nx * ny)
-        self.first = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self._regions: tuple[npt.NDArray[np.int32], float] | None = None
-
-    def inside_bounds(self, x: float, y: float) -> bool:
-        xmin, ymin, xmax, ymax = self.bounds
-        return xmin <= x <= xmax and ymin <= y <= ymax
-
-    def point_free(self, x: float, y: float) -> bool:
-        return bool(_segment_free(x, y, x, y, self.data, self.first, self.items, self.meta))
-
-    def segment_free(self, ax: float, ay: float, bx: float, by: float) -> bool:
-        return bool(_segment_free(ax, ay, bx, by, self.data, self.first, self.items, self.meta))
-
-    def nearest_edge_m(self, x: float, y: float) -> float:
-        """Distance from (x, y) to the nearest circle's edge, m (inf without circles)."""
-        if len(self.centers) == 0:
-            return math.inf
-        return float(np.min(np.hypot(*(self.centers - (x, y)).T) - self.radii))
-
-    def raster_regions(
-        self, resolution_m: float | None = None
-    ) -> tuple[npt.NDArray[np.int32], float]:
-        """8-connected labels of the cells not wholly inside an inflated circle, and the cell size.
-
-        The free cells form a superset of the free space, so different labels prove that no
-        path joins two points (label 0 = blocked).
-        """
-        xmin, ymin, xmax, ymax = self.bounds
-        extent = max(xmax - xmin, ymax - ymin)
-        res = resolution_m or max(extent / 600.0, 0.02)
-        nx = max(1, math.ceil((xmax - xmin) / res))
-        ny = max(1, math.ceil((ymax - ymin) / res))
-        blocked = _raster_blocked(self.data, xmin, ymin, res, nx, ny)
-        _, labels = cv2.connectedComponents(1 - blocked, connectivity=8)
-        return labels.astype(np.int32), res
-
-    def connected(self, a: tuple[float, float], b: tuple[float, float]) -> bool:
-        """False only if a and b provably lie in different free regions (raster check)."""
-        if self._regions is None:  # computed once per index: the world does not change
-            self._regions = self.raster_regions()
-        labels, res = self._regions
-        xmin, ymin, _, _ = self.bounds
-        ny, nx = labels.shape
-
-        def label(p: tuple[float, float]) -> int:
-            ix = min(max(int((p[0] - xmin) / res), 0), nx - 1)
-            iy = min(max(int((p[1] - ymin) / res), 0), ny - 1)
-            return int(labels[iy, ix])
-
-        la, lb = label(a), label(b)
-        return la != 0 and la == lb
-
-    def shortcut(self, waypoints: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """Greedy string pulling: from each kept point jump to the farthest exactly-free one."""
-        p = np.asarray(waypoints, np.float64)
-        if len(p) <= 2:
-            return p.copy()
-        out = [p[0]]
-        i = 0
-        while i < len(p) - 1:
-            j = len(p) - 1
-            while j > i + 1 and not self.segment_free(p[i, 0], p[i, 1], p[j, 0], p[j, 1]):
-                j -= 1
-            out.append(p[j])
-            i = j
-        return np.array(out)
-
-
-# ------------------------------------------------------------------------ OMPL glue
-class _ExactMotionValidator(ob.MotionValidator):
-    """OMPL motion validator that checks a whole edge exactly against the circle index."""
-
-    def __init__(self, si: Any, index: CircleIndex) -> None:
-        super().__init__(si)
-        self._args = (index.data, index.first, index.items, index.meta)
-        self.calls = 0
-
-    def checkMotion(self, a: Any, b: Any) -> bool:  # noqa: N802 (OMPL's name)
-        self.calls += 1
-        return bool(_segment_free(a[0], a[1], b[0], b[1], *self._args))
+    return getattr(og, _OMPL_CLASS_NAMES[planner])
 
 
 @dataclass(frozen=True)
@@ -332,11 +100,14 @@ class SamplingResult:
     raw_length_m: float
     planning_time_ms: float  # planner only (solve), excluding simplification
     total_time_ms: float  # set-up + solve + simplification + clearance check
-    first_solution_ms: float | None  # when stop_at_first was requested and honoured
+    # when known: always on the compiled engine; on OMPL's when stop_at_first was honoured
+    first_solution_ms: float | None
     iterations: int
     motion_checks: int
     min_clearance_m: float  # exact least distance of `waypoints` to a circle edge
     planner: str
+    # (ms since the solve began, raw cost m) at each improvement (compiled engine)
+    cost_trace: tuple[tuple[float, float], ...] = field(default=())
 
 
 @dataclass(frozen=True)
@@ -350,32 +121,23 @@ class SamplingOptions:
     max_iterations: int = 0  # 0 = time budget only; >0 makes the result seed-determined
     range_m: float = 3.0  # steering step of the RRT family (OMPL default 0.2 × extent)
     simplify: bool = True
-    stop_at_first: bool = False  # stop at the first exact solution (RRT*, Informed RRT*, BIT*)
+    stop_at_first: bool = False  # stop at the first exact solution (the anytime planners)
     connectivity_check: bool = True
+    engine: str = "compiled"  # "compiled" (numba) or "ompl" (the reference)
 
     def __post_init__(self) -> None:
-        if self.planner not in PLANNER_CLASSES:
+        if self.planner not in SAMPLING_PLANNERS:
             raise InvalidRequest(
                 f"unknown sampling planner {self.planner!r}; choose one of {SAMPLING_PLANNERS}"
             )
+        if self.engine not in ENGINES:
+            raise InvalidRequest(f"unknown engine {self.engine!r}; choose one of {ENGINES}")
         if not (math.isfinite(self.time_limit_s) and self.time_limit_s > 0):
             raise InvalidRequest(f"time limit must be > 0 s, got {self.time_limit_s}")
         if self.max_iterations < 0 or self.seed < 0:
             raise InvalidRequest("seed and max_iterations must be >= 0")
         if not (math.isfinite(self.range_m) and self.range_m > 0):
             raise InvalidRequest(f"range must be > 0 m, got {self.range_m}")
-
-
-def _set_seed(seed: int) -> None:
-    # OMPL ignores seed 0, so seed s is passed as s + 1. It also logs an error when the seed
-    # is changed after random numbers were drawn, yet the new seed does take effect for
-    # everything constructed afterwards (checked: equal seeds give equal paths in-process).
-    level = ou.getLogLevel()
-    ou.setLogLevel(ou.LogLevel.LOG_NONE)
-    try:
-        ou.RNG.setSeed(int(seed) + 1)
-    finally:
-        ou.setLogLevel(level)
 
 
 def plan_among_circles(
@@ -408,12 +170,89 @@ def plan_among_circles(
         )
     if index.segment_free(sx, sy, gx, gy):  # the straight line is optimal and exact
         wp = np.array([[sx, sy], [gx, gy]])
-        return _result(index, wp, wp, 0.0, t_total, None, 0, 1, opt.planner)
+        return _result(index, wp, wp, 0.0, t_total, None, 0, 1, opt.planner, ())
     if opt.connectivity_check and not index.connected((sx, sy), (gx, gy)):
         raise NoPath(
             f"start ({sx:.2f}, {sy:.2f}) and goal ({gx:.2f}, {gy:.2f}) lie in different free "
             f"regions: no path keeps the {index.margin_m} m margin"
         )
+    if opt.engine == "ompl":
+        return _plan_ompl(index, (sx, sy), (gx, gy), opt, t_total)
+
+    run = compiled.solve(
+        opt.planner,
+        index,
+        (sx, sy),
+        (gx, gy),
+        seed=opt.seed,
+        range_m=opt.range_m,
+        time_limit_s=opt.time_limit_s,
+        max_iterations=opt.max_iterations,
+        stop_at_first=opt.stop_at_first,
+    )
+    if run.waypoints is None:
+        raise Timeout(
+            f"{opt.planner} found no exact solution within {opt.time_limit_s} s"
+            + (f" / {opt.max_iterations} iterations" if opt.max_iterations else "")
+            + f" ({run.iterations} iterations, {run.edge_checks} edge checks)"
+        )
+    raw = run.waypoints
+    raw[0], raw[-1] = (sx, sy), (gx, gy)  # exactly the requested points (they are nodes)
+    wp = index.shortcut(raw) if opt.simplify else raw
+    first_ms = run.first_solution_ms
+    return _result(
+        index,
+        wp,
+        raw,
+        run.solve_ms,
+        t_total,
+        first_ms,
+        run.iterations,
+        run.edge_checks,
+        opt.planner,
+        tuple(run.cost_trace),
+    )
+
+
+# ------------------------------------------------------------------------ the OMPL reference
+def _set_seed(seed: int) -> None:
+    # OMPL ignores seed 0, so seed s is passed as s + 1. It also logs an error when the seed
+    # is changed after random numbers were drawn, yet the new seed does take effect for
+    # everything constructed afterwards (checked: equal seeds give equal paths in-process).
+    from ompl import util as ou  # noqa: PLC0415
+
+    level = ou.getLogLevel()
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    try:
+        ou.RNG.setSeed(int(seed) + 1)
+    finally:
+        ou.setLogLevel(level)
+
+
+def _plan_ompl(
+    index: CircleIndex,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    opt: SamplingOptions,
+    t_total: float,
+) -> SamplingResult:
+    from ompl import base as ob  # noqa: PLC0415 (the reference engine only)
+    from ompl import geometric as og  # noqa: PLC0415
+    from ompl import util as ou  # noqa: PLC0415
+
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    args = (index.data, index.first, index.items, index.meta)
+
+    class ExactMotionValidator(ob.MotionValidator):
+        """Checks a whole edge exactly against the circle index."""
+
+        def __init__(self, si: Any) -> None:
+            super().__init__(si)
+            self.calls = 0
+
+        def checkMotion(self, a: Any, b: Any) -> bool:  # noqa: N802 (OMPL's name)
+            self.calls += 1
+            return bool(_segment_free(a[0], a[1], b[0], b[1], *args))
 
     _set_seed(opt.seed)
     space = ob.RealVectorStateSpace(2)
@@ -425,16 +264,15 @@ def plan_among_circles(
     bounds.setHigh(1, ymax)
     space.setBounds(bounds)
     ss = og.SimpleSetup(space)
-    args = (index.data, index.first, index.items, index.meta)
     ss.setStateValidityChecker(lambda s: bool(_segment_free(s[0], s[1], s[0], s[1], *args)))
     si = ss.getSpaceInformation()
-    validator = _ExactMotionValidator(si, index)
+    validator = ExactMotionValidator(si)
     si.setMotionValidator(validator)
     a, b = space.allocState(), space.allocState()
-    a[0], a[1], b[0], b[1] = sx, sy, gx, gy
+    a[0], a[1], b[0], b[1] = start[0], start[1], goal[0], goal[1]
     ss.setStartAndGoalStates(a, b)
     ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-    planner = PLANNER_CLASSES[opt.planner](si)
+    planner = ompl_planner_class(opt.planner)(si)
     if opt.planner in _HAS_RANGE:
         planner.setRange(opt.range_m)
     ss.setPlanner(planner)
@@ -489,7 +327,7 @@ def plan_among_circles(
     if opt.stop_at_first and first_ms is None and opt.planner not in ("prmstar",):
         first_ms = solve_ms  # RRT / RRT-Connect return at their first solution
     return _result(
-        index, wp, raw, solve_ms, t_total, first_ms, n_iter, validator.calls, opt.planner
+        index, wp, raw, solve_ms, t_total, first_ms, n_iter, validator.calls, opt.planner, ()
     )
 
 
@@ -508,9 +346,10 @@ def _result(
     iterations: int,
     checks: int,
     planner: str,
+    trace: tuple[tuple[float, float], ...],
 ) -> SamplingResult:
     clearance = path_clearance(wp, index.centers, index.radii)
-    if clearance < index.margin_m - 1e-9:  # the exact validator makes this unreachable
+    if clearance < index.margin_m - 1e-9:  # the exact checks make this unreachable
         raise RuntimeError(
             f"internal error: {planner} path clearance {clearance:.6f} m < margin "
             f"{index.margin_m} m"
@@ -527,4 +366,5 @@ def _result(
         motion_checks=checks,
         min_clearance_m=clearance,
         planner=planner,
+        cost_trace=trace,
     )

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import statistics
+import subprocess
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -37,15 +38,15 @@ from services.mapper.maps import load_map
 from services.planner.astar import AStarGrid, AStarOptions, step_multipliers
 from services.planner.errors import PlanningError
 from services.planner.sampling import (
-    PLANNER_CLASSES,
     SAMPLING_PLANNERS,
     CircleIndex,
     SamplingOptions,
     _segment_free,
+    ompl_planner_class,
     path_clearance,
     plan_among_circles,
 )
-from tests.bench.harness import Report, Stats, ratio
+from tests.bench.harness import Report, Stats, native_ompl_peer, ratio
 from tests.support import SHARED_DATA
 
 WEIGHT = 3.0
@@ -53,6 +54,8 @@ MARGIN = 0.35
 RUNS = 11
 LANDMARKS = 16  # ALT landmarks for the repeated-query column
 BUDGET_S = 0.25  # the bar: best planner within 5 % of optimal in <= 250 ms
+SNAPSHOTS_MS = (50, 100, 250)  # anytime costs compared with native OMPL at these times
+NATIVE_PLANNERS = ("rrtconnect", "rrtstar", "informed_rrtstar", "bitstar")
 
 
 # ------------------------------------------------------------------------------ A. grids
@@ -403,7 +406,7 @@ def _peer_solve(
     a[0], a[1], b[0], b[1] = 1.0, 1.0, size - 1.0, size - 1.0
     ss.setStartAndGoalStates(a, b)
     ss.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-    p = PLANNER_CLASSES[planner](si)  # the same OMPL classes; only the checker differs
+    p = ompl_planner_class(planner)(si)  # the same OMPL classes; only the checker differs
     if hasattr(p, "setRange"):
         p.setRange(SamplingOptions().range_m)
     ss.setPlanner(p)
@@ -441,7 +444,9 @@ def _median_ms(xs: Sequence[float | None]) -> str:
     return f"{1e3 * statistics.median(ys):.1f}" if ys else "-"
 
 
-def _circle_section(report: Report) -> None:
+def _circle_section(
+    report: Report,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], float]:
     size = 30.0
     centers, radii = circle_world()
     t0 = time.perf_counter()
@@ -599,9 +604,183 @@ def _circle_section(report: Report) -> None:
         ],
         rows_peer,
     )
+    return centers, radii, l_opt
+
+
+# ------------------------------------------------------------------------------ C. native OMPL
+class _NativePeer:
+    """`native/ompl_peer` on the bench's world: one query per line over a pipe."""
+
+    def __init__(self, centers: npt.NDArray[np.float64], radii: npt.NDArray[np.float64]) -> None:
+        self.exe, self.version = native_ompl_peer()
+        world = self.exe.parent / "table41_world.txt"
+        lines = [f"30.0 {MARGIN!r} {len(centers)}"]
+        lines += [
+            f"{float(x)!r} {float(y)!r} {float(r)!r}"
+            for (x, y), r in zip(centers, radii, strict=True)
+        ]
+        world.write_text("\n".join(lines) + "\n")
+        self.proc = subprocess.Popen(
+            [str(self.exe), str(world)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+        )
+
+    def query(self, planner: str, seed: int, budget_s: float) -> dict[str, float]:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(f"{planner} {seed} {budget_s}\n")
+        self.proc.stdin.flush()
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"native OMPL peer exited ({self.proc.poll()})")
+        return {k: float(v) for k, v in (kv.split("=") for kv in line.split()) if k != "status"}
+
+    def close(self) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.close()
+        self.proc.wait(timeout=10)
+
+
+def _cost_at(trace: Sequence[tuple[float, float]], ms: float) -> float:
+    """The best raw cost held `ms` after the solve began (inf before the first solution)."""
+    held = math.inf
+    for t, c in trace:
+        if t <= ms:
+            held = min(held, c)
+    return held
+
+
+def _median_ratio(costs: Sequence[float], l_opt: float) -> str:
+    """Median cost ÷ optimum over runs, unsolved runs counted as infinite (`-` if most are)."""
+    m = statistics.median(costs)
+    return f"{m / l_opt:.4f}" if math.isfinite(m) else "-"
+
+
+def _native_section(
+    report: Report, centers: npt.NDArray[np.float64], radii: npt.NDArray[np.float64], l_opt: float
+) -> None:
+    size = 30.0
+    index = CircleIndex(centers, radii, MARGIN, (0.0, 0.0, size, size))
+    index.connected((1.0, 1.0), (size - 1, size - 1))  # the raster check, once per map
+    for planner in NATIVE_PLANNERS:  # load (or compile) the JIT code before timing
+        plan_among_circles(
+            index, (1.0, 1.0), (size - 1, size - 1), SamplingOptions(planner, time_limit_s=60.0)
+        )
+    peer = _NativePeer(centers, radii)
+    rows_first, rows_cost = [], []
+    bars: dict[str, tuple[float, float]] = {}
+    try:
+        for planner in NATIVE_PLANNERS:
+            ours: list[dict[str, Any]] = []
+            native: list[dict[str, float]] = []
+            for seed in range(RUNS):
+
+                def run_ours(seed: int = seed, planner: str = planner) -> dict[str, Any]:
+                    r = plan_among_circles(
+                        index,
+                        (1.0, 1.0),
+                        (size - 1, size - 1),
+                        SamplingOptions(planner=planner, seed=seed, time_limit_s=BUDGET_S),
+                    )
+                    trace = r.cost_trace
+                    return {
+                        "first_ms": r.first_solution_ms,
+                        "first_cost": trace[0][1],
+                        "costs": [_cost_at(trace, t) for t in SNAPSHOTS_MS],
+                    }
+
+                # interleaved, and the order alternates, so load hits both sides alike
+                if seed % 2 == 0:
+                    ours.append(run_ours())
+                    native.append(peer.query(planner, seed, BUDGET_S))
+                else:
+                    native.append(peer.query(planner, seed, BUDGET_S))
+                    ours.append(run_ours())
+            n_first = [n["first_ms"] for n in native if n["solved"] and n["first_ms"] >= 0]
+            o_first = [o["first_ms"] for o in ours]
+            o_med, n_med = (
+                statistics.median(o_first),
+                statistics.median(n_first) if n_first else math.nan,
+            )
+            rows_first.append(
+                [
+                    planner,
+                    f"{len(o_first)}/{RUNS}",
+                    f"{len(n_first)}/{RUNS}",
+                    f"{o_med:.2f}",
+                    f"{n_med:.2f}",
+                    f"{n_med / o_med:.2f}×",
+                    f"{statistics.fmean(o['first_cost'] for o in ours):.3f}",
+                    _mean([n["first_cost"] for n in native if n["solved"]]),
+                    f"{statistics.fmean(n['iterations'] for n in native):.0f}",
+                ]
+            )
+            row = [planner]
+            for k, t in enumerate(SNAPSHOTS_MS):
+                oc = [o["costs"][k] for o in ours]
+                nc = [n[f"cost_{t}"] if math.isfinite(n[f"cost_{t}"]) else math.inf for n in native]
+                row += [
+                    f"{sum(map(math.isfinite, oc))}/{sum(map(math.isfinite, nc))}",
+                    _median_ratio(oc, l_opt),
+                    _median_ratio(nc, l_opt),
+                ]
+                if t == 100:
+                    bars[planner] = (statistics.median(oc), statistics.median(nc))
+            rows_cost.append(row)
+    finally:
+        peer.close()
+    report.heading("C. Beside native OMPL: a C++ program with an exact circle checker")
+    report.note(
+        f"`tests/bench/native/ompl_peer.cpp`, built by the bench with g++ -O2 against Debian's "
+        f"`libompl-dev` {peer.version} (the `ompl` 2.0.1 wheel ships `libompl.so` but no headers, "
+        "and no source distribution of it is reachable here, so the identical library cannot "
+        "be linked). Its checker is the same spatial hash over the inflated circles and the "
+        "same exact segment-to-circle distance as ours (`ob::StateValidityChecker` + "
+        "`ob::MotionValidator` in C++, no Python anywhere); OMPL's default settings otherwise, "
+        "range 3 m for the RRT family, the same 11 seeds (different random streams: the two "
+        "sides do not draw the same samples). Per seed, ours and native run one after the "
+        "other in alternating order, each one 250 ms anytime run (RRT-Connect stops at its "
+        "first solution); first-solution time is taken in that run (time from the start of "
+        "solve to the first exact solution), costs are the raw planner path held at 50, 100 "
+        "and 250 ms. Ratio = native median ÷ ours (> 1: ours faster)."
+    )
+    report.table(
+        [
+            "planner",
+            "ours solved",
+            "native solved",
+            "ours median first (ms)",
+            "native median first (ms)",
+            "native ÷ ours",
+            "ours mean first cost (m)",
+            "native mean first cost (m)",
+            "native mean iterations",
+        ],
+        rows_first,
+    )
+    report.note(
+        f"Anytime cost (raw path, median over 11 runs ÷ optimum {l_opt:.3f} m; `solved` = "
+        "runs with a solution by then, ours/native; `-` = most runs unsolved by then):"
+    )
+    headers = ["planner"]
+    for t in SNAPSHOTS_MS:
+        headers += [f"solved @{t} ms", f"ours ÷ opt @{t} ms", f"native ÷ opt @{t} ms"]
+    report.table(headers, rows_cost)
+    ours_b, native_b = bars["bitstar"]
+    best_name = min(bars, key=lambda p: bars[p][0])
+    report.note(
+        "Bars: first solution ≤ native for RRT-Connect, RRT*, BIT*: "
+        + ", ".join(
+            f"{r[0]} {'met' if float(r[3]) <= float(r[4]) else 'NOT met'}"
+            for r in rows_first
+            if r[0] in ("rrtconnect", "rrtstar", "bitstar")
+        )
+        + f". Cost at 100 ms ≤ native BIT*'s ({native_b:.3f} m median): ours BIT* "
+        f"{ours_b:.3f} m ({'met' if ours_b <= native_b else 'NOT met'}); our best at 100 ms "
+        f"is {best_name}, {bars[best_name][0]:.3f} m."
+    )
 
 
 def run(report: Report) -> None:
     ou.setLogLevel(ou.LogLevel.LOG_NONE)
     _grid_section(report)
-    _circle_section(report)
+    centers, radii, l_opt = _circle_section(report)
+    _native_section(report, centers, radii, l_opt)

@@ -8,9 +8,12 @@ plus the combined `BENCHMARKS.md` at the repo root, with the machine noted.
 
 from __future__ import annotations
 
+import glob
 import os
 import platform
+import shutil
 import statistics
+import subprocess
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -18,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 RESULTS_DIR = Path(__file__).resolve().parent / "results"
+NATIVE_DIR = Path(__file__).resolve().parent / "native"  # C++ peers; built into build/ (ignored)
 
 
 @dataclass(frozen=True)
@@ -108,3 +112,52 @@ class Report:
         out = RESULTS_DIR / f"{self.room}.md"
         out.write_text(self.markdown())
         return out
+
+
+def apt_install(packages: Sequence[str]) -> None:
+    """Install Debian packages a native peer needs (root only; the bench's set-up step)."""
+    if os.geteuid() != 0:
+        raise RuntimeError(f"native peer needs {' '.join(packages)}: apt-get install them as root")
+    env = dict(os.environ, DEBIAN_FRONTEND="noninteractive")
+    subprocess.run(
+        ["apt-get", "install", "-y", "--no-install-recommends", *packages],
+        check=True,
+        env=env,
+        stdout=subprocess.DEVNULL,
+    )
+
+
+def native_ompl_peer() -> tuple[Path, str]:
+    """The compiled `native/ompl_peer.cpp` (built on first use or when the source changed)
+    and the version of Debian's OMPL it links (libompl-dev, installed via apt-get if absent)."""
+    if shutil.which("g++") is None or not glob.glob("/usr/include/ompl-*/ompl"):
+        apt_install(["g++", "libompl-dev"])
+    include = sorted(glob.glob("/usr/include/ompl-*"))[-1]
+    version = (
+        subprocess.run(
+            ["dpkg-query", "-W", "-f=${Version}", "libompl-dev"],
+            check=False,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+        or Path(include).name
+    )
+    src = NATIVE_DIR / "ompl_peer.cpp"
+    exe = NATIVE_DIR / "build" / "ompl_peer"
+    if not exe.exists() or exe.stat().st_mtime < src.stat().st_mtime:
+        exe.parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run(
+            [
+                "g++",
+                "-O2",
+                "-std=c++17",
+                f"-I{include}",
+                "-I/usr/include/eigen3",
+                str(src),
+                "-o",
+                str(exe),
+                "-lompl",
+            ],
+            check=True,
+        )
+    return exe, version

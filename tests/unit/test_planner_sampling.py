@@ -1,4 +1,5 @@
-"""Sampling planners among circles: exact strict safety, typed failures, determinism."""
+"""Sampling planners among circles: exact strict safety, typed failures, determinism, and the
+compiled planners measured against OMPL (the reference) on small worlds."""
 
 from __future__ import annotations
 
@@ -8,8 +9,15 @@ import math
 import numpy as np
 import pytest
 
-from services.planner.errors import GoalInCollision, InvalidRequest, NoPath, StartInCollision
+from services.planner.errors import (
+    GoalInCollision,
+    InvalidRequest,
+    NoPath,
+    StartInCollision,
+    Timeout,
+)
 from services.planner.sampling import (
+    ENGINES,
     SAMPLING_PLANNERS,
     CircleIndex,
     SamplingOptions,
@@ -42,21 +50,30 @@ def _brute_clearance(wp: np.ndarray, c: np.ndarray, r: np.ndarray) -> float:
     return best
 
 
+@pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("planner", SAMPLING_PLANNERS)
-def test_every_planner_returns_strictly_safe_paths_on_random_worlds(planner: str) -> None:
+def test_every_planner_returns_strictly_safe_paths_on_random_worlds(
+    planner: str, engine: str
+) -> None:
     for seed in range(2):
         c, r = _world(seed)
         index = CircleIndex(c, r, MARGIN, (0.0, 0.0, 12.0, 12.0))
-        opts = SamplingOptions(planner=planner, seed=seed, time_limit_s=0.3, range_m=1.5)
+        opts = SamplingOptions(
+            planner=planner, seed=seed, time_limit_s=0.3, range_m=1.5, engine=engine
+        )
+        if engine == "compiled":  # seed-determined, and no JIT time inside the budget
+            opts = SamplingOptions(
+                planner=planner, seed=seed, time_limit_s=60.0, range_m=1.5, max_iterations=4000
+            )
         res = plan_among_circles(index, (0.8, 0.8), (11.2, 11.2), opts)
-        wp = res.waypoints
-        assert tuple(wp[0]) == (0.8, 0.8) and tuple(wp[-1]) == (11.2, 11.2)
-        exact = path_clearance(wp, c, r)
-        assert exact >= MARGIN
-        assert res.min_clearance_m == pytest.approx(exact)
-        assert _brute_clearance(wp, c, r) >= MARGIN - 1e-12
+        for wp in (res.waypoints, res.raw_waypoints):  # every edge, before and after shortcuts
+            assert tuple(wp[0]) == (0.8, 0.8) and tuple(wp[-1]) == (11.2, 11.2)
+            exact = path_clearance(wp, c, r)
+            assert exact >= MARGIN
+            assert _brute_clearance(wp, c, r) >= MARGIN - 1e-12
+            assert np.all(wp >= 0.0) and np.all(wp <= 12.0)
+        assert res.min_clearance_m == pytest.approx(path_clearance(res.waypoints, c, r))
         assert res.length_m <= res.raw_length_m + 1e-9
-        assert np.all(wp >= 0.0) and np.all(wp <= 12.0)
 
 
 def test_segment_check_is_exact_against_brute_force() -> None:
@@ -103,3 +120,74 @@ def test_straight_line_when_free_and_no_circles() -> None:
     res = plan_among_circles(index, (1.0, 1.0), (4.0, 3.0))
     assert res.waypoints.tolist() == [[1.0, 1.0], [4.0, 3.0]]
     assert math.isinf(res.min_clearance_m)
+
+
+def _ompl_and_compiled(
+    planner: str, seed: int, ompl_iterations: int, compiled_iterations: int
+) -> tuple[float, float]:
+    """Raw path lengths (m) of OMPL's and the compiled planner on one small world."""
+    c, r = _world(10 + seed)
+    index = CircleIndex(c, r, MARGIN, (0.0, 0.0, 12.0, 12.0))
+    lengths = []
+    for engine, iters in (("ompl", ompl_iterations), ("compiled", compiled_iterations)):
+        opts = SamplingOptions(
+            planner=planner,
+            seed=seed,
+            time_limit_s=60.0,
+            max_iterations=iters,
+            range_m=1.5,
+            engine=engine,
+            simplify=False,
+        )
+        res = plan_among_circles(index, (0.8, 0.8), (11.2, 11.2), opts)
+        assert path_clearance(res.raw_waypoints, c, r) >= MARGIN
+        lengths.append(res.raw_length_m)
+    return lengths[0], lengths[1]
+
+
+@pytest.mark.parametrize(
+    ("planner", "ompl_iterations", "compiled_iterations", "tolerance"),
+    [
+        # the anytime planners, same iteration budget (BIT*: OMPL counts its own iterations,
+        # ours counts edges taken off the queue, so ours gets a budget of the same order)
+        ("rrtstar", 3000, 3000, 1.05),
+        ("informed_rrtstar", 3000, 3000, 1.05),
+        ("bitstar", 3000, 20000, 1.05),
+        # first-solution planners: paths of the same quality, far from optimal on both sides
+        ("rrt", 0, 0, 1.25),
+        ("rrtconnect", 0, 0, 1.25),
+    ],
+)
+def test_compiled_planner_cost_is_within_tolerance_of_ompls(
+    planner: str, ompl_iterations: int, compiled_iterations: int, tolerance: float
+) -> None:
+    pairs = [_ompl_and_compiled(planner, s, ompl_iterations, compiled_iterations) for s in range(4)]
+    ompl_mean = float(np.mean([o for o, _ in pairs]))
+    ours_mean = float(np.mean([c for _, c in pairs]))
+    assert ours_mean <= tolerance * ompl_mean, (planner, pairs)
+
+
+@pytest.mark.parametrize("planner", ["rrtstar", "informed_rrtstar", "bitstar", "prmstar"])
+def test_anytime_costs_only_fall_and_end_at_the_returned_path(planner: str) -> None:
+    # The trace is the planners' own bookkeeping (RRT*: costs pushed down rewired subtrees);
+    # the raw path's length is measured afresh from its points, so the two agree only when
+    # the bookkeeping is right.
+    c, r = _world(7)
+    index = CircleIndex(c, r, MARGIN, (0.0, 0.0, 12.0, 12.0))
+    opts = SamplingOptions(
+        planner=planner, seed=3, time_limit_s=60.0, max_iterations=6000, range_m=1.5
+    )
+    res = plan_among_circles(index, (0.8, 0.8), (11.2, 11.2), opts)
+    costs = [cost for _, cost in res.cost_trace]
+    assert len(costs) >= 1
+    assert all(b < a for a, b in itertools.pairwise(costs))
+    assert costs[-1] == pytest.approx(res.raw_length_m, rel=1e-9)
+    assert res.first_solution_ms is not None and res.first_solution_ms <= res.planning_time_ms
+
+
+def test_compiled_planner_reports_timeout_when_its_budget_is_too_small() -> None:
+    c, r = _world(5)
+    index = CircleIndex(c, r, MARGIN, (0.0, 0.0, 12.0, 12.0))
+    opts = SamplingOptions(planner="rrtconnect", max_iterations=1, time_limit_s=60.0)
+    with pytest.raises(Timeout, match="1 iterations"):
+        plan_among_circles(index, (0.8, 0.8), (11.2, 11.2), opts)
