@@ -6,7 +6,8 @@ timelines and logs the archetypes below. It does no I/O of its own beyond the st
 
 Entity paths (robot `digit`):
 
-    /digit/map                      AnnotationContext (static): the cost/safety-layer legend
+    /digit/map                      AnnotationContext (static): the cost/safety-layer classes
+    /digit/legend                   TextDocument (static): what each colour in the map means
     /digit/map/occupancy            Image (L8) + Transform3D: occupancy grid in world metres
     /digit/map/costmap              SegmentationImage (class id = Nav2 cost) + Transform3D
     /digit/map/circles              Points2D (filled disks of the obstacle radii)
@@ -20,7 +21,8 @@ Entity paths (robot `digit`):
                                     travelled; the blueprint shows every segment up to the cursor
     /digit/lidar/points             Points2D of the latest scan's hits, map frame
     /digit/metrics/{vx,vy,wz}/{commanded,measured}   Scalars (the thesis's Figure 4.6)
-    /digit/metrics/cross_track_m, heading_error_rad, distance_to_goal_m   Scalars
+    /digit/metrics/cross_track_m, heading_error_rad   Scalars (one panel)
+    /digit/metrics/distance_to_goal_m                  Scalars (its own panel: metres, not cm)
     /digit/events                   TextLog: goals, plan results, controller state changes
 
 Map view frame. Rerun's 2D views draw their second axis downwards (image convention). Every
@@ -30,10 +32,14 @@ frame, east to the right and north up on the screen. Grids are placed in that fr
 mirroring), after flipping their rows so that image row 0 is the grid's top row (highest y).
 `grid_transform` documents the algebra; `to_view`/`from_view` convert points.
 
-Timelines: `sim_time` = the message's `header.stamp_ns` on the stack clock, a duration since the
-simulation started (or a timestamp when the stack runs on the wall clock, decided by the first
-message); `step` (sequence) = the index of the message in the mapper's input order, so a
-converted recording and the live bridge number samples the same way.
+Timelines: `sim_time` (a duration since the simulation started) = the message's
+`header.stamp_ns` when it is a simulated time; a stamp on the wall clock (ns since the epoch:
+a stack run without the simulator, or a service's first messages before the simulator's clock
+reached it) goes on `wall_time` (a timestamp) instead, decided message by message, so a few
+wall-stamped rows never turn the simulated timeline into dates. `step` (sequence) = the index
+of the message in the mapper's input order, so a converted recording and the live bridge
+number samples the same way. The blueprint opens on `sim_time` with every time series and the
+walked trajectory shown over the whole mission.
 """
 
 from __future__ import annotations
@@ -68,10 +74,17 @@ from proto.messages import (
     PositionGoal,
     VelocityCommand,
 )
+from services.viz import events
 
 F64 = npt.NDArray[np.float64]
+_TEXT_LEVEL = {
+    "info": rr.TextLogLevel.INFO,
+    "warn": rr.TextLogLevel.WARN,
+    "error": rr.TextLogLevel.ERROR,
+}
 
 SIM_TIME = "sim_time"
+WALL_TIME = "wall_time"
 WALL_CLOCK_MIN_NS = 10**17  # stamps from 1973 on are wall-clock times, not simulated durations
 STEP = "step"
 
@@ -111,6 +124,10 @@ class EntityPaths:
     @property
     def map(self) -> str:
         return f"{self.root}/map"
+
+    @property
+    def legend(self) -> str:
+        return f"{self.root}/legend"
 
     @property
     def occupancy(self) -> str:
@@ -185,8 +202,14 @@ class EntityPaths:
 
 
 VELOCITY_AXES: tuple[str, ...] = ("vx", "vy", "wz")
-ERROR_SERIES: tuple[str, ...] = ("cross_track_m", "heading_error_rad", "distance_to_goal_m")
+TRACKING_SERIES: tuple[str, ...] = ("cross_track_m", "heading_error_rad")
+ERROR_SERIES: tuple[str, ...] = (*TRACKING_SERIES, "distance_to_goal_m")
 _VELOCITY_UNITS = {"vx": "m/s", "vy": "m/s", "wz": "rad/s"}
+# Fixed y ranges of the time-series panels, a little beyond the controller gate's default
+# limits (0.8 m/s forward, 0.3 m/s back and sideways, 0.8 rad/s), so a robot at rest shows a
+# flat line instead of noise auto-scaled to fill the panel.
+_VELOCITY_RANGE = {"vx": (-0.4, 1.0), "vy": (-0.4, 0.4), "wz": (-1.0, 1.0)}
+_TRACKING_RANGE = (-0.5, 0.5)  # m and rad
 
 
 # --------------------------------------------------------------------------- geometry
@@ -296,15 +319,47 @@ def scan_points(scan: LaserScan) -> F64:
     return pts
 
 
-# --------------------------------------------------------------------------- blueprint
-def blueprint(robot: str = keys.DEFAULT_ROBOT) -> rrb.Blueprint:
-    """The default layout: the 2D map beside velocity and tracking-error time series."""
-    p = EntityPaths(robot)
-    trajectory_range = rrb.VisibleTimeRanges(
-        timeline=SIM_TIME,
+def legend_markdown() -> str:
+    """The map's colour legend (a Markdown table), shown beside the map view."""
+    rows = [
+        ("white / black / grey", "occupancy: free / occupied / unknown"),
+        ("red", "obstacle cells, obstacle circles, contacts"),
+        ("purple", "first safety layer (lethal to the centre), circle margins"),
+        ("cyan → yellow", "graded safety layers, high to low cost"),
+        ("green", "planned path and its waypoints"),
+        ("blue", "robot (pose, heading, footprint) and its walked trajectory"),
+        ("orange", "goal and its position tolerance"),
+        ("magenta", "latest lidar hits"),
+    ]
+    lines = ["| colour | meaning |", "|---|---|", *(f"| {c} | {m} |" for c, m in rows)]
+    return "\n".join(lines)
+
+
+def _all_time(timeline: str) -> rrb.VisibleTimeRange:
+    return rrb.VisibleTimeRange(
+        timeline,
+        start=rr.TimeRangeBoundary.infinite(),
+        end=rr.TimeRangeBoundary.infinite(),
+    )
+
+
+def _up_to_cursor(timeline: str) -> rrb.VisibleTimeRange:
+    return rrb.VisibleTimeRange(
+        timeline,
         start=rr.TimeRangeBoundary.infinite(),
         end=rr.TimeRangeBoundary.cursor_relative(),
     )
+
+
+def blueprint(robot: str = keys.DEFAULT_ROBOT) -> rrb.Blueprint:
+    """The default layout: the 2D map beside velocity and tracking-error time series.
+
+    It opens on `sim_time`; the walked trajectory and contacts show from the start up to the
+    cursor on every timeline, and the time series show the whole mission at fixed scales.
+    """
+    p = EntityPaths(robot)
+    history = [_up_to_cursor(t) for t in (SIM_TIME, WALL_TIME, STEP)]
+    whole = [_all_time(t) for t in (SIM_TIME, WALL_TIME, STEP)]
     map_view = rrb.Spatial2DView(
         origin=p.root,
         name=f"{robot}: map (north up, metres)",
@@ -315,29 +370,50 @@ def blueprint(robot: str = keys.DEFAULT_ROBOT) -> rrb.Blueprint:
             f"{p.robot_root}/**",
             f"{p.root}/lidar/**",
         ],
-        overrides={p.trajectory: trajectory_range, p.contacts: trajectory_range},
+        overrides={
+            p.trajectory: rrb.VisibleTimeRanges(history),
+            p.contacts: rrb.VisibleTimeRanges(history),
+        },
     )
     series = [
         rrb.TimeSeriesView(
             origin=f"{p.metrics}/{axis}",
             name=f"{axis} commanded vs measured [{_VELOCITY_UNITS[axis]}]",
+            axis_y=rrb.ScalarAxis(range=_VELOCITY_RANGE[axis]),
+            time_ranges=whole,
         )
         for axis in VELOCITY_AXES
     ]
-    errors = rrb.TimeSeriesView(
+    tracking = rrb.TimeSeriesView(
         origin=p.metrics,
-        name="tracking errors",
-        contents=[p.error(name) for name in ERROR_SERIES],
+        name="tracking errors [m, rad]",
+        contents=[p.error(name) for name in TRACKING_SERIES],
+        axis_y=rrb.ScalarAxis(range=_TRACKING_RANGE),
+        time_ranges=whole,
+    )
+    distance = rrb.TimeSeriesView(
+        origin=p.error("distance_to_goal_m"),
+        name="distance to goal [m]",
+        time_ranges=whole,
     )
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                map_view, rrb.TextLogView(origin=p.events, name="events"), row_shares=[4, 1]
+                map_view,
+                rrb.Horizontal(
+                    rrb.TextLogView(origin=p.events, name="events"),
+                    rrb.TextDocumentView(origin=p.legend, name="legend"),
+                    column_shares=[3, 2],
+                ),
+                row_shares=[4, 1],
             ),
-            rrb.Vertical(*series, errors),
+            rrb.Vertical(*series, tracking, distance),
             column_shares=[3, 2],
             name=robot,
         ),
+        # Following: the cursor ends at the newest data, so a finished recording opens on its
+        # last moment, with the whole walked trajectory drawn.
+        rrb.TimePanel(timeline=SIM_TIME, play_state="following"),
         collapse_panels=True,
     )
 
@@ -351,6 +427,7 @@ class MapperStats:
     logged: dict[str, int] = field(default_factory=dict)
     unchanged_skipped: int = 0
     ignored: int = 0  # keys the mapper draws nothing for
+    wall_stamped: int = 0  # messages stamped on the wall clock (drawn on `wall_time`)
 
     def bump(self, table: dict[str, int], key: str) -> None:
         table[key] = table.get(key, 0) + 1
@@ -361,6 +438,7 @@ class _Rows:
     """Buffered rows of one series entity (batch mode)."""
 
     kind: str
+    wall: bool  # stamps on the wall clock (`wall_time`) rather than simulated (`sim_time`)
     stamps_ns: list[int] = field(default_factory=list)
     steps: list[int] = field(default_factory=list)
     values: list[tuple[float, ...]] = field(default_factory=list)
@@ -427,11 +505,11 @@ class RerunMapper:
         # columns every `batch_rows` rows (and by `flush`), about 20x cheaper than one log call
         # per row; the converter uses it, the live bridge logs each row at once.
         self.batch_rows = batch_rows
-        self._batches: dict[str, _Rows] = {}
+        self._batches: dict[tuple[str, bool], _Rows] = {}
         self._stamp_ns = 0
-        # Decided by the first message: stamps on a wall clock (ns since the epoch, a stack run
-        # without the simulator) go on `sim_time` as timestamps, simulated ones as durations.
-        self.wall_clock: bool | None = None
+        # Decided message by message (see the module docstring): a wall-clock stamp goes on
+        # `wall_time`, a simulated one on `sim_time`.
+        self._wall = False
         self._time_set = False
         self._route: dict[str, Callable[[Any], bool] | None] = {}
         self._step = 0
@@ -481,8 +559,9 @@ class RerunMapper:
             return False
         header = getattr(msg, "header", None)
         self._stamp_ns = int(header.stamp_ns) if header is not None else 0
-        if self.wall_clock is None:
-            self.wall_clock = self._stamp_ns >= WALL_CLOCK_MIN_NS
+        self._wall = self._stamp_ns >= WALL_CLOCK_MIN_NS
+        if self._wall:
+            self.stats.wall_stamped += 1
         self._time_set = False  # timelines are set on the first row-by-row log of this message
         done = handler(msg)
         self._step += 1
@@ -492,8 +571,8 @@ class RerunMapper:
 
     def flush(self) -> None:
         """Send every buffered series row (batch mode); a no-op when logging row by row."""
-        for entity in list(self._batches):
-            self._send_batch(entity)
+        for slot in list(self._batches):
+            self._send_batch(slot)
 
     # ------------------------------------------------------------------ series rows
     def _row(self, entity: str, kind: str, values: tuple[float, ...]) -> None:
@@ -501,25 +580,26 @@ class RerunMapper:
         if self.batch_rows <= 0:
             self._log(entity, *_row_archetypes(kind, values))
             return
-        rows = self._batches.get(entity)
+        slot = (entity, self._wall)
+        rows = self._batches.get(slot)
         if rows is None:
-            rows = self._batches[entity] = _Rows(kind)
+            rows = self._batches[slot] = _Rows(kind, self._wall)
         rows.stamps_ns.append(self._stamp_ns)
         rows.steps.append(self._step)
         rows.values.append(values)
         if len(rows.values) >= self.batch_rows:
-            self._send_batch(entity)
+            self._send_batch(slot)
 
-    def _send_batch(self, entity: str) -> None:
-        rows = self._batches.pop(entity, None)
+    def _send_batch(self, slot: tuple[str, bool]) -> None:
+        rows = self._batches.pop(slot, None)
         if rows is None or not rows.values:
             return
         self.rec.send_columns(
-            entity,
+            slot[0],
             indexes=[
                 (
-                    rr.TimeColumn(SIM_TIME, timestamp=np.asarray(rows.stamps_ns, "datetime64[ns]"))
-                    if self.wall_clock
+                    rr.TimeColumn(WALL_TIME, timestamp=np.asarray(rows.stamps_ns, "datetime64[ns]"))
+                    if rows.wall
                     else rr.TimeColumn(
                         SIM_TIME, duration=np.asarray(rows.stamps_ns, "timedelta64[ns]")
                     )
@@ -535,6 +615,11 @@ class RerunMapper:
         # then carry only positions/values, which more than halves the cost of a 100 Hz pose.
         p, rec = self.paths, self.rec
         rec.log(p.map, cost_classes(), static=True)
+        rec.log(
+            p.legend,
+            rr.TextDocument(legend_markdown(), media_type=rr.MediaType.MARKDOWN),
+            static=True,
+        )
         r = self.footprint_radius_m
         styles: list[tuple[str, list[Any]]] = [
             (p.circles, [rr.Points2D.from_fields(colors=RED)]),
@@ -590,16 +675,21 @@ class RerunMapper:
     def _log(self, entity: str, *archetypes: Any) -> None:
         """`rec.log` on this message's timelines (set lazily: batched series rows need none)."""
         if not self._time_set:
-            if self.wall_clock:
-                self.rec.set_time(SIM_TIME, timestamp=np.datetime64(self._stamp_ns, "ns"))
+            # A row carries only the timeline of its own clock: reset the other one, which
+            # the stream would otherwise keep from the previous message.
+            if self._wall:
+                self.rec.disable_timeline(SIM_TIME)
+                self.rec.set_time(WALL_TIME, timestamp=np.datetime64(self._stamp_ns, "ns"))
             else:
+                self.rec.disable_timeline(WALL_TIME)
                 self.rec.set_time(SIM_TIME, duration=np.timedelta64(self._stamp_ns, "ns"))
             self.rec.set_time(STEP, sequence=self._step)
             self._time_set = True
         self.rec.log(entity, *archetypes)
 
-    def _event(self, text: str, level: Any = rr.TextLogLevel.INFO) -> None:
-        self._log(self.paths.events, rr.TextLog(text, level=level))
+    def _event(self, event: tuple[events.Level, str]) -> None:
+        level, text = event
+        self._log(self.paths.events, rr.TextLog(text, level=_TEXT_LEVEL[level]))
 
     def _unchanged(self, entity: str, sig: tuple[Any, ...]) -> bool:
         if self._grid_sig.get(entity) == sig:
@@ -665,20 +755,13 @@ class RerunMapper:
         p = self.paths
         if msg.status != "ok":
             self._log(p.plan, rr.Clear(recursive=True))
-            self._event(
-                f"plan for goal {msg.goal_id!r} failed: {msg.status} {msg.message}".strip(),
-                rr.TextLogLevel.WARN,
-            )
+            self._event(events.path_event(msg, 0))
             return True
         wp = msg.waypoints.to_numpy((None, 2)).astype(np.float64)
         uv = to_view(wp)
         self._log(p.path, rr.LineStrips2D([uv]))
         self._log(p.waypoints, rr.Points2D(uv))
-        self._event(
-            f"path for goal {msg.goal_id!r} by {msg.planner}: {msg.length_m:.2f} m, "
-            f"{wp.shape[0]} waypoints, {msg.planning_time_ms:.1f} ms, "
-            f"clearance {msg.min_clearance_m:.2f} m"
-        )
+        self._event(events.path_event(msg, wp.shape[0]))
         return True
 
     def _goal(self, msg: PositionGoal) -> bool:
@@ -686,10 +769,12 @@ class RerunMapper:
         tol = msg.position_tolerance_m
         self._log(
             self.paths.goal,
-            rr.Points2D(uv, labels=[msg.goal_id or "goal"]),
+            # A short label: a long goal id drawn at the goal covers the robot arriving there
+            # (the events log names the id).
+            rr.Points2D(uv, labels=["goal"]),
             rr.Ellipses2D(centers=uv, half_sizes=[[tol, tol]]),
         )
-        self._event(f"goal {msg.goal_id!r} at ({msg.x:.2f}, {msg.y:.2f}) via {msg.planner}")
+        self._event(events.goal_event(msg))
         return True
 
     def _pose(self, msg: Odometry) -> bool:
@@ -727,13 +812,7 @@ class RerunMapper:
         who = msg.controller or "controller"
         if self._controller_state.get(who) != msg.state:
             self._controller_state[who] = msg.state
-            level = (
-                rr.TextLogLevel.WARN
-                if msg.state in ("blocked", "stopped_by_gate")
-                else rr.TextLogLevel.INFO
-            )
-            text = f"{who}: {msg.state}" + (f" ({msg.message})" if msg.message else "")
-            self._event(text, level)
+            self._event(events.status_event(msg))
         return True
 
     def _contact(self, msg: ContactEvent) -> bool:
@@ -741,5 +820,5 @@ class RerunMapper:
             self.paths.contacts,
             rr.Points2D(to_view([[msg.x, msg.y]]), labels=[msg.other]),
         )
-        self._event(f"contact with {msg.other!r}, depth {msg.depth_m:.3f} m", rr.TextLogLevel.ERROR)
+        self._event(events.contact_event(msg))
         return True

@@ -281,16 +281,27 @@ def test_blueprint_has_a_map_view_beside_time_series(tmp_path: Path) -> None:
     (bp,) = reader.blueprints()
     classes: set[str] = set()
     ranged: set[str] = set()
+    timelines: list[str] = []
+    y_ranges: list[list[float]] = []
     for chunk in reader.stream(store=bp):
         batch = chunk.to_record_batch()
+        if "TimePanelBlueprint:timeline" in batch.schema.names:
+            timelines += [v[0] for v in batch.column("TimePanelBlueprint:timeline").to_pylist()]
+        if "ScalarAxis:range" in batch.schema.names:
+            y_ranges += [v[0] for v in batch.column("ScalarAxis:range").to_pylist()]
         if "VisibleTimeRanges:ranges" in batch.schema.names and "/overrides/" in chunk.entity_path:
             ranged.add(chunk.entity_path.split("/overrides", 1)[1].removesuffix("/visualizers"))
         for name in batch.schema.names:
             if name.endswith("ViewBlueprint:class_identifier"):
                 classes.update(v[0] for v in batch.column(name).to_pylist() if v)
-    assert {"2D", "TimeSeries", "TextLog"} <= classes
+    assert {"2D", "TimeSeries", "TextLog", "TextDocument"} <= classes
     # the travelled trajectory (and contacts) stay visible from the start up to the cursor
     assert ranged == {"/digit/robot/trajectory", "/digit/robot/contacts"}
+    # it opens on simulated time (not `step`, where the trail once went missing)
+    assert timelines == [mapping.SIM_TIME]
+    # velocities and tracking errors at fixed scales (a robot at rest is a flat line, not
+    # noise auto-scaled to fill the panel); distance to goal auto-scaled in its own panel
+    assert sorted(y_ranges) == [[-1.0, 1.0], [-0.5, 0.5], [-0.4, 0.4], [-0.4, 1.0]]
 
 
 def test_costmap_image_is_row_flipped_with_cost_values_as_class_ids(tmp_path: Path) -> None:
@@ -328,25 +339,39 @@ def test_contacts_are_marked_and_logged_as_errors(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("batch_rows", [0, 4])
-def test_wall_clock_stamps_go_on_sim_time_as_timestamps(tmp_path: Path, batch_rows: int) -> None:
+def test_wall_clock_stamps_go_on_wall_time_and_never_turn_sim_time_into_dates(
+    tmp_path: Path, batch_rows: int
+) -> None:
+    """A service's first rows stamped on the wall clock, before the simulator's clock reached
+    it, must not decide the type of `sim_time` (it once ran from 1970 to 2026)."""
     out = tmp_path / "wall.rrd"
     rec = new_stream(out)
     m = RerunMapper(rec, "digit", batch_rows=batch_rows)
     t0 = 1_800_000_000 * 10**9  # 2027-01-15, ns since the epoch
-    for k in range(3):
+    stamps = [t0, t0 + 10_000_000, 50_000_000, 60_000_000, t0 + 20_000_000, 70_000_000]
+    for t in stamps:
         m.log(
             keys.POSE.key(),
-            Odometry(header=Header(stamp_ns=t0 + k * 10_000_000), vx=0.1, x=0.0, y=0.0, yaw=0.0),
+            Odometry(header=Header(stamp_ns=t), vx=0.1, x=0.0, y=0.0, yaw=0.0),
         )
     m.flush()
     rec.flush()
     rec.disconnect()
-    assert m.wall_clock is True
+    assert m.stats.wall_stamped == 3
+    sim: list[int] = []
+    wall: list[int] = []
     for chunk in rrc.RrdReader(out).stream():
         if chunk.entity_path == "/digit/metrics/vx/measured" and not chunk.is_static:
-            col = chunk.to_record_batch().column("sim_time")
-            assert pa.types.is_timestamp(col.type)
-            assert col.cast(pa.int64()).to_pylist() == [t0, t0 + 10_000_000, t0 + 20_000_000]
-            break
-    else:
-        raise AssertionError("no measured-vx rows")
+            batch = chunk.to_record_batch()
+            names = batch.schema.names
+            assert ("sim_time" in names) != ("wall_time" in names)  # one clock per row
+            if "sim_time" in names:
+                col = batch.column("sim_time")
+                assert pa.types.is_duration(col.type)
+                sim += [v for v in col.cast(pa.int64()).to_pylist() if v is not None]
+            else:
+                col = batch.column("wall_time")
+                assert pa.types.is_timestamp(col.type)
+                wall += col.cast(pa.int64()).to_pylist()
+    assert sorted(sim) == [50_000_000, 60_000_000, 70_000_000]
+    assert sorted(wall) == [t0, t0 + 10_000_000, t0 + 20_000_000]
