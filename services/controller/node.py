@@ -228,7 +228,9 @@ class ControllerNode:
             self.follower.set_costs(
                 CostLookup(grid, msg.resolution_m, msg.origin.x, msg.origin.y, msg.origin.yaw)
             )
-            self._map_stamp_ns = max(self._map_stamp_ns, msg.header.stamp_ns)
+            # The stamp of the grid in use (not the largest ever seen: one stamped on another
+            # clock would then mask every later grid's age).
+            self._map_stamp_ns = msg.header.stamp_ns
         except ValueError as exc:
             self.node.values["refused_inputs"] = self.node.values.get("refused_inputs", 0.0) + 1
             if not self._refused_costmap:  # a flood of bad grids must not flood the log
@@ -314,6 +316,10 @@ class ControllerNode:
             age_s = (now_ns - self._map_stamp_ns) * 1e-9
             if age_s > max_age:
                 return f"waiting for the map: it is {age_s:.1f} s old"
+            if age_s < -max_age:
+                # Stamped on another clock (a mapper that published before it followed the
+                # simulator's): its age is unknown, so it cannot vouch for the way ahead.
+                return f"waiting for the map: it is stamped {-age_s:.1f} s ahead of the clock"
         return ""
 
     def publish(self, d: Decision, now_ns: int) -> None:

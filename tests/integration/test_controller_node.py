@@ -309,6 +309,24 @@ def test_holds_while_the_mapper_is_down_or_its_map_is_old() -> None:
                     for _ in range(20):
                         cmd = sim.step()
                     assert cmd.vx > 0.3 and sim.state() == "following", sim.status
+                    # A grid stamped on another clock (wall time, far ahead of the simulator's)
+                    # cannot vouch for the way ahead: held, until a grid on the stack's clock.
+                    sim.cost_pub.put(
+                        CostGrid(
+                            header=Header(stamp_ns=time.time_ns()),
+                            resolution_m=0.1,
+                            origin=Pose2D(x=-5.0, y=-5.0),
+                            data=Array.from_numpy(np.zeros((100, 300), np.uint8), "|u1"),
+                        )
+                    )
+                    for _ in range(20):
+                        cmd = sim.step()
+                    assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
+                    assert "ahead of the clock" in sim.status.message, sim.status
+                    fresh_map()
+                    for _ in range(20):
+                        cmd = sim.step()
+                    assert cmd.vx > 0.3 and sim.state() == "following", sim.status
                 for _ in range(30):  # the mapper's token is gone: held again
                     cmd = sim.step()
                 assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
