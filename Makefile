@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test lint bench clean view certs up down
+.PHONY: setup test test-slow lint bench clean view certs up down
 
 setup: $(STAMP)
 
@@ -41,6 +41,8 @@ bench: $(STAMP)
 	$(PY) -m tests.bench $(ROOMS)
 
 # Open the newest .rrd under runs/ in Rerun (headless: print how to serve it on loopback).
+# The web viewer (port 9090) fetches the data from the gRPC server (port 9876): a remote user
+# forwards both, e.g. ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST.
 view:
 	@f=$$(ls -t runs/*.rrd runs/*/*.rrd 2>/dev/null | head -n 1); \
 	if [ -z "$$f" ]; then \
@@ -49,8 +51,18 @@ view:
 		echo "opening $$f"; $(VENV)/bin/rerun "$$f"; \
 	else \
 		echo "no display here; serve $$f to a browser with:"; \
-		echo "  $(VENV)/bin/rerun --serve-web --bind 127.0.0.1 $$f"; \
+		echo "  $(VENV)/bin/rerun --serve-web --bind 127.0.0.1 --port 9876 --web-viewer-port 9090 $$f"; \
+		echo "then open http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"; \
+		echo "from another machine forward both ports first (the page fetches its data from 9876):"; \
+		echo "  ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 $$(hostname)"; \
+		echo "stop the server with Ctrl-C when done: it keeps a core busy after loading the file"; \
 	fi
+
+# The browser test of the Rerun view (tests/system/test_viewer.py): a mission's .rrd served and
+# screenshotted in headless Chromium (installed with apt-get when missing). Minutes on the
+# software rasteriser, so it is not part of `make test`.
+test-slow: $(STAMP)
+	FOOTPATH_BROWSER_TEST=1 $(PY) -m pytest -q -p no:cacheprovider tests/system/test_viewer.py
 
 # Certificates of the security profile (deploy/secure): a CA and one certificate per role, in
 # deploy/secure/certs/ (git-ignored). FORCE=1 remakes them.

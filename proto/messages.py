@@ -1,6 +1,6 @@
 """Every message footpath sends between processes, as msgspec Structs.
 
-Conventions (DESIGN.md): SI units; frames `map` (world, x east, y north, yaw CCW from +x) and
+Conventions (docs/design.md): SI units; frames `map` (world, x east, y north, yaw CCW from +x) and
 `base` (robot body, x forward, y left). Grids are row-major with row 0 at the bottom (y up) and
 `origin` the world pose of cell (0, 0)'s outer corner, like ROS `nav_msgs/OccupancyGrid`.
 Occupancy values follow ROS (-1 unknown, 0..100); costs follow Nav2 (0 free .. 252 graded,

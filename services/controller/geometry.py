@@ -1,6 +1,6 @@
 """Planar geometry shared by the controller cores: angles, frames, twists and path polylines.
 
-Pure numpy/float code, no I/O. Frames follow DESIGN.md: `map` (x east, y north, yaw CCW from
+Pure numpy/float code, no I/O. Frames follow docs/design.md: `map` (x east, y north, yaw CCW from
 +x) and `base` (x forward, y left). A body twist (vx, vy, wz) held constant moves the robot
 along a circular arc (a straight line when wz = 0); `integrate_twist` gives that arc in closed
 form, which is both the kinematic model of the tests and the gate's forward simulation.

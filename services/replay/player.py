@@ -282,7 +282,8 @@ class Player:
 
         speed = self.opts.speed
         # The reader thread decodes while this one waits for slots; a short switch interval
-        # lets this thread take the GIL back within ~0.5 ms when a slot comes due.
+        # (0.5 ms instead of Python's 5 ms) lets this thread take the GIL back soon after a
+        # slot comes due.
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(0.0005)
         try:

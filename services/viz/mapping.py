@@ -275,7 +275,8 @@ def occupancy_image(data: npt.NDArray[np.int8]) -> npt.NDArray[np.uint8]:
     """
     if data.ndim != 2:
         raise MappingError(f"occupancy data must be 2-D, got shape {data.shape}")
-    # OpenCV's LUT and flip are ~4x faster than numpy fancy indexing on a 1000x1000 grid.
+    # OpenCV's LUT and flip rather than numpy fancy indexing: faster on large grids
+    # (BENCHMARKS.md, the viz table).
     return np.asarray(cv2.flip(cv2.LUT(np.ascontiguousarray(data).view(np.uint8), _OCC_LUT), 0))
 
 
@@ -502,8 +503,8 @@ class RerunMapper:
         self.lidar_point_radius_m = lidar_point_radius_m
         self.stats = MapperStats()
         # batch_rows > 0: high-rate series (pose, velocities, errors) are buffered and sent as
-        # columns every `batch_rows` rows (and by `flush`), about 20x cheaper than one log call
-        # per row; the converter uses it, the live bridge logs each row at once.
+        # columns every `batch_rows` rows (and by `flush`), far cheaper than one log call per
+        # row; the converter uses it, the live bridge logs each row at once.
         self.batch_rows = batch_rows
         self._batches: dict[tuple[str, bool], _Rows] = {}
         self._stamp_ns = 0

@@ -113,14 +113,13 @@ def replay(endpoint: str, *args: str, timeout_s: float = 60) -> subprocess.Compl
 def test_speed_1_keeps_order_content_and_every_gap_within_5_ms(
     router_endpoint: str, tmp_path: Path, received: Received
 ) -> None:
-    # Small messages only: the first 1 MB samples on a fresh Zenoh link take 10-25 ms longer
-    # in transport (measured), which is the bus's latency, not replay's timing. Grids are
-    # checked for order and content in the other tests.
+    # Small messages only: the first 1 MB samples on a fresh Zenoh link take longer in
+    # transport, which is the bus's latency, not replay's timing. Grids are checked for order
+    # and content in the other tests.
     rec = _recording(tmp_path / "r.mcap", grids=False)
     recorded_gaps = np.diff([t for _, _, t in rec]) / 1e6
-    # The machine is shared: a process can lose its CPU for tens of ms (a bare sleep loop
-    # measured p99 4 ms, max 8 ms under load). A run with such a stall is repeated, up to
-    # three runs; the bar must hold for one whole run.
+    # The machine is shared: a process can lose its CPU for tens of ms. A run with such a
+    # stall is repeated, up to three runs; the bar must hold for one whole run.
     failures: list[str] = []
     for _attempt in range(3):
         received.clear()
