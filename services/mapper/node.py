@@ -49,6 +49,7 @@ from proto.messages import (
     PointCloud,
     Pose2D,
 )
+from services.mapper import voxels
 from services.mapper.maps import GridMap, InvalidMap, from_message, load_map, to_message
 from services.mapper.occupancy import LogOddsParams
 from services.mapper.products import (
@@ -298,8 +299,8 @@ class Mapper:
         if self.dirty and self.live is not None:
             self.dirty = False
             t0 = time.perf_counter()
-            grid = self.live.to_gridmap(source="live")
-            heights = self.live.heights()
+            occ, heights = self.live.project()
+            grid = self.live.to_gridmap(source="live", occupancy=occ)
             self.node.values["project_ms"] = (time.perf_counter() - t0) * 1e3
             self.publish(grid, heights)
 
@@ -410,6 +411,8 @@ def setup(node: Node, cfg: MapperConfig) -> None:
         )
     except ValueError as exc:
         raise ConfigError(f"mapper live grid: {exc}") from None
+    # Kernels load (or, on a fresh checkout, compile) now rather than on the first scan.
+    voxels.warm_up()
     restored_stamp_ns = 0
     if cfg.restore_from_bus:
         restored_stamp_ns = restore_live_map(node, mapper.live, cfg.restore_timeout_s)
@@ -422,7 +425,8 @@ def setup(node: Node, cfg: MapperConfig) -> None:
     node.every(cfg.publish_period_s, mapper.on_timer)
     # An empty (all unknown) or restored map at once, so late planners see the live grid's
     # extent; a restored one keeps its stamp, as its content is that old.
-    mapper.publish(mapper.live.to_gridmap(source="live"), mapper.live.heights(), restored_stamp_ns)
+    occ, heights = mapper.live.project()
+    mapper.publish(mapper.live.to_gridmap(source="live", occupancy=occ), heights, restored_stamp_ns)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -222,6 +222,8 @@ def _walk(
 
 @numba.njit(cache=True, nogil=True)
 def _trace(
+    q: np.ndarray,
+    q_min: int,
     miss: np.ndarray,
     hit: np.ndarray,
     hitz: np.ndarray,
@@ -249,6 +251,7 @@ def _trace(
     n_touched = 0
     hits = 0
     outside = 0
+    hw = w * h
     cap = w + h + nl + 4
     vox = np.empty((cap, 3), np.int64)
     tio = np.empty((cap, 2), np.float64)
@@ -273,6 +276,8 @@ def _trace(
             iy = vox[i, 1]
             iz = vox[i, 2]
             c = iy * w + ix
+            if q[iz * hw + c] == q_min:
+                continue  # a miss changes nothing on a voxel clamped free (most of a map)
             if iz == top[c] and graze_layers >= 0.0:
                 # The column's top occupied voxel: spare rays that pass over its surface.
                 s = surface[c]
@@ -323,9 +328,9 @@ def _apply(
     layer_mm: float,
 ) -> None:
     """Pass 2: one update per marked voxel (a hit wins), column summaries kept current."""
+    hw = colmax.shape[0]
     for j in range(n_touched):
         c = touched[j]
-        base = c * nl
         hb = hit[c]
         mb = miss[c] & ~hb
         old_top = int(top[c])
@@ -336,7 +341,7 @@ def _apply(
         k = 0
         while mb != 0:
             if mb & np.uint64(1):
-                old = int(q[base + k])
+                old = int(q[k * hw + c])
                 if old == UNKNOWN:
                     nobs[c] += 1
                     new = min(max(q_miss, q_min), q_max)
@@ -344,7 +349,7 @@ def _apply(
                     new = min(max(old + q_miss, q_min), q_max)
                     if old == cm and new < old:
                         rescan_max = True
-                q[base + k] = new
+                q[k * hw + c] = new
                 cm = max(cm, new)
                 if k == t and new < q_occ:
                     rescan_top = True
@@ -353,12 +358,12 @@ def _apply(
         k = 0
         while hb != 0:
             if hb & np.uint64(1):
-                old = int(q[base + k])
+                old = int(q[k * hw + c])
                 if old == UNKNOWN:
                     nobs[c] += 1
                     old = 0
                 new = min(max(old + q_hit, q_min), q_max)
-                q[base + k] = new
+                q[k * hw + c] = new
                 cm = max(cm, new)
                 if new >= q_occ and k > t:
                     t = k
@@ -367,12 +372,12 @@ def _apply(
         if rescan_max:
             cm = UNKNOWN
             for kk in range(nl):
-                v = int(q[base + kk])
+                v = int(q[kk * hw + c])
                 cm = max(cm, v)
         if rescan_top and t == old_top:
             t = -1
             for kk in range(old_top, -1, -1):
-                if q[base + kk] >= q_occ:
+                if q[kk * hw + c] >= q_occ:
                     t = kk
                     break
         # The surface of the top voxel: this insertion's highest return, if it lies there.
@@ -472,13 +477,13 @@ def _summarize(
     q_occ: int,
 ) -> None:
     """Recompute every column's summary from its voxels (after a restore)."""
-    for c in range(colmax.shape[0]):
-        base = c * nl
+    hw = colmax.shape[0]
+    for c in range(hw):
         cm = UNKNOWN
         t = -1
         no = 0
         for k in range(nl):
-            v = int(q[base + k])
+            v = int(q[k * hw + c])
             if v != UNKNOWN:
                 no += 1
                 cm = max(cm, v)
@@ -488,6 +493,29 @@ def _summarize(
         top[c] = t
         nobs[c] = no
         surface[c] = NO_SURFACE
+
+
+@numba.njit(cache=True, nogil=True)
+def _project(
+    colmax: np.ndarray,
+    top: np.ndarray,
+    nobs: np.ndarray,
+    lut: np.ndarray,
+    min_observed: int,
+    band_min: float,
+    voxel_m: float,
+    occ: np.ndarray,
+    hgt: np.ndarray,
+) -> None:
+    """Occupancy (int8) and heights (float32, m) of every column from its summary."""
+    for c in range(colmax.shape[0]):
+        t = top[c]
+        if t >= 0:
+            occ[c] = lut[int(colmax[c]) + 32768]
+            hgt[c] = band_min + (t + 1) * voxel_m
+        else:
+            occ[c] = lut[int(colmax[c]) + 32768] if nobs[c] >= min_observed else -1
+            hgt[c] = 0.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -605,8 +633,11 @@ class VoxelGrid:
 
     @property
     def q(self) -> npt.NDArray[np.int16]:
-        """The voxels, int16 (H, W, L) view: round(log-odds · LOGODDS_SCALE), UNKNOWN unseen."""
-        return self._q.reshape(self.height, self.width, self.layers)
+        """The voxels, int16 (H, W, L) view: round(log-odds · LOGODDS_SCALE), UNKNOWN unseen.
+
+        Stored layer by layer (L, H, W): a level ray, and every cell of a ray within one layer,
+        walks memory in order, which the traversal's speed depends on."""
+        return self._q.reshape(self.layers, self.height, self.width).transpose(1, 2, 0)
 
     def column_logodds(self, ix: int, iy: int) -> FloatArray:
         """Log-odds of column (ix, iy)'s voxels, bottom first; NaN where never observed."""
@@ -643,6 +674,8 @@ class VoxelGrid:
         inv_res = 1.0 / self.resolution_m
         layer_mm = self.voxel_m * 1000.0
         n_touched, hits, outside = _trace(
+            self._q,
+            self.q_min,
             self._miss,
             self._hit,
             self._hitz,
@@ -792,27 +825,44 @@ class VoxelGrid:
 
     # -- output -----------------------------------------------------------------------------
 
+    def project(self) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.float32]]:
+        """(occupancy, heights) in one pass over the column summaries; see both below."""
+        n = self.width * self.height
+        occ = np.empty(n, np.int8)
+        hgt = np.empty(n, np.float32)
+        _project(
+            self._colmax,
+            self._top,
+            self._nobs,
+            self._lut,
+            self.min_observed_voxels,
+            self.band_min_m,
+            self.voxel_m,
+            occ,
+            hgt,
+        )
+        shape = (self.height, self.width)
+        return occ.reshape(shape), hgt.reshape(shape)
+
     def occupancy(self) -> npt.NDArray[np.int8]:
         """int8 (H, W): -1 never observed, else round(100·p) of the column's highest observed
         log-odds (see the module docstring for unknown voxels under a free column)."""
-        occ = self._lut[self._colmax.astype(np.int32) + 32768]
-        if self.min_observed_voxels > 1:
-            occ[(self._nobs < self.min_observed_voxels) & (self._top < 0)] = -1
-        return occ.reshape(self.height, self.width)
+        return self.project()[0]
 
     def heights(self) -> npt.NDArray[np.float32]:
         """float32 (H, W): top of the highest occupied voxel (m above the floor), 0 where none."""
-        t = self._top.astype(np.float32)
-        h = np.where(t >= 0, self.band_min_m + (t + 1.0) * self.voxel_m, 0.0).astype(np.float32)
-        return h.reshape(self.height, self.width)
+        return self.project()[1]
 
     def observed(self) -> npt.NDArray[np.bool_]:
         """Columns with at least one observed voxel."""
         return (self._nobs > 0).reshape(self.height, self.width)
 
-    def to_gridmap(self, source: str = "live") -> GridMap:
+    def to_gridmap(
+        self, source: str = "live", occupancy: npt.NDArray[np.int8] | None = None
+    ) -> GridMap:
+        """The projection as a GridMap (`occupancy`: one `project()` already made)."""
         return GridMap(
-            occupancy=self.occupancy(),
+            occupancy=self.occupancy() if occupancy is None else occupancy,
             resolution_m=self.resolution_m,
             origin_x=self.origin_x,
             origin_y=self.origin_y,
@@ -855,3 +905,13 @@ class VoxelGrid:
             self._q, self.layers, self._colmax, self._top, self._nobs, self._surface, self.q_occ
         )
         return int(seen.sum())
+
+
+def warm_up() -> None:
+    """Load (or compile, once per checkout) every kernel with the types the mapper uses, so
+    the first sensor message does not wait on numba."""
+    g = VoxelGrid(8, 8, 0.5, band_min_m=0.05, band_max_m=1.65, voxel_m=0.05)
+    g.insert_scan(np.full(8, 2.0, np.float32), 0.0, 0.8, 0.1, 20.0, (2.0, 2.0, 0.5, 0, 0, 0))
+    g.insert_cloud(np.array([[1.0, 0.0, -0.5]], np.float32), (2.0, 2.0, 1.0, 0, 0.5, 0), 4.0)
+    occ, heights = g.project()
+    g.restore(occ, heights)

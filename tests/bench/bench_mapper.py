@@ -12,6 +12,13 @@
 3. A 16 x 900-point cloud (16 rings, +-15 degrees, sensor 1 m high, 2.5 m walls, floor) from
    the same map, into the 1000 x 1000 grid with the height band (target <= 5 ms), beside
    pyoctomap's `insertPointCloud` of the same cloud at 5 cm voxels.
+4. The height-aware grid (`VoxelGrid`, 1000 x 1000 columns x 32 layers of 5 cm over
+   [0.05, 1.65) m) at the same place: one 160 x 120 depth cloud (a camera 1.0 m up pitched 50
+   degrees down, 80 x 60 degree field of view, floor and two low boxes, 0.2-4 m) and one
+   16 x 360 lidar cloud (1.45 m up, +-15 degrees, 20 m), each beside pyoctomap inserting the
+   same points from the same origin at 5 cm with the same max range; the 360-beam scan into
+   the voxel grid (target <= 1 ms); and the publish-time projection (occupancy + heights) of
+   an 800 x 800 x 32 grid.
 """
 
 from __future__ import annotations
@@ -27,9 +34,11 @@ import numpy.typing as npt
 
 from services.mapper.circles import circle_metrics, cover_circles, thesis_circles, warm_up
 from services.mapper.maps import GridMap, load_map
-from services.mapper.occupancy import LogOddsGrid
+from services.mapper.occupancy import LogOddsGrid, rotation_rpy
+from services.mapper.voxels import VoxelGrid
 from tests.bench.harness import Report, Stats, measure, ratio
 from tests.support import SHARED_DATA
+from tests.unit.test_mapper_voxels import depth_camera_points
 
 RES_M = 0.05
 CircleFn = Callable[[npt.NDArray[np.bool_]], tuple[np.ndarray, np.ndarray]]
@@ -140,8 +149,10 @@ def raycast(grid: GridMap, x: float, y: float, angles: np.ndarray, max_r: float)
     return np.where(first >= 0, t[np.maximum(first, 0)], np.inf)
 
 
-def lidar_cloud(grid: GridMap, sensor_z: float = 1.0, wall_h: float = 2.5) -> np.ndarray:
-    az = np.linspace(-math.pi, math.pi, 900, endpoint=False)
+def lidar_cloud(
+    grid: GridMap, sensor_z: float = 1.0, wall_h: float = 2.5, n_az: int = 900
+) -> np.ndarray:
+    az = np.linspace(-math.pi, math.pi, n_az, endpoint=False)
     el = np.deg2rad(np.linspace(-15.0, 15.0, 16))
     dxy = raycast(grid, *SENSOR_XY, az, MAX_RANGE_M)
     E, D = np.meshgrid(el, dxy, indexing="ij")
@@ -306,6 +317,118 @@ def _sensor_section(report: Report) -> None:
     )
 
 
+def _voxel_section(report: Report) -> None:
+    import pyoctomap
+
+    willow = SHARED_DATA / "rosmaps" / "willow_garage" / "map.yaml"
+    if not willow.is_file():
+        report.note("Height-aware benchmarks skipped: shared data absent.")
+        return
+    g = load_map(willow)
+    sx, sy = SENSOR_XY
+    origin = (sx - GRID_CELLS * RES_M / 2, sy - GRID_CELLS * RES_M / 2)
+
+    def grid() -> VoxelGrid:
+        return VoxelGrid(GRID_CELLS, GRID_CELLS, RES_M, *origin, keep_before_hit_m=0.1)
+
+    # Depth camera 1.0 m up, pitched 50 deg down, looking east at two low boxes on the floor.
+    cam = (sx, sy, 1.0, 0.0, math.radians(50), 0.0)
+    boxes = [
+        (sx + 0.9, sy - 0.3, sx + 1.3, sy + 0.1, 0.2),
+        (sx + 1.5, sy + 0.2, sx + 1.9, sy + 0.6, 0.4),
+    ]
+    depth = depth_camera_points(boxes, cam, cols=160, rows=120, hfov_deg=80.0, vfov_deg=60.0)
+    depth_world = depth.astype(np.float64) @ rotation_rpy(*cam[3:]).T + np.array(cam[:3])
+    lidar = lidar_cloud(g, sensor_z=1.45, n_az=360)
+    lidar_pose = (sx, sy, 1.45, 0.0, 0.0, 0.0)
+    lidar_world = lidar + np.array(lidar_pose[:3])
+    dgrid, lgrid = grid(), grid()
+    dtree, ltree = pyoctomap.OcTree(RES_M), pyoctomap.OcTree(RES_M)
+
+    def ours_depth() -> None:
+        dgrid.insert_cloud(depth, cam, 4.0, 0.2, forward_only=True)
+
+    def octo_depth() -> None:
+        dtree.insertPointCloud(depth_world, np.array(cam[:3]), max_range=4.0)
+
+    def ours_lidar() -> None:
+        lgrid.insert_cloud(lidar, lidar_pose, MAX_RANGE_M, 0.3)
+
+    def octo_lidar() -> None:
+        ltree.insertPointCloud(lidar_world, np.array(lidar_pose[:3]), max_range=MAX_RANGE_M)
+
+    inc = 2 * math.pi / 360
+    ranges = raycast(g, sx, sy, np.arange(360) * inc, MAX_RANGE_M)
+    sgrid = grid()
+    scan_pose = (sx, sy, 0.5, 0.0, 0.0, 0.0)
+
+    def ours_scan() -> None:
+        sgrid.insert_scan(ranges, 0.0, inc, 0.05, MAX_RANGE_M, scan_pose, no_return_clear_m=5.0)
+
+    d_ours, d_peer, l_ours, l_peer = interleaved(
+        [ours_depth, octo_depth, ours_lidar, octo_lidar], repeat=7
+    )
+    flat = LogOddsGrid(GRID_CELLS, GRID_CELLS, RES_M, *origin)
+
+    def flat_scan() -> None:
+        flat.insert_scan(ranges, 0.0, inc, 0.05, MAX_RANGE_M, sx, sy, 0.0, no_return_clear_m=5.0)
+
+    s_ours, s_flat = interleaved([ours_scan, flat_scan], repeat=51)
+    # The publish-time projection of the live mapper's default grid (40 x 40 m at 5 cm).
+    live = VoxelGrid(800, 800, RES_M, sx - 20.0, sy - 20.0, keep_before_hit_m=0.1)
+    live.insert_cloud(lidar, lidar_pose, MAX_RANGE_M, 0.3)
+    live.insert_cloud(depth, cam, 4.0, 0.2, forward_only=True)
+
+    def project() -> None:
+        occ, _ = live.project()
+        live.to_gridmap(occupancy=occ)
+
+    p_ours = measure(project, repeat=21, warmup=2)
+    report.heading("Height-aware grid (voxels), 1000 x 1000 x 32, 5 cm")
+    report.table(
+        ["input", "ours ms median (min–max)", "pyoctomap ms median (min–max)", "vs pyoctomap"],
+        [
+            [
+                f"160 x 120 depth cloud ({len(depth)} points, 1.0 m up, 50° down, 4 m)",
+                d_ours.ms(),
+                d_peer.ms(),
+                ratio(d_ours, d_peer),
+            ],
+            [
+                f"16 x 360 lidar cloud ({len(lidar)} points, 1.45 m up, ±15°, 20 m)",
+                l_ours.ms(),
+                l_peer.ms(),
+                ratio(l_ours, l_peer),
+            ],
+        ],
+    )
+    report.table(
+        ["operation", "ours ms median (min–max)", "target"],
+        [
+            [
+                "360-beam scan -> voxel grid (0.5 m plane, 20 m)",
+                s_ours.ms(),
+                f"<= 1 ms: {'met' if s_ours.median <= 1e-3 else 'NOT met'}",
+            ],
+            [
+                "the same scan -> 2-D LogOddsGrid (round-robin with the row above)",
+                s_flat.ms(),
+                f"voxel / 2-D: {s_ours.median / s_flat.median:.2f}",
+            ],
+            ["projection + heights, 800 x 800 x 32 (publish)", p_ours.ms(), "a few ms"],
+        ],
+    )
+    report.note(
+        "Both sides trace every point's full ray with an exact voxel traversal and update each "
+        "voxel once per insertion (hits win); ours keeps only the robot's band [0.05, 1.65) m, "
+        f"so rays are clipped to it, in a flat array of {dgrid.nbytes / 2**20:.0f} MiB; "
+        "pyoctomap keeps an octree of all of 3-D space. Clouds run round-robin, 7 times each, "
+        "into one grid/tree each after a warm-up insertion (steady state: ours skips misses on "
+        "voxels already clamped free, which change nothing)."
+    )
+
+
 def run(report: Report) -> None:
     _circles_section(report)
     _sensor_section(report)
+    _voxel_section(report)
