@@ -73,8 +73,12 @@ class BipedConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     step_width_min_m: Pos = 0.14  # the feet never come closer (or cross): soles are 0.1 m wide
     step_width_max_m: Pos = 0.5
     step_length_max_m: Pos = 0.45  # forward reach of a step from the stance foot
-    step_length_back_m: Pos = 0.25  # backward reach
+    step_length_back_m: Pos = 0.35  # backward reach
     turn_per_step_max_rad: Pos = 0.4  # the swing foot turns at most this much per step
+    # Turning at speed needs the feet placed outwards to lean into the turn, which the step
+    # widths bound: the yaw rate is held to |v| |wz| <= this (a centripetal acceleration).
+    turn_accel_max_mps2: Pos = 0.35
+    side_speed_max_mps: Pos = 0.25  # side-stepping: the narrow step stays above the min width
     swing_apex_m: NonNeg = 0.1  # swing-foot height at mid-swing
     sole_length_m: Pos = 0.2
     sole_width_m: Pos = 0.1
@@ -82,6 +86,7 @@ class BipedConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     accel_yaw_radps2: Pos = 2.0
     stand_gain_per_s: Pos = 4.0  # capture-point regulator while standing
     stand_margin_m: NonNeg = 0.01  # captured only with the capture point this far inside
+    capture_margin_m: NonNeg = 0.015  # a foot lands at least this far outside the capture point
 
 
 class Footstep(NamedTuple):
@@ -139,6 +144,7 @@ class Biped:
         w = self.w
         self._ch_dt, self._sh_dt = math.cosh(w * dt_s), math.sinh(w * dt_s)
         self._chT, self._shT = math.cosh(w * self.T), math.sinh(w * self.T)
+        self._expT = math.exp(w * self.T)
         self._coth_half = 1.0 / math.tanh(w * self.T / 2)
         self._tanh_half = math.tanh(w * self.T / 2)
         # Gait initiation from rest midway between the feet: the centre of pressure on the
@@ -248,7 +254,10 @@ class Biped:
         # Predicted state at the end of this step (L = m H v for a point mass).
         xe, Lx = self._flow(cx - px, self.mHw / w * vx, ch, sh)
         ye, Ly = self._flow(cy - py, self.mHw / w * vy, ch, sh)
-        lxd, lyd = self.desired_momentum(setpoint[0], setpoint[1], swing, yaw_td)
+        # L_des is the momentum at the end of the *next* step: in the heading of that time.
+        lxd, lyd = self.desired_momentum(
+            setpoint[0], setpoint[1], swing, yaw_td + setpoint[2] * self.T
+        )
         xp = (lxd - self._chT * Lx) / (self.mHw * self._shT)
         yp = (lyd - self._chT * Ly) / (self.mHw * self._shT)
         fx, fy = px + xe - xp, py + ye - yp  # p_next = CoM^- - x_c^+
@@ -257,9 +266,20 @@ class Biped:
         dx, dy = fx - px, fy - py
         fwd = _clip(co * dx + s * dy, -c.step_length_back_m, c.step_length_max_m)
         lat = -s * dx + co * dy
+        # Sideways the next foot cannot cross over to catch the CoM, so the placement keeps
+        # the gait capturable one step ahead (a viability window, before the deadbeat aim):
+        # land outside the capture point at touchdown xi^- (so the CoM falls back inwards
+        # over this foot), but not so far that, grown by e^{wT} over the step, the capture
+        # point leaves the next foot's reach.
+        xi_x, xi_y = xe + Lx / self.mHw, ye + Ly / self.mHw  # xi - p = x_c + v / w
+        lat_xi = -s * xi_x + co * xi_y
+        m = c.capture_margin_m
+        reach = max(c.step_width_max_m - m, 0.0) / self._expT
         if swing == "left":
+            lat = _clip(lat, lat_xi + m, lat_xi + max(reach, m))
             lat = _clip(lat, c.step_width_min_m, c.step_width_max_m)
         else:
+            lat = _clip(lat, lat_xi - max(reach, m), lat_xi - m)
             lat = _clip(lat, -c.step_width_max_m, -c.step_width_min_m)
         return FootPose(px + co * fwd - s * lat, py + s * fwd + co * lat, 0.0, yaw_td)
 
@@ -295,16 +315,20 @@ class Biped:
         else:
             dv, dw = c.accel_mps2 * dt, c.accel_yaw_radps2 * dt
             sx, sy, sw = self.sp
-            wz_cap = c.turn_per_step_max_rad / self.T
+            speed = math.hypot(sx, sy)
+            wz_cap = min(c.turn_per_step_max_rad / self.T, c.turn_accel_max_mps2 / max(speed, 1e-9))
             tw = _clip(cmd[2], -wz_cap, wz_cap)
             self.sp = (
                 sx + _clip(cmd[0] - sx, -dv, dv),
-                sy + _clip(cmd[1] - sy, -dv, dv),
+                sy
+                + _clip(_clip(cmd[1], -c.side_speed_max_mps, c.side_speed_max_mps) - sy, -dv, dv),
                 sw + _clip(tw - sw, -dw, dw),
             )
         moving = abs(self.sp[0]) + abs(self.sp[1]) > 1e-6 or abs(self.sp[2]) > 1e-6
         if self.mode == "standing":
-            if moving:
+            # Gait initiation assumes the CoM at rest between the feet: a walker that has just
+            # caught itself settles first.
+            if moving and self._settled():
                 self._start()
             else:
                 self._stand()
@@ -362,6 +386,11 @@ class Biped:
             self.px, self.py = t.x, t.y
             self._liftoff = self.feet[self.swing]
         return step
+
+    def _settled(self) -> bool:
+        mx, my, *_ = self.support_box()
+        xi_x, xi_y = self.capture_point()
+        return math.hypot(xi_x - mx, xi_y - my) < 0.02 and math.hypot(self.vx, self.vy) < 0.05
 
     def _start(self) -> None:
         """Gait initiation: pick the first swing foot and put the centre of pressure on it."""
