@@ -24,7 +24,7 @@ def main() -> int:
     t0 = time.perf_counter()
     # Imports inside: `python -m services.warmup --help` must not pay for them.
     from proto.messages import LETHAL_OBSTACLE  # noqa: PLC0415
-    from services.mapper import circles  # noqa: PLC0415
+    from services.mapper import circles, voxels  # noqa: PLC0415
     from services.mapper.occupancy import LogOddsGrid  # noqa: PLC0415
     from services.mapper.products import SafetySettings, build_circles, build_costs  # noqa: PLC0415
     from services.planner.astar import AStarGrid, AStarOptions  # noqa: PLC0415
@@ -50,6 +50,8 @@ def main() -> int:
     live.insert_scan(ranges, 0.0, 2 * np.pi / len(ranges), 0.1, 20.0, 2.0, 2.0, 0.0)
     live.insert_cloud(points, (2.0, 2.0, 1.2, 0.0, 0.0, 0.0), 0.1, 1.6)
     live.restore(live.occupancy())
+    voxels.warm_up()
+    sim.depth()
 
     # Grid search: graded costs (A*), uniform costs (JPS+), landmarks, the thesis variant.
     h, w = costs.shape
