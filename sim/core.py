@@ -85,8 +85,10 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     start_time_s: NonNeg = 0.0  # simulated time at the start, a whole number of control periods
     walker: WalkerKind = "cylinder"  # the robot: a biped on feet, or the planar cylinder
     gait: BipedConfig = msgspec.field(default_factory=BipedConfig)  # the stepping walker
-    # Stepping robot's envelope (capsules within the 0.25 m footprint; legs hip to ankle)
+    # Stepping robot's envelope: capsules within the 0.25 m footprint (pelvis and torso across
+    # the body, legs hip to knee to ankle), box soles from the gait's sole size
     hip_width_m: Pos = 0.2  # between the hip joints
+    shoulder_half_m: Pos = 0.08  # torso capsule's half length across (0.25 m to its side)
     thigh_length_m: Pos = 0.45
     shin_length_m: Pos = 0.45
     leg_radius_m: Pos = 0.06
@@ -245,7 +247,7 @@ def _robot_xml(c: SimConfig) -> str:
     # nor with the floor (conaffinity 0, and the floor has contype 0).
     g = c.gait
     H = g.com_height_m
-    top = c.height_m - 0.16  # the torso capsule's top cap reaches the robot's height
+    top = c.height_m - 0.3  # shoulder line: the torso spans 0.17 m above and below it
     robot = f'group="{GROUP_ROBOT}" contype="1" conaffinity="0" mass="1"'
     leg = ""
     for side in ("left", "right"):
@@ -263,8 +265,8 @@ def _robot_xml(c: SimConfig) -> str:
     <body name="robot" pos="0 0 0"><freejoint/>
       <geom name="pelvis" type="capsule" size="0.12" {robot}
             fromto="0 {-c.hip_width_m / 2} {H} 0 {c.hip_width_m / 2} {H}"/>
-      <geom name="torso" type="capsule" size="0.16" {robot}
-            fromto="0 0 {H + 0.2} 0 0 {top}"/>
+      <geom name="torso" type="capsule" size="0.17" {robot}
+            fromto="0 {-c.shoulder_half_m} {top} 0 {c.shoulder_half_m} {top}"/>
       {_sites_xml(c)}
     </body>{leg}"""
 

@@ -1,10 +1,14 @@
-"""The simulator core with real MuJoCo: walking, walls, watchdog, limits, sway, lidars, repeats."""
+"""The simulator core with real MuJoCo: walking, walls, watchdog, limits, sway, lidars, repeats.
+
+Both walkers: `cylinder` (planar servos) and `stepping` (the biped on feet); tests of what
+only one of them does name it."""
 
 from __future__ import annotations
 
 import math
 from pathlib import Path
 
+import msgspec
 import mujoco
 import numpy as np
 import pytest
@@ -64,8 +68,13 @@ def run(sim: Simulator, cmd: tuple[float, float, float], seconds: float) -> None
         sim.step(*cmd)
 
 
+CYLINDER = SimConfig(walker="cylinder")
+STEPPING = SimConfig(walker="stepping")
+WALKERS = pytest.mark.parametrize("walker", ["cylinder", "stepping"])
+
+
 def test_straight_walk_reaches_the_expected_distance() -> None:
-    cfg = SimConfig()
+    cfg = CYLINDER
     sim = Simulator(open_field(), cfg, start=(0.0, 0.0, math.pi / 2))
     v, T = 0.6, 10.0
     run(sim, (v, 0.0, 0.0), T)
@@ -79,7 +88,7 @@ def test_straight_walk_reaches_the_expected_distance() -> None:
 
 
 def test_walk_into_a_wall_stops_at_the_wall_and_reports_contacts() -> None:
-    cfg = SimConfig()
+    cfg = CYLINDER
     sim = Simulator(room(), cfg)
     touched: set[str] = set()
     for _ in range(160):  # 8 s at full speed toward the east wall, 3.9 m away
@@ -94,7 +103,7 @@ def test_walk_into_a_wall_stops_at_the_wall_and_reports_contacts() -> None:
 
 
 def test_watchdog_stops_the_robot_half_a_second_after_the_last_command() -> None:
-    cfg = SimConfig(sway_amplitude_m=0.0)
+    cfg = SimConfig(walker="cylinder", sway_amplitude_m=0.0)
     sim = Simulator(open_field(), cfg)
     run(sim, (0.8, 0.0, 0.0), 2.0)
     sim.step_period()  # no new command from here on
@@ -112,7 +121,7 @@ def test_watchdog_stops_the_robot_half_a_second_after_the_last_command() -> None
 
 
 def test_commands_are_clamped_and_speed_changes_are_rate_limited() -> None:
-    cfg = SimConfig(sway_amplitude_m=0.0)
+    cfg = SimConfig(walker="cylinder", sway_amplitude_m=0.0)
     sim = Simulator(open_field(), cfg)
     assert sim.set_command(5.0, -2.0, 3.0) == (cfg.vx_max, -cfg.vy_max, cfg.wz_max)
     assert sim.clamp(-3.0, 0.0, -9.0) == (cfg.vx_min, 0.0, -cfg.wz_max)
@@ -127,7 +136,7 @@ def test_commands_are_clamped_and_speed_changes_are_rate_limited() -> None:
 
 
 def test_gait_sway_wobbles_a_few_centimetres_at_the_configured_frequency() -> None:
-    cfg = SimConfig(sway_amplitude_m=0.03, sway_frequency_hz=1.5)
+    cfg = SimConfig(walker="cylinder", sway_amplitude_m=0.03, sway_frequency_hz=1.5)
     sim = Simulator(open_field(), cfg)
     run(sim, (0.5, 0.0, 0.0), 2.0)  # let the sway fade in
     ys = []
@@ -140,7 +149,7 @@ def test_gait_sway_wobbles_a_few_centimetres_at_the_configured_frequency() -> No
     spectrum = np.abs(np.fft.rfft(y))
     freqs = np.fft.rfftfreq(len(y), d=0.02)
     assert freqs[np.argmax(spectrum)] == pytest.approx(1.5, abs=0.15)
-    still = Simulator(open_field(), SimConfig(sway_amplitude_m=0.0))
+    still = Simulator(open_field(), SimConfig(walker="cylinder", sway_amplitude_m=0.0))
     run(still, (0.5, 0.0, 0.0), 4.0)
     assert abs(still.pose().y) < 1e-6
 
@@ -154,9 +163,10 @@ def _room_ranges(x: float, y: float, angles: np.ndarray) -> np.ndarray:
     return np.minimum(tx, ty)
 
 
+@WALKERS
 @pytest.mark.parametrize("yaw", [0.0, 0.7, -2.0])
-def test_scan_of_a_known_room_matches_its_geometry(yaw: float) -> None:
-    cfg = SimConfig(lidar_noise_m=0.01)
+def test_scan_of_a_known_room_matches_its_geometry(yaw: float, walker: str) -> None:
+    cfg = msgspec.structs.replace(SimConfig(lidar_noise_m=0.01), walker=walker)
     sim = Simulator(room(), cfg, start=(0.5, -0.4, yaw))
     ranges = sim.scan().astype(np.float64)
     assert ranges.shape == (360,)
@@ -279,20 +289,28 @@ def test_cloud_has_floor_returns_that_a_height_band_removes() -> None:
     assert np.hypot(pts[floor, 0], pts[floor, 1]).min() > 5.0
 
 
-def test_same_commands_give_bit_identical_runs() -> None:
-    def trajectory() -> tuple[np.ndarray, np.ndarray]:
-        sim = Simulator(load_world("office"), SimConfig(seed=7))
-        poses, scans = [], []
+@WALKERS
+def test_same_commands_give_bit_identical_runs(walker: str) -> None:
+    def trajectory() -> tuple[np.ndarray, np.ndarray, np.ndarray, list[object]]:
+        sim = Simulator(load_world("office"), SimConfig(seed=7, walker=walker))
+        poses, scans, qpos = [], [], []
         for k in range(120):
             p = sim.step(0.6, 0.1 * math.sin(k / 9), 0.5 * math.cos(k / 13))
             poses.append(p)
+            qpos.append(sim.data.qpos.copy())
             if k % 2 == 0:
                 scans.append(sim.scan())
-        return np.array(poses), np.array(scans)
+        for _ in range(30):  # and a watchdog stop
+            sim.step_period()
+        return np.array(poses), np.array(scans), np.array(qpos), [*sim.footsteps, sim.contacts()]
 
-    (p1, s1), (p2, s2) = trajectory(), trajectory()
+    (p1, s1, q1, f1), (p2, s2, q2, f2) = trajectory(), trajectory()
     assert p1.tobytes() == p2.tobytes()
     assert s1.tobytes() == s2.tobytes()
+    assert q1.tobytes() == q2.tobytes()
+    assert f1 == f2
+    if walker == "stepping":
+        assert len(f1) > 10
 
 
 def test_bad_periods_are_rejected() -> None:
@@ -300,8 +318,9 @@ def test_bad_periods_are_rejected() -> None:
         Simulator(open_field(), SimConfig(timestep_s=0.003, control_period_s=0.05))
 
 
-def test_goto_walker_reaches_the_target_in_a_straight_line() -> None:
-    sim = Simulator(room(), SimConfig())
+@WALKERS
+def test_goto_walker_reaches_the_target_in_a_straight_line(walker: str) -> None:
+    sim = Simulator(room(), SimConfig(walker=walker))
     walker = GotoWalker()
     walker.start(GotoTarget("g1", 3.0, 2.0, math.pi, 0.1, 0.1))
     worst_cross = 0.0
@@ -318,8 +337,9 @@ def test_goto_walker_reaches_the_target_in_a_straight_line() -> None:
     assert worst_cross < 0.15  # straight line, give or take the sway
 
 
-def test_goto_walker_reports_blocked_at_a_wall() -> None:
-    sim = Simulator(room(), SimConfig())
+@WALKERS
+def test_goto_walker_reports_blocked_at_a_wall(walker: str) -> None:
+    sim = Simulator(room(), SimConfig(walker=walker))
     walker = GotoWalker()
     walker.start(GotoTarget("g2", 6.0, 0.0, None, 0.2, 0.2))  # beyond the east wall
     for _ in range(60 * 20):
@@ -328,7 +348,9 @@ def test_goto_walker_reports_blocked_at_a_wall() -> None:
             break
         sim.step(*cmd)
     assert walker.state == "blocked"
-    assert sim.pose().x < 3.9 - 0.2
+    # Stopped short of the wall by the body: the cylinder's 0.25 m radius, the biped's
+    # shoulders (0.17 m deep) or its feet.
+    assert sim.pose().x < 3.9 - (0.2 if walker == "cylinder" else 0.1)
 
 
 def test_compiled_ray_casting_is_exact_in_a_map_world_of_boxes(shared_data: Path) -> None:
@@ -347,8 +369,9 @@ def test_compiled_ray_casting_is_exact_in_a_map_world_of_boxes(shared_data: Path
         assert (fast > 0).sum() > 100
 
 
-def test_place_puts_the_robot_at_rest_anywhere() -> None:
-    sim = Simulator(room(), SimConfig())
+@WALKERS
+def test_place_puts_the_robot_at_rest_anywhere(walker: str) -> None:
+    sim = Simulator(room(), SimConfig(walker=walker))
     run(sim, (0.8, 0.0, 0.5), 2.0)
     sim.place(-1.0, 1.5, 2.0)
     p = sim.pose()
@@ -407,9 +430,10 @@ def test_depth_camera_points_lie_on_the_true_surfaces(yaw: float) -> None:
         assert (np.abs(w[:, 2] - 0.2) < 1e-5).sum() > 20
 
 
-def test_depth_camera_never_sees_the_robot_and_matches_mujocos_own_cast() -> None:
-    # The camera sits inside the body's cylinder; its rays must pass through the body.
-    cfg = SimConfig()
+@WALKERS
+def test_depth_camera_never_sees_the_robot_and_matches_mujocos_own_cast(walker: str) -> None:
+    # The camera sits inside the body; its rays must pass through the body (and legs).
+    cfg = SimConfig(walker=walker)
     assert math.hypot(cfg.depth_forward_m, 0.0) < cfg.radius_m
     sim = Simulator(parse_world(LOW_BOX, "low.toml"), cfg, start=(0.2, -0.1, 0.4))
     origin = np.array(sim.data.site_xpos[sim.model.site("depth").id])
@@ -417,7 +441,7 @@ def test_depth_camera_never_sees_the_robot_and_matches_mujocos_own_cast() -> Non
     d_fast, g_fast = sim.depth_caster.cast(sim.data, origin, dirs)
     d_ref, g_ref = sim.depth_caster.cast(sim.data, origin, dirs, reference=True)
     assert d_fast.tobytes() == d_ref.tobytes() and g_fast.tobytes() == g_ref.tobytes()
-    assert sim.robot_geom not in set(g_fast.tolist())
+    assert not set(sim.part_geoms) & set(g_fast.tolist())
     assert (g_fast >= 0).all()  # the floor is everywhere below the camera
 
 
@@ -431,3 +455,149 @@ def test_depth_noise_grows_with_depth_and_repeats_with_the_seed() -> None:
     err = a[:, 0].astype(np.float64) - clean[:, 0]
     near, far = clean[:, 0] < 1.0, clean[:, 0] > 2.0
     assert np.std(err[far]) > 2 * np.std(err[near]) > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# The stepping walker in MuJoCo
+
+
+def test_stepping_robot_bodies_follow_the_biped_model() -> None:
+    """The pose is the pelvis (CoM) of the model; MuJoCo's soles sit where the model's feet
+    are, the stance sole flat on the floor, the swing sole on its arc up to the apex."""
+    cfg = STEPPING
+    sim = Simulator(open_field(), cfg, start=(0.0, 0.0, 0.4))
+    b = sim.biped
+    assert b is not None
+    apex = 0.0
+    for _ in range(300):
+        sim.set_command(0.5, 0.0, 0.2)
+        sim.advance(sim.step_ns)
+        p = sim.pose()
+        assert (p.x, p.y, p.yaw) == (b.cx, b.cy, b.yaw)
+        pelvis = sim.data.geom_xpos[sim.model.geom("pelvis").id]
+        assert pelvis[:2] == pytest.approx([b.cx, b.cy], abs=1e-12)
+        assert pelvis[2] == pytest.approx(cfg.gait.com_height_m, abs=1e-12)
+        for side, f in sim.feet().items():
+            g = sim.data.geom_xpos[sim.model.geom(f"{side}_foot").id]
+            assert g == pytest.approx([f.x, f.y, f.z + cfg.sole_thickness_m / 2], abs=1e-12)
+        stance = b.stance
+        sole = sim.data.geom_xpos[sim.model.geom(f"{stance}_foot").id]
+        assert sole[2] - cfg.sole_thickness_m / 2 == pytest.approx(0.0, abs=1e-12)
+        apex = max(apex, sim.feet()[b.swing].z)
+        # The legs reach from the hips to the ankles.
+        for side in ("left", "right"):
+            thigh = sim.data.geom_xpos[sim.model.geom(f"{side}_thigh").id]
+            shin = sim.data.geom_xpos[sim.model.geom(f"{side}_shin").id]
+            assert thigh[2] > shin[2] > 0.0
+    assert apex == pytest.approx(cfg.gait.swing_apex_m, abs=0.002)
+    assert len(sim.footsteps) >= 5
+    assert {f.side for f in sim.footsteps} == {"left", "right"}
+
+
+def _box_world(x: float, y: float, height: float) -> World:
+    return parse_world(
+        f"""
+[robot]
+x = 0.0
+y = 0.0
+[[box]]
+name = "low_box"
+center = [{x}, {y}]
+size = [0.3, 0.3]
+height = {height}
+""",
+        "low.toml",
+    )
+
+
+def _walk_over(world: World, seconds: float) -> tuple[Simulator, list[tuple[object, bool]]]:
+    """Walk straight ahead at 0.5 m/s; every contact with whether its part was in swing."""
+    sim = Simulator(world, STEPPING)
+    b = sim.biped
+    assert b is not None
+    seen: list[tuple[object, bool]] = []
+    for _ in range(round(seconds / sim.config.timestep_s)):
+        sim.set_command(0.5, 0.0, 0.0)
+        sim.advance(sim.step_ns)
+        for c in sim.contacts():
+            swinging = b.mode == "walking" and c.part.startswith(b.swing)
+            seen.append((c, swinging))
+    return sim, seen
+
+
+def test_a_sole_landing_on_a_low_box_is_a_contact_event() -> None:
+    # Where does the left sole land walking straight at 0.5 m/s? Put a 3 cm slab there.
+    sim, _ = _walk_over(open_field(), 4.0)
+    step = next(f for f in sim.footsteps if f.side == "left" and f.x > 1.0)
+    _, seen = _walk_over(_box_world(step.x, step.y, 0.03), 4.0)
+    landed = [c for c, swinging in seen if not swinging and c.part == "left_foot"]
+    assert landed, "the planted sole on the slab is not a contact"
+    assert all(c.other == "low_box" for c, _ in seen)
+    assert {c.part for c, _ in seen} <= {"left_foot", "left_shin"}  # not the body
+    assert max(c.depth_m for c in landed) > 0.0
+
+
+def test_a_sole_swinging_into_a_low_box_is_a_contact_event() -> None:
+    # A 15 cm box (above the 10 cm swing apex) in the left foot's path, between landings.
+    sim, _ = _walk_over(open_field(), 4.0)
+    lefts = [f for f in sim.footsteps if f.side == "left" and f.x > 1.0]
+    x_mid = (lefts[0].x + lefts[1].x) / 2
+    _, seen = _walk_over(_box_world(x_mid, lefts[0].y, 0.15), 4.0)
+    swung = [c for c, swinging in seen if swinging]
+    assert swung, "the swing foot hit nothing"
+    assert {c.part for c in swung} & {"left_foot", "left_shin"}
+    assert all(c.other == "low_box" for c, _ in seen)
+    assert not {c.part for c, _ in seen} & {"pelvis", "torso"}  # it passes under the body
+
+
+def test_stepping_into_a_wall_stops_the_body_and_names_the_parts() -> None:
+    sim = Simulator(room(), STEPPING)
+    parts: set[str] = set()
+    for _ in range(160):  # 8 s towards the east wall, 3.9 m away
+        sim.step(0.8, 0.0, 0.0)
+        parts |= {c.part for c in sim.contacts() if c.other == "east"}
+    assert {"pelvis", "torso"} & parts  # the body met the wall ...
+    assert sim.pose().x < 3.9 - 0.1  # ... and was stopped by it, not passed through
+    assert sim.clearance() > 0.1
+
+
+def test_watchdog_makes_a_capture_stop_within_the_predicted_distance() -> None:
+    """Commands stop at full speed: the watchdog trips, the walker takes the steps it needs
+    (it cannot stop dead) and comes to rest within the distance predicted at the trip."""
+    cfg = STEPPING
+    sim = Simulator(open_field(), cfg)
+    run(sim, (cfg.vx_max, 0.0, 0.0), 4.0)
+    assert sim.pose().vx > 0.8 * cfg.vx_max
+    n_before = len(sim.footsteps)
+    far, trip = 0.0, None
+    for _ in range(round(4.0 / cfg.timestep_s)):
+        sim.advance(sim.step_ns)
+        if sim.watchdog_stop is not None and trip is None:
+            trip = sim.pose()
+        if trip is not None:
+            far = max(far, math.hypot(sim.pose().x - trip.x, sim.pose().y - trip.y))
+    assert sim.watchdog_stop is not None and trip is not None
+    t_ns, pred = sim.watchdog_stop
+    assert t_ns - round(cfg.start_time_s * 1e9) > 0
+    p = sim.pose()
+    assert (p.vx, p.vy, p.wz) == (0.0, 0.0, 0.0)
+    assert sim.walker_state().mode == "standing"
+    assert far <= pred.distance_m + 1e-9
+    assert (p.x, p.y) == pytest.approx((pred.rest_x, pred.rest_y), abs=1e-9)
+    steps_after = len(sim.footsteps) - n_before
+    assert 1 <= steps_after <= 12  # walking on through the 0.5 s watchdog delay, then stopping
+    # The stop itself: the touchdowns after the trip are the predicted ones, a few at most.
+    assert 1 <= pred.steps <= 4
+    assert sum(1 for f in sim.footsteps if f.stamp_ns > t_ns) == pred.steps
+
+
+def test_walker_state_reports_the_capture_point_for_both_walkers() -> None:
+    for walker in ("cylinder", "stepping"):
+        sim = Simulator(open_field(), SimConfig(walker=walker))
+        run(sim, (0.6, 0.0, 0.0), 3.0)
+        st = sim.walker_state()
+        p = sim.pose()
+        assert st.walker == walker and st.mode == "walking"
+        assert st.capture_x > p.x  # ahead of a walker going forward
+        assert 0.1 < st.stop_distance_m < 1.0
+        assert st.rest_x > p.x
