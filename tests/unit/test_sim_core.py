@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sim import rays
-from sim.core import SimConfig, SimConfigError, Simulator
+from sim.core import Contact, SimConfig, SimConfigError, Simulator, WalkerKind
 from sim.walker import GotoTarget, GotoWalker
 from sim.world import World, load_world, parse_world
 
@@ -70,7 +70,7 @@ def run(sim: Simulator, cmd: tuple[float, float, float], seconds: float) -> None
 
 CYLINDER = SimConfig(walker="cylinder")
 STEPPING = SimConfig(walker="stepping")
-WALKERS = pytest.mark.parametrize("walker", ["cylinder", "stepping"])
+WALKERS = pytest.mark.parametrize("kind", ["cylinder", "stepping"])
 
 
 def test_straight_walk_reaches_the_expected_distance() -> None:
@@ -165,8 +165,8 @@ def _room_ranges(x: float, y: float, angles: np.ndarray) -> np.ndarray:
 
 @WALKERS
 @pytest.mark.parametrize("yaw", [0.0, 0.7, -2.0])
-def test_scan_of_a_known_room_matches_its_geometry(yaw: float, walker: str) -> None:
-    cfg = msgspec.structs.replace(SimConfig(lidar_noise_m=0.01), walker=walker)
+def test_scan_of_a_known_room_matches_its_geometry(yaw: float, kind: WalkerKind) -> None:
+    cfg = msgspec.structs.replace(SimConfig(lidar_noise_m=0.01), walker=kind)
     sim = Simulator(room(), cfg, start=(0.5, -0.4, yaw))
     ranges = sim.scan().astype(np.float64)
     assert ranges.shape == (360,)
@@ -290,9 +290,9 @@ def test_cloud_has_floor_returns_that_a_height_band_removes() -> None:
 
 
 @WALKERS
-def test_same_commands_give_bit_identical_runs(walker: str) -> None:
+def test_same_commands_give_bit_identical_runs(kind: WalkerKind) -> None:
     def trajectory() -> tuple[np.ndarray, np.ndarray, np.ndarray, list[object]]:
-        sim = Simulator(load_world("office"), SimConfig(seed=7, walker=walker))
+        sim = Simulator(load_world("office"), SimConfig(seed=7, walker=kind))
         poses, scans, qpos = [], [], []
         for k in range(120):
             p = sim.step(0.6, 0.1 * math.sin(k / 9), 0.5 * math.cos(k / 13))
@@ -309,7 +309,7 @@ def test_same_commands_give_bit_identical_runs(walker: str) -> None:
     assert s1.tobytes() == s2.tobytes()
     assert q1.tobytes() == q2.tobytes()
     assert f1 == f2
-    if walker == "stepping":
+    if kind == "stepping":
         assert len(f1) > 10
 
 
@@ -319,8 +319,8 @@ def test_bad_periods_are_rejected() -> None:
 
 
 @WALKERS
-def test_goto_walker_reaches_the_target_in_a_straight_line(walker: str) -> None:
-    sim = Simulator(room(), SimConfig(walker=walker))
+def test_goto_walker_reaches_the_target_in_a_straight_line(kind: WalkerKind) -> None:
+    sim = Simulator(room(), SimConfig(walker=kind))
     walker = GotoWalker()
     walker.start(GotoTarget("g1", 3.0, 2.0, math.pi, 0.1, 0.1))
     worst_cross = 0.0
@@ -338,8 +338,8 @@ def test_goto_walker_reaches_the_target_in_a_straight_line(walker: str) -> None:
 
 
 @WALKERS
-def test_goto_walker_reports_blocked_at_a_wall(walker: str) -> None:
-    sim = Simulator(room(), SimConfig(walker=walker))
+def test_goto_walker_reports_blocked_at_a_wall(kind: WalkerKind) -> None:
+    sim = Simulator(room(), SimConfig(walker=kind))
     walker = GotoWalker()
     walker.start(GotoTarget("g2", 6.0, 0.0, None, 0.2, 0.2))  # beyond the east wall
     for _ in range(60 * 20):
@@ -350,7 +350,7 @@ def test_goto_walker_reports_blocked_at_a_wall(walker: str) -> None:
     assert walker.state == "blocked"
     # Stopped short of the wall by the body: the cylinder's 0.25 m radius, the biped's
     # shoulders (0.17 m deep) or its feet.
-    assert sim.pose().x < 3.9 - (0.2 if walker == "cylinder" else 0.1)
+    assert sim.pose().x < 3.9 - (0.2 if kind == "cylinder" else 0.1)
 
 
 def test_compiled_ray_casting_is_exact_in_a_map_world_of_boxes(shared_data: Path) -> None:
@@ -370,8 +370,8 @@ def test_compiled_ray_casting_is_exact_in_a_map_world_of_boxes(shared_data: Path
 
 
 @WALKERS
-def test_place_puts_the_robot_at_rest_anywhere(walker: str) -> None:
-    sim = Simulator(room(), SimConfig(walker=walker))
+def test_place_puts_the_robot_at_rest_anywhere(kind: WalkerKind) -> None:
+    sim = Simulator(room(), SimConfig(walker=kind))
     run(sim, (0.8, 0.0, 0.5), 2.0)
     sim.place(-1.0, 1.5, 2.0)
     p = sim.pose()
@@ -431,9 +431,9 @@ def test_depth_camera_points_lie_on_the_true_surfaces(yaw: float) -> None:
 
 
 @WALKERS
-def test_depth_camera_never_sees_the_robot_and_matches_mujocos_own_cast(walker: str) -> None:
+def test_depth_camera_never_sees_the_robot_and_matches_mujocos_own_cast(kind: WalkerKind) -> None:
     # The camera sits inside the body; its rays must pass through the body (and legs).
-    cfg = SimConfig(walker=walker)
+    cfg = SimConfig(walker=kind)
     assert math.hypot(cfg.depth_forward_m, 0.0) < cfg.radius_m
     sim = Simulator(parse_world(LOW_BOX, "low.toml"), cfg, start=(0.2, -0.1, 0.4))
     origin = np.array(sim.data.site_xpos[sim.model.site("depth").id])
@@ -510,12 +510,12 @@ height = {height}
     )
 
 
-def _walk_over(world: World, seconds: float) -> tuple[Simulator, list[tuple[object, bool]]]:
+def _walk_over(world: World, seconds: float) -> tuple[Simulator, list[tuple[Contact, bool]]]:
     """Walk straight ahead at 0.5 m/s; every contact with whether its part was in swing."""
     sim = Simulator(world, STEPPING)
     b = sim.biped
     assert b is not None
-    seen: list[tuple[object, bool]] = []
+    seen: list[tuple[Contact, bool]] = []
     for _ in range(round(seconds / sim.config.timestep_s)):
         sim.set_command(0.5, 0.0, 0.0)
         sim.advance(sim.step_ns)
@@ -591,13 +591,13 @@ def test_watchdog_makes_a_capture_stop_within_the_predicted_distance() -> None:
     assert sum(1 for f in sim.footsteps if f.stamp_ns > t_ns) == pred.steps
 
 
-def test_walker_state_reports_the_capture_point_for_both_walkers() -> None:
-    for walker in ("cylinder", "stepping"):
-        sim = Simulator(open_field(), SimConfig(walker=walker))
-        run(sim, (0.6, 0.0, 0.0), 3.0)
-        st = sim.walker_state()
-        p = sim.pose()
-        assert st.walker == walker and st.mode == "walking"
-        assert st.capture_x > p.x  # ahead of a walker going forward
-        assert 0.1 < st.stop_distance_m < 1.0
-        assert st.rest_x > p.x
+@WALKERS
+def test_walker_state_reports_the_capture_point(kind: WalkerKind) -> None:
+    sim = Simulator(open_field(), SimConfig(walker=kind))
+    run(sim, (0.6, 0.0, 0.0), 3.0)
+    st = sim.walker_state()
+    p = sim.pose()
+    assert st.walker == kind and st.mode == "walking"
+    assert st.capture_x > p.x  # ahead of a walker going forward
+    assert 0.1 < st.stop_distance_m < 1.0
+    assert st.rest_x > p.x
