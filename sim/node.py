@@ -7,10 +7,15 @@
 Publishes (keys in `proto.keys`): `CLOCK` every control period, `POSE` at `pose_rate_hz`
 (Odometry, velocities in the body frame), `SCAN` at `scan_rate_hz`, `CLOUD` and `DEPTH` (the
 depth camera's points in its own frame, with its pose) when enabled,
-`CONTACT` (at most once per control period while the body touches an obstacle) and
-`GOTO_STATUS`. Listens to `CMD_VEL` (body-frame velocities; the watchdog stops the robot 0.5 s
-of simulated time after the last one) and `GOTO` (a straight-line walk by the built-in walker;
-a non-zero `CMD_VEL` cancels it).
+`CONTACT` (at most once per control period while a part of the robot touches an obstacle;
+`other` is the obstacle's geom, the part is logged and counted in diagnostics as
+`contacts_<part>`) and `GOTO_STATUS`. With the stepping walker (`walker = "stepping"`) the
+touchdowns (`footsteps` in diagnostics, one log line each at debug level), the walker state
+(`capture_x`, `capture_y`, `stop_distance_m` in diagnostics, at 1 Hz of wall time) and the
+watchdog's capture stop (a log line with its prediction) are reported; they get topics of
+their own once `proto` has their types. Listens to `CMD_VEL` (body-frame velocities; the
+watchdog stops the robot 0.5 s of simulated time after the last one) and `GOTO` (a
+straight-line walk by the built-in walker; a non-zero `CMD_VEL` cancels it).
 
 Modes: `realtime` paces simulated time to the wall clock; `speed` runs `speed_factor` times
 faster (a huge factor = as fast as the machine allows); `lockstep` advances one control period
@@ -146,6 +151,8 @@ class SimNode:
         self.missed = 0
         self.contacts = 0
         self._contact_period = -1
+        self._footsteps_seen = 0
+        self._watchdog_stop_seen: object = None
         node.subscribe(keys.CMD_VEL, self._on_cmd, mode="latest")
         node.subscribe(keys.GOTO, self._on_goto, mode="queue")
         node.values.update(
@@ -155,14 +162,19 @@ class SimNode:
             contacts=0.0,
             commands=0.0,
             scan_ms=0.0,
+            footsteps=0.0,
         )
-        node.status_message = f"world {world.name} ({world.obstacle_count} obstacles), {cfg.mode}"
+        self._update_walker_values()
+        node.status_message = (
+            f"world {world.name} ({world.obstacle_count} obstacles), {cfg.mode}, {cfg.walker}"
+        )
         log.info(
-            "world %s: %d obstacles, start (%.2f, %.2f, %.2f), mode %s",
+            "world %s: %d obstacles, start (%.2f, %.2f, %.2f), mode %s, walker %s",
             world.name,
             world.obstacle_count,
             *self.sim.pose()[:3],
             cfg.mode,
+            cfg.walker,
         )
 
     # ------------------------------------------------------------------ inputs
@@ -265,7 +277,19 @@ class SimNode:
         self._contact_period = period
         deepest = max(found, key=lambda c: c.depth_m)
         self.contacts += 1
-        self.node.values["contacts"] = float(self.contacts)
+        values = self.node.values
+        values["contacts"] = float(self.contacts)
+        key = f"contacts_{deepest.part}"
+        values[key] = values.get(key, 0.0) + 1.0
+        log.warning(
+            "contact: %s touched %s at (%.2f, %.2f, %.2f), %.1f mm deep",
+            deepest.part,
+            deepest.other,
+            deepest.x,
+            deepest.y,
+            deepest.z,
+            deepest.depth_m * 1e3,
+        )
         self.contact_pub.put(
             ContactEvent(
                 header=self._header(),
@@ -274,6 +298,34 @@ class SimNode:
                 other=deepest.other,
                 depth_m=deepest.depth_m,
             )
+        )
+
+    def _check_gait(self) -> None:
+        """Stepping walker: count and log touchdowns and the watchdog's capture stop."""
+        sim = self.sim
+        steps = sim.footsteps
+        for f in steps[self._footsteps_seen :]:
+            log.debug("footstep %s at (%.3f, %.3f, %.3f)", f.side, f.x, f.y, f.yaw)
+        self._footsteps_seen = len(steps)
+        self.node.values["footsteps"] = float(len(steps))
+        stop = sim.watchdog_stop
+        if stop is not None and stop is not self._watchdog_stop_seen:
+            self._watchdog_stop_seen = stop
+            t_ns, pred = stop
+            log.warning(
+                "watchdog: capture stop at t=%.3f s, to rest at (%.2f, %.2f) within %.2f m "
+                "after %d steps",
+                t_ns / NS_PER_S,
+                pred.rest_x,
+                pred.rest_y,
+                pred.distance_m,
+                pred.steps,
+            )
+
+    def _update_walker_values(self) -> None:
+        st = self.sim.walker_state()
+        self.node.values.update(
+            capture_x=st.capture_x, capture_y=st.capture_y, stop_distance_m=st.stop_distance_m
         )
 
     def _publish_goto(self) -> None:
@@ -384,6 +436,8 @@ class SimNode:
             rel = t - t_start
             node.clock.update(t)
             self._check_contacts()
+            if sim.stepping:
+                self._check_gait()
             if rel % self.period_ns == 0:
                 self._publish_clock()  # before the pose: a controller stamps with this clock
                 if self.walker.active:
@@ -399,6 +453,7 @@ class SimNode:
             if now - rate_wall >= 1.0:
                 node.values["sim_time_s"] = t / NS_PER_S
                 node.values["real_time_factor"] = (t - rate_sim) / NS_PER_S / (now - rate_wall)
+                self._update_walker_values()
                 rate_wall, rate_sim = now, t
             if lockstep:
                 node.spin_once(0.0)
