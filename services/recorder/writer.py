@@ -260,7 +260,12 @@ class _File:
     """One open MCAP file with its channels (ids are per file)."""
 
     def __init__(
-        self, path: Path, compression: Compression, chunk_size: int, metadata: dict[str, str]
+        self,
+        path: Path,
+        compression: Compression,
+        chunk_size: int,
+        metadata: dict[str, str],
+        patched_chunks: bool = True,
     ) -> None:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -275,7 +280,11 @@ class _File:
             compression=_COMPRESSION[compression],
             enable_data_crcs=True,  # the data section's CRC in DataEnd: whole-file integrity
         )
-        self.add_message = _MessageAppender(self.writer, chunk_size).add
+        self.add_message = (
+            _MessageAppender(self.writer, chunk_size).add
+            if patched_chunks
+            else self.writer.add_message  # the plain library path, measured beside ours
+        )
         self.writer.start(profile="", library=LIBRARY)
         if metadata:
             self.writer.add_metadata("footpath", metadata)
@@ -393,6 +402,7 @@ class RunWriter:
         rotate_size_bytes: int = 0,
         rotate_duration_s: float = 0.0,
         metadata: dict[str, str] | None = None,
+        patched_chunks: bool = True,
     ) -> None:
         if not flush_period_s > 0:
             raise ValueError(f"flush_period_s must be positive, got {flush_period_s}")
@@ -403,6 +413,7 @@ class RunWriter:
         self._rotate_size = rotate_size_bytes
         self._rotate_duration_s = rotate_duration_s
         self._metadata = dict(metadata or {})
+        self._patched = patched_chunks  # False: `Writer.add_message` and the library's chunks
         # key -> how to decode it; None = no type is registered for the key.
         self._routes: dict[str, _Route | None] = {}
         self.finished: list[FileStats] = []
@@ -412,7 +423,7 @@ class RunWriter:
     # ------------------------------------------------------------------ files
     def _open(self, path: Path) -> _File:
         meta = dict(self._metadata, part=str(self._part))
-        return _File(path, self._compression, self._chunk_size, meta)
+        return _File(path, self._compression, self._chunk_size, meta, self._patched)
 
     @property
     def path(self) -> Path:

@@ -2,9 +2,14 @@
 
 Ours is the whole recorder: a real `python -m services.recorder` process on a real router, fed
 by `services.recorder.loadgen` in a third process (1 KB laser scans, congestion control BLOCK),
-each sample decoded strictly, re-encoded as JSON and written to a zstd MCAP. The peer is the
-`mcap` package's own `Writer` adding the same JSON payloads, pre-encoded, in this process: the
-ceiling for any recorder that writes this file format in Python. Both run in the same session.
+each sample decoded strictly, re-encoded as JSON and written to a zstd MCAP. The peers write the
+same JSON payloads, pre-encoded, in this process: the `mcap` package's own `Writer` (the
+ceiling for any recorder that writes this file format in Python) and `foxglove-sdk`'s MCAP
+writer (a Rust core behind `foxglove.open_mcap` + `Channel.log`; it sets log time only, not
+publish time or sequence, so it cannot write the recorder's format itself). In-process, the
+recorder's writer also runs with the plain library path (`patched_chunks=False`:
+`Writer.add_message` and the library's chunks at zstd level 3) beside its patched chunk
+writer, to show what the patch earns. All run in the same session, in turns.
 
 Throughput = samples / (first sample received .. last sample written), from the recorder's
 JSON summary and the file's log times; zero loss = every sent sample is in the file.
@@ -21,7 +26,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import foxglove
 import numpy as np
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 from mcap.writer import CompressionType, Writer
 
 from proto import codec, keys
@@ -56,6 +63,27 @@ def _raw_writer_rate(payloads: list[bytes], n: int, path: Path) -> float:
         os.fsync(f.fileno())  # as the recorder does when it closes a file
         dt = time.perf_counter() - t0
     return n / dt
+
+
+def _foxglove_rate(payloads: list[bytes], n: int, path: Path) -> float:
+    """Messages per second foxglove-sdk's MCAP writer (zstd, its defaults) takes in."""
+    ctx = foxglove.Context()
+    w = foxglove.open_mcap(
+        path,
+        allow_overwrite=True,
+        context=ctx,
+        writer_options=MCAPWriteOptions(compression=MCAPCompression.Zstd),
+    )
+    schema = foxglove.Schema(name="s", encoding="jsonschema", data=b"{}")
+    ch = foxglove.Channel("t", schema=schema, message_encoding="json", context=ctx)
+    m = len(payloads)
+    t0 = time.perf_counter()
+    for i in range(n):
+        ch.log(payloads[i % m], log_time=i)
+    w.close()
+    with open(path, "rb") as f:
+        os.fsync(f.fileno())
+    return n / (time.perf_counter() - t0)
 
 
 class _Watch:
@@ -156,22 +184,21 @@ def _grid_like(i: int, side: int = 1000) -> np.ndarray:
 CPU: dict[int, list[float]] = {}  # id(fn) -> CPU seconds of each timed call
 
 
-def _alternate(a: Callable[[], None], b: Callable[[], None], repeat: int) -> tuple[Stats, Stats]:
-    """Time `a` and `b` in turns (after one warm-up each), so load changes hit both alike.
+def _alternate(*fns: Callable[[], None], repeat: int) -> list[Stats]:
+    """Time each of `fns` in turns (after one warm-up each), so load changes hit all alike.
 
     Wall times are returned; CPU times (this process, all threads) land in `CPU`.
     """
-    a()
-    b()
-    ta: list[float] = []
-    tb: list[float] = []
+    for fn in fns:
+        fn()
+    times: list[list[float]] = [[] for _ in fns]
     for _ in range(repeat):
-        for fn, out in ((a, ta), (b, tb)):
+        for fn, out in zip(fns, times, strict=True):
             c0, t0 = time.process_time(), time.perf_counter()
             fn()
             out.append(time.perf_counter() - t0)
             CPU.setdefault(id(fn), []).append(time.process_time() - c0)
-    return Stats(tuple(ta)), Stats(tuple(tb))
+    return [Stats(tuple(t)) for t in times]
 
 
 def _cpu_us(fn: Callable[[], None], n: int) -> str:
@@ -191,8 +218,12 @@ def run(report: Report) -> None:
         "row's peer), because the shared machine's load changes from minute to minute."
     )
 
-    def raw_rate() -> float:
-        return _raw_writer_rate(scan_json, 100_000, tmp / "raw_scan.mcap")
+    def raw_rate() -> tuple[float, float]:
+        """The raw mcap Writer's and foxglove-sdk's rates, taken one after the other."""
+        return (
+            _raw_writer_rate(scan_json, 100_000, tmp / "raw_scan.mcap"),
+            _foxglove_rate(scan_json, 50_000, tmp / "fox_scan.mcap"),
+        )
 
     with support.router() as endpoint:
         raw0 = raw_rate()
@@ -210,26 +241,36 @@ def run(report: Report) -> None:
         raw3 = raw_rate()
         grids_e2e = _recorder_run(endpoint, tmp / "grids.mcap", "grid", N_GRIDS, 0)
 
+    def mean(a: tuple[float, float], b: tuple[float, float]) -> tuple[float, float]:
+        return (a[0] + b[0]) / 2, (a[1] + b[1]) / 2
+
     report.heading("Sustained 1 KB throughput, zero loss (recorder process vs raw mcap Writer)")
     rows = []
-    for name, r, peer_rate in (
-        ("offered 50 000 msg/s", paced, (raw0 + raw1) / 2),
-        ("offered flat out (median of 3 runs)", flat, (raw1 + raw2) / 2),
-        ("offered flat out, file_thread=false", flat_loop, (raw2 + raw3) / 2),
+    for name, r, (peer_rate, fox_rate) in (
+        ("offered 50 000 msg/s", paced, mean(raw0, raw1)),
+        ("offered flat out (median of 3 runs)", flat, mean(raw1, raw2)),
+        ("offered flat out, file_thread=false", flat_loop, mean(raw2, raw3)),
     ):
         rows.append([
             name, f"{r['send_rate']:,.0f}", f"{r['sent']:,}", f"{r['recorded']:,}", r["lost"],
             f"{r['max_backlog']:,}", f"{r['rate']:,.0f}", f"{r['cpu_us']:.1f}",
             f"{1e6 / r['cpu_us']:,.0f}", f"{peer_rate:,.0f}", f"{r['rate'] / peer_rate:.2f}",
+            f"{fox_rate:,.0f}", f"{r['rate'] / fox_rate:.2f}",
         ])  # fmt: skip
     report.table(
         ["run", "sent msg/s", "sent", "in file", "lost", "max backlog", "recorded msg/s",
-         "recorder CPU µs/msg", "msg/s per CPU-s", "raw mcap Writer msg/s", "ours / raw"],
+         "recorder CPU µs/msg", "msg/s per CPU-s", "raw mcap Writer msg/s", "ours / raw",
+         "foxglove-sdk msg/s", "ours / foxglove"],
         rows,
     )  # fmt: skip
-    ok = paced["lost"] == 0 and all(r["lost"] == 0 for r in flats) and flat["rate"] >= 50_000
+    flat_raw = mean(raw1, raw2)[0]
+    lossless = paced["lost"] == 0 and all(r["lost"] == 0 for r in flats)
+    ok = lossless and flat["rate"] >= 50_000
+    at_raw = lossless and flat["rate"] >= flat_raw
     all_rates = ", ".join(f"{r['rate']:,.0f}" for r in flats)
     report.note(
+        f"Goal ≥ the raw mcap Writer's rate with no loss: **{'met' if at_raw else 'NOT met'}** "
+        f"({flat['rate'] / flat_raw:.2f}× its {flat_raw:,.0f} msg/s). "
         f"Goal ≥ 50 000 msg/s recorded with no loss: **{'met' if ok else 'NOT met'}** in this run "
         f"(flat out, median of three runs: {flat['rate']:,.0f} msg/s; the runs: {all_rates} "
         f"msg/s; lost: {sum(r['lost'] for r in flats)}). `max backlog` = most "
@@ -253,6 +294,15 @@ def run(report: Report) -> None:
     def peer_small() -> None:
         _raw_writer_rate(scan_json, n_small, tmp / "raw_small.mcap")
 
+    def plain_small() -> None:
+        w = RunWriter(tmp / f"small_{next(counter)}.mcap", patched_chunks=False)
+        for i in range(n_small):
+            w.write(keys.SCAN.key(), scan_packed[i % 1000], 1 + i)
+        w.close()
+
+    def fox_small() -> None:
+        _foxglove_rate(scan_json, n_small, tmp / "fox_small.mcap")
+
     def ours_threaded() -> None:
         w = RunWriter(tmp / f"small_{next(counter)}.mcap")
         files = FileThread(w)
@@ -261,22 +311,33 @@ def run(report: Report) -> None:
         files.finish()
         w.close()
 
-    s_ours, s_peer = _alternate(ours_small, peer_small, 3)
-    s_thr, s_peer2 = _alternate(ours_threaded, peer_small, 3)
+    s_ours, s_thr, s_plain, s_peer, s_fox = _alternate(
+        ours_small, ours_threaded, plain_small, peer_small, fox_small, repeat=3
+    )
     report.heading("1 KB messages in-process: the recorder's writer vs the raw mcap Writer")
+
+    def small_row(label: str, st: Stats, fn: Callable[[], None]) -> list[str]:
+        return [label, f"{n_small / st.median:,.0f}", f"{st.median / n_small * 1e6:.2f}",
+                _cpu_us(fn, n_small), f"{s_peer.median / st.median:.2f}×"]  # fmt: skip
+
     report.table(
         ["path", "msg/s", "µs per message", "CPU µs per message", "ours vs raw (wall)"],
         [
-            ["ours: RunWriter.write (decode + JSON + MCAP + fsync), one thread",
-             f"{n_small / s_ours.median:,.0f}", f"{s_ours.median / n_small * 1e6:.2f}",
-             _cpu_us(ours_small, n_small), f"{s_peer.median / s_ours.median:.2f}×"],
-            ["ours: prepare on this thread, append on a FileThread",
-             f"{n_small / s_thr.median:,.0f}", f"{s_thr.median / n_small * 1e6:.2f}",
-             _cpu_us(ours_threaded, n_small), f"{s_peer2.median / s_thr.median:.2f}×"],
-            ["raw mcap Writer, JSON pre-encoded (+ fsync)", f"{n_small / s_peer.median:,.0f}",
-             f"{s_peer.median / n_small * 1e6:.2f}", _cpu_us(peer_small, n_small), "1.00×"],
+            small_row("ours: RunWriter.write (decode + JSON + MCAP + fsync), one thread",
+                      s_ours, ours_small),
+            small_row("ours: prepare on this thread, append on a FileThread", s_thr,
+                      ours_threaded),
+            small_row("ours with the plain library writer (patched_chunks=false), one thread",
+                      s_plain, plain_small),
+            small_row("raw mcap Writer, JSON pre-encoded (+ fsync)", s_peer, peer_small),
+            small_row("foxglove-sdk MCAP writer, JSON pre-encoded (zstd, + fsync)", s_fox,
+                      fox_small),
         ],
     )  # fmt: skip
+    report.note(
+        "What the patched chunk writer earns (same recorder work, only the MCAP side differs): "
+        f"{s_plain.median / s_ours.median:.2f}× the plain library writer's speed, one thread."
+    )
 
     # 1 MB grids: our writer path in-process, beside the raw Writer taking the same grids
     # pre-encoded as JSON.
@@ -300,7 +361,16 @@ def run(report: Report) -> None:
     def peer() -> None:
         _raw_writer_rate(as_json, N_GRIDS, tmp / "raw_grid.mcap")
 
-    g_ours, g_peer = _alternate(ours, peer, 5)
+    def plain() -> None:
+        w = RunWriter(tmp / f"grid_{next(counter)}.mcap", patched_chunks=False)
+        for i in range(N_GRIDS):
+            w.write(keys.GRID.key(), packed[i % len(packed)], 1 + i)
+        w.close()
+
+    def fox() -> None:
+        _foxglove_rate(as_json, N_GRIDS, tmp / "fox_grid.mcap")
+
+    g_ours, g_plain, g_peer, g_fox = _alternate(ours, plain, peer, fox, repeat=5)
     report.heading("1 MB occupancy grids: MCAP write rate")
     per = N_GRIDS
     report.table(
@@ -310,9 +380,16 @@ def run(report: Report) -> None:
             ["ours: RunWriter.write (decode + JSON + MCAP + fsync)", f"{per / g_ours.median:.0f}",
              f"{per * mb / g_ours.median:.0f}", f"{g_ours.median / per * 1e3:.2f}",
              f"{float(_cpu_us(ours, per)) / 1e3:.2f}", f"{g_peer.median / g_ours.median:.2f}×"],
+            ["ours, plain library writer (patched_chunks=false)", f"{per / g_plain.median:.0f}",
+             f"{per * mb / g_plain.median:.0f}", f"{g_plain.median / per * 1e3:.2f}",
+             f"{float(_cpu_us(plain, per)) / 1e3:.2f}", f"{g_peer.median / g_plain.median:.2f}×"],
             ["raw mcap Writer, JSON pre-encoded (+ fsync)", f"{per / g_peer.median:.0f}",
              f"{per * mb / g_peer.median:.0f}", f"{g_peer.median / per * 1e3:.2f}",
              f"{float(_cpu_us(peer, per)) / 1e3:.2f}", "1.00×"],
+            ["foxglove-sdk MCAP writer, JSON pre-encoded (zstd, + fsync)",
+             f"{per / g_fox.median:.0f}", f"{per * mb / g_fox.median:.0f}",
+             f"{g_fox.median / per * 1e3:.2f}", f"{float(_cpu_us(fox, per)) / 1e3:.2f}",
+             f"{g_peer.median / g_fox.median:.2f}×"],
             ["ours end to end: recorder process, loadgen flat out",
              f"{grids_e2e['rate']:.0f}", f"{grids_e2e['rate'] * mb:.0f}",
              f"{1e3 / grids_e2e['rate']:.2f}", f"{grids_e2e['cpu_us'] / 1e3:.2f}",

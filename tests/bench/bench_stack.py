@@ -3,12 +3,15 @@
 For every mission: success, contacts, the walked trajectory's least clearance, walked length
 ÷ the A* optimum on the known map (8-connected, weight 0, so a lower bound up to grid
 discretisation), and the real-time factor (simulated ÷ wall seconds). While each mission runs,
-the resident memory of every process of the stack is sampled (VmRSS from /proc); the table
-gives each process's peak and the peak of their sum.
+the resident memory and CPU time of every process of the stack are sampled once a second
+(VmRSS and utime + stime from /proc); the breakdown gives each process's peak RSS, the peak of
+their sum, and each process's CPU seconds over all missions with its share of the stack's
+CPU time: where memory and time go.
 """
 
 from __future__ import annotations
 
+import os
 import tempfile
 import threading
 import time
@@ -49,6 +52,15 @@ def rss_mb(pid: int) -> float:
     return 0.0
 
 
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process so far (0 when it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def astar_optimum_m(world_name: str, goal: tuple[float, float] | None) -> float:
     """Shortest 8-connected path keeping the margin on the world's own grid."""
     world = load_world(world_name)
@@ -67,23 +79,31 @@ def astar_optimum_m(world_name: str, goal: tuple[float, float] | None) -> float:
 def run(report: Report) -> None:
     rows = []
     peak_by_proc: dict[str, float] = {}
+    cpu_by_proc: dict[str, float] = {}  # CPU seconds over all missions
     peak_total = 0.0
     successes = contacts = 0
     for world, goal, planner, map_mode in MISSIONS:
         samples: list[dict[str, float]] = []
+        cpu: dict[str, float] = {}  # process -> CPU seconds at its latest sample
         done = threading.Event()
 
         def sample(
-            stack: Stack, samples: list[dict[str, float]] = samples, done: threading.Event = done
+            stack: Stack,
+            samples: list[dict[str, float]] = samples,
+            cpu: dict[str, float] = cpu,
+            done: threading.Event = done,
         ) -> None:
             while not done.is_set():
                 try:
                     infos = stack.rpc().supervisor.getAllProcessInfo()
                 except Exception:
                     return
-                snap = {i["name"]: rss_mb(i["pid"]) for i in infos if i["pid"]}
-                snap["supervisord"] = rss_mb(stack.proc.pid) if stack.proc else 0.0
-                samples.append(snap)
+                pids = {i["name"]: i["pid"] for i in infos if i["pid"]}
+                if stack.proc:
+                    pids["supervisord"] = stack.proc.pid
+                samples.append({name: rss_mb(pid) for name, pid in pids.items()})
+                for name, pid in pids.items():
+                    cpu[name] = max(cpu.get(name, 0.0), cpu_s(pid))
                 done.wait(1.0)
 
         with tempfile.TemporaryDirectory() as tmp:
@@ -117,6 +137,8 @@ def run(report: Report) -> None:
             for name, mb in snap.items():
                 peak_by_proc[name] = max(peak_by_proc.get(name, 0.0), mb)
             peak_total = max(peak_total, sum(snap.values()))
+        for name, sec in cpu.items():
+            cpu_by_proc[name] = cpu_by_proc.get(name, 0.0) + sec
         rtf = r.time_s / r.wall_time_s if r.wall_time_s > 0 else float("nan")
         rows.append(
             [
@@ -155,11 +177,25 @@ def run(report: Report) -> None:
         ],
         rows,
     )
-    report.heading("Resident memory (peak over the missions, MB)")
+    report.heading("Per process: resident memory (peak over the missions) and CPU time")
+    cpu_total = sum(cpu_by_proc.values()) or 1.0
     report.table(
-        ["process", "peak RSS (MB)"],
-        [[k, f"{v:.0f}"] for k, v in sorted(peak_by_proc.items())]
-        + [["**whole stack (peak of the sum)**", f"**{peak_total:.0f}**"]],
+        ["process", "peak RSS (MB)", "CPU s (all missions)", "share of the stack's CPU"],
+        [
+            [k, f"{v:.0f}", f"{cpu_by_proc.get(k, 0.0):.1f}",
+             f"{100 * cpu_by_proc.get(k, 0.0) / cpu_total:.0f}%"]
+            for k, v in sorted(peak_by_proc.items())
+        ]
+        + [["**whole stack (peak of the sum)**", f"**{peak_total:.0f}**",
+            f"**{cpu_total:.1f}**", "100%"]],
+    )  # fmt: skip
+    print(
+        "[bench] stack breakdown: "
+        + ", ".join(
+            f"{k} {v:.0f} MB / {cpu_by_proc.get(k, 0.0):.1f} CPU s"
+            for k, v in sorted(peak_by_proc.items())
+        ),
+        flush=True,
     )
     report.note(
         "Target: 100% success, 0 contacts, whole stack under 1.5 GB resident. "

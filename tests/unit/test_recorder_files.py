@@ -68,9 +68,10 @@ def _write(path: Path, samples: list[tuple[str, Message, int]], **kw: object) ->
     return w
 
 
-def test_layout_round_trip_and_independent_reader(tmp_path: Path) -> None:
+@pytest.mark.parametrize("patched_chunks", [True, False])  # ours, and the library's own path
+def test_layout_round_trip_and_independent_reader(tmp_path: Path, patched_chunks: bool) -> None:
     samples = _samples(200)
-    w = _write(tmp_path / "run.mcap", samples)
+    w = _write(tmp_path / "run.mcap", samples, patched_chunks=patched_chunks)
     nan_odom = msgspec.msgpack.encode(
         {"header": {"stamp_ns": 1}, "x": math.nan, "y": 0.0, "yaw": 0.0}
     )
