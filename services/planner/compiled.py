@@ -726,6 +726,7 @@ def solve(
 ) -> CompiledRun:
     """Run one compiled planner until its budget ends (or its first solution); start and
     goal are already known to be strictly safe."""
+    _ensure_compiled(planner)
     xmin, ymin, xmax, ymax = index.bounds
     extent = max(xmax - xmin, ymax - ymin)
     mu = (xmax - xmin) * (ymax - ymin)
@@ -762,7 +763,7 @@ def solve(
         pts = np.zeros((2 + BATCH_SAMPLES, 2))
         pts[0], pts[1] = start, goal
         n_pts = 2
-        while st[_ITER] == 0 or not out_of_budget():  # one batch even if JIT ate the budget
+        while not out_of_budget():
             if len(pts) < n_pts + BATCH_SAMPLES:
                 pts = np.concatenate([pts, np.zeros((max(len(pts), BATCH_SAMPLES), 2))])
             status, pts, n_pts, path = batch_search(
@@ -793,7 +794,7 @@ def solve(
     near = np.empty(MAX_NEAR, np.int32)
     stack = np.empty(1 << 16, np.int32)
     st[_REGRID_AT] = 8
-    while st[_ITER] == 0 or not out_of_budget():  # one slice even if JIT ate the budget
+    while not out_of_budget():
         n = slice_len()
         if planner == "rrtconnect":
             status = connect_slice(n, nf, ni, head, st, rng, prm, *geo)
@@ -831,3 +832,22 @@ def solve(
     return CompiledRun(
         wp, (time.perf_counter() - t0) * 1e3, first_ms, int(st[_ITER]), int(st[_CHECKS]), trace
     )
+
+
+_WARM: set[str] = set()  # planners whose kernels this process has compiled or loaded
+
+
+def _ensure_compiled(planner: str) -> None:
+    """Run `planner` once on a tiny world first, so that numba's compiling (or loading from
+    its on-disk cache) never counts against a query's time budget."""
+    if planner in _WARM:
+        return
+    _WARM.add(planner)
+    index = CircleIndex(np.array([[2.0, 2.0]]), np.array([0.5]), 0.1, (0.0, 0.0, 4.0, 4.0))
+    solve(planner, index, (0.5, 0.5), (3.5, 3.5), 0, 1.0, 60.0, 2000, True)
+
+
+def warm_up() -> None:
+    """Compile (or load) every planner's kernels now, e.g. at install time."""
+    for planner in ("rrt", "rrtconnect", "rrtstar", "informed_rrtstar", "bitstar", "prmstar"):
+        _ensure_compiled(planner)

@@ -3,10 +3,15 @@
     python -m services.planner [--config STACK.toml] [--set key=value] [--connect EP]
 
 - On a `PositionGoal` (keys.GOAL) it plans from the latest pose (keys.POSE) with the goal's
-  planner: A* (`astar`, `astar_thesis`) on the latest cost grid (keys.COSTMAP) or an OMPL
-  planner among the latest circles (keys.CIRCLES). The goal waits until a pose and the map it
-  needs have arrived. The result, success or failure, is published on keys.PATH (latched)
-  with its statistics, status and message.
+  planner: A* (`astar`, `astar_thesis`) on the latest cost grid (keys.COSTMAP) or a sampling
+  planner (compiled RRT / RRT-Connect / RRT* / Informed RRT* / BIT* / PRM*, `compiled.py`)
+  among the latest circles (keys.CIRCLES). The goal waits until a pose and the map it
+  needs have arrived. Every answer goes on keys.GOAL_STATUS (latched), as an action server
+  answers a goal: `accepted` with the plan's figures, `refused` with the planner's status and
+  message (the goal is not taken up: the robot goes on with the plan it follows), or `failed`
+  when the goal being followed can no longer be planned. keys.PATH (latched) only ever holds
+  the plan being followed, or an explicit no-plan (a failure status) for a followed goal that
+  failed, so a restarted controller fetching it resumes the right plan.
 - On each map update the part of the current path still ahead of the robot is re-checked;
   the node replans only when it has become unsafe (and every `replan_period_s` if set). A
   goal whose last plan failed is retried on every update of its map.
@@ -29,6 +34,7 @@ from proto.messages import (
     CircleSet,
     ControllerStatus,
     CostGrid,
+    GoalStatus,
     Odometry,
     Path,
     PlanReply,
@@ -207,6 +213,22 @@ def failure_to_path(exc: PlanningError, planner: str, goal_id: str) -> Path:
     )
 
 
+def _goal_status(path: Path, refused: bool) -> GoalStatus:
+    """The goal answer that goes with `path` (a plan, or a failure)."""
+    ok = path.status == "ok"
+    return GoalStatus(
+        goal_id=path.goal_id,
+        state="accepted" if ok else ("refused" if refused else "failed"),
+        status=path.status,
+        message=path.message,
+        planner=path.planner,
+        length_m=path.length_m,
+        planning_time_ms=path.planning_time_ms,
+        waypoints=path.waypoints.shape[0],
+        min_clearance_m=path.min_clearance_m,
+    )
+
+
 class PlannerNode:
     """The planner's state machine on one Node (all handlers run on the node's loop)."""
 
@@ -218,8 +240,10 @@ class PlannerNode:
         self.path: Path | None = None  # the latest successful path for the active goal
         self.pose: Odometry | None = None
         self.plans = 0
+        self._first_plan_owed = False  # the pending goal has not been answered yet
         self._refused_keys: set[str] = set()
-        self.pub = node.publisher(keys.PATH, latched=True)
+        self.pub = node.publisher(keys.PATH)
+        self.status_pub = node.publisher(keys.GOAL_STATUS)
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.CIRCLES, self.on_circles, mode="latest", fetch_latest=True)
@@ -249,7 +273,7 @@ class PlannerNode:
         # and leaves the robot on its way, as an action server refuses a bad goal.
         previous = (self.goal, self.path)
         self.goal, self.path, self.pending = msg, None, True
-        self.replan("goal")
+        self.replan("goal", new_goal=True)
         if self.path is None and not self.pending and previous[1] is not None:
             self.goal, self.path = previous
 
@@ -327,14 +351,19 @@ class PlannerNode:
         except PlanningError:
             return False
 
-    def replan(self, reason: str) -> None:
+    def replan(self, reason: str, new_goal: bool = False) -> None:
+        """Plan the current goal from the latest pose and answer it. `new_goal`: the goal has
+        just arrived (or is still waiting for its first plan), so a failure refuses it rather
+        than failing a plan being followed."""
         goal = self.goal
         if goal is None:
             return
         if self.pose is None or not self.maps.has_map_for(goal.planner):
             self.pending = True  # planned as soon as the pose and the map are in
+            self._first_plan_owed = self._first_plan_owed or new_goal
             return
-        self.pending = False
+        new_goal = new_goal or self._first_plan_owed
+        self.pending = self._first_plan_owed = False
         start = (self.pose.x, self.pose.y)
         try:
             outcome = plan_once(self.maps, goal.planner, start, (goal.x, goal.y))
@@ -348,7 +377,12 @@ class PlannerNode:
         self.plans += 1
         self.node.values["plans"] = float(self.plans)
         self.node.values["last_planning_ms"] = msg.planning_time_ms
-        self.pub.put(msg)
+        # Refusing a new goal leaves the path key to the plan being followed; a followed goal
+        # that cannot be planned any more gets its explicit no-plan there (the robot stops).
+        refused = msg.status != "ok" and new_goal
+        if not refused:
+            self.pub.put(msg)
+        self.status_pub.put(_goal_status(msg, refused))
         log.info(
             "goal %r: %s by %s (%s): %d waypoints, %.2f m, %.1f ms",
             goal.goal_id,

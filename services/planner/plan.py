@@ -4,7 +4,8 @@
   corner, row 0 at the bottom). A* waypoints are cell centres, except that the first is the
   exact start and the last the exact goal; collinear interior cells are dropped (lossless).
 - `plan_astar` runs A* (strict or thesis variant) and measures the clearance of the result
-  from the lethal cells; `plan_circles` runs an OMPL planner among circles.
+  from the lethal cells; `plan_circles` runs a sampling planner among circles (the compiled
+  planners of `compiled.py`; OMPL is their reference, `engine="ompl"`).
 - `grid_path_safe` / `circle_path_safe` re-check a path against a newer map, which is how the
   node decides whether a map update forces a replan.
 
@@ -177,7 +178,7 @@ def plan_circles(
     goal: tuple[float, float],
     options: SamplingOptions,
 ) -> PlanOutcome:
-    """An OMPL planner among circles; raises a PlanningError.
+    """A sampling planner among circles; raises a PlanningError.
 
     A start inside the margin but outside every circle (a robot that drifted close to an
     obstacle) first walks straight out to the nearest strictly safe point, as A* escapes the

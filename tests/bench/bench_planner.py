@@ -148,6 +148,7 @@ def _grid_section(report: Report) -> None:
     for warm in (np.zeros((4, 4), np.uint8), np.array([[0, 100], [50, 0]], np.uint8)):
         AStarGrid(warm, AStarOptions(weight=WEIGHT)).plan((0, 0), (1, 1))
     rows = []
+    ours_ms: dict[str, tuple[str, float, float]] = {}  # label -> (search, ms/query, path cells)
     for label, costs in maps:
         opts = AStarOptions(weight=WEIGHT)
         prep_ms = _prep_ms(costs, opts)
@@ -203,6 +204,11 @@ def _grid_section(report: Report) -> None:
                 raise AssertionError(f"{label}: costs differ: {a.cost} {b.cost} {c.cost}")
         expanded = statistics.fmean(a.expansions for a, _, _ in found)
         search = "JPS+" if ours._jump is not None else "A*"
+        ours_ms[label] = (
+            search,
+            per_q["ours"].median * 1e3,
+            statistics.fmean(b.cost for _, b, _ in found),
+        )
         # agreement: our cost vs tcod's (same rules, integer-rounded costs)
         s, g = qs[0]
         ours_cost = found[0][0].cost
@@ -264,6 +270,42 @@ def _grid_section(report: Report) -> None:
             "tcod ÷ ours cost",
         ],
         rows,
+    )
+    _record_note(report, ours_ms)
+
+
+# Published per-query figures of the Grid-Based Path Planning Competition's optimal entries:
+# the 2023 classic track's evaluation statistics (256 000 queries over the competition's map
+# set, mean optimal path 1062.6 cells), as the archive of entries (gppc-dev/algorithm-archive)
+# reports them: (entry, sum of query times s). The competition is described in Sturtevant et
+# al., "The Grid-Based Path Planning Competition: 2014 Entries and Results", SoCS 2015.
+GPPC_2023: tuple[tuple[str, float], ...] = (
+    ("Subgoal graphs (Uras, Koenig & Hernández 2013)", 59.733),
+    ("Warthog JPS+ (Harabor & Grastien 2014)", 134.343),
+    ("Warthog JPS2, no preprocessing", 202.301),
+    ("Warthog A* (baseline)", 23034.600),
+)
+GPPC_QUERIES = 256_000
+GPPC_MEAN_PATH = 1062.6  # cells
+
+
+def _record_note(report: Report, ours: dict[str, tuple[str, float, float]]) -> None:
+    report.note(
+        "**Against the record.** The Grid-Based Path Planning Competition (GPPC; Sturtevant "
+        "et al., SoCS 2015, for the 2014 round) measures optimal 8-connected, no-corner-cutting "
+        "search on Moving AI benchmark maps. Its fastest optimal entries, per query (2023 classic "
+        "track, 256 000 queries, mean path 1062.6 cells, the competition's own machine): "
+        + "; ".join(f"{name} {t / GPPC_QUERIES * 1e3:.3f} ms" for name, t in GPPC_2023)
+        + ". Ours on this machine, Python process, per query (the query sets differ: these "
+        "are 8 far-apart queries per map, not the GPPC scenarios, so only the order of "
+        "magnitude compares): "
+        + "; ".join(
+            f"{label} {search} {ms:.3f} ms (mean optimal cost {cells:.0f})"
+            for label, (search, ms, cells) in ours.items()
+        )
+        + " (cost = path length in cells on the uniform maps). The inflated grids are what "
+        "missions plan on (graded costs, so A*, not JPS+: jump "
+        "points need uniform costs); the GPPC has no graded-cost track."
     )
 
 
