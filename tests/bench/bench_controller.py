@@ -3,9 +3,11 @@
 For each world (the `office` world's default route is the one the issue's targets are about)
 the route is planned with the planner core's A* on a cost grid built from the world's exact
 obstacle distances, inscribed at the 0.35 m safety margin, its collinear cells merged into
-waypoints. The simulator core (MuJoCo walker with acceleration ramps, servo lag and a 3 cm
-gait sway) is then driven in lockstep by `Follower` -- the same decision code the controller
-node runs -- once with the thesis's PD heading controller and once with the pursuit tracker;
+waypoints. The simulator core is then driven in lockstep by `Follower` -- the same decision
+code the controller node runs -- once with the thesis's PD heading controller and once with
+the pursuit tracker, on each walker: `stepping` (the biped on feet: its pelvis sways with the
+pendulum, and a new command lands with the next footstep) and `cylinder` (the planar body
+with acceleration ramps, servo lag and an added 3 cm sway);
 its gate (default settings: the 0.25 m body footprint kept off lethal cells) checks the same
 cost grid the route was planned on. Reported: cross-track error against the planned path
 (mean, 95th percentile, max), time to goal, contact events, least clearance from the body's
@@ -25,7 +27,7 @@ from proto.messages import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, MAX_GRA
 from services.controller.follower import ControllerName, Follower, FollowerConfig
 from services.controller.gate import CostLookup
 from services.controller.geometry import Polyline, Pose
-from sim.core import SimConfig, Simulator
+from sim.core import SimConfig, Simulator, WalkerKind
 from sim.world import World, load_world
 from tests.bench.harness import Report
 
@@ -35,6 +37,7 @@ BODY_RADIUS_M = 0.25  # the simulated body (the gate's default footprint)
 TIME_LIMIT_S = 240.0
 TARGET_MEAN_M, TARGET_MAX_M = 0.05, 0.15  # for the pursuit tracker on the office route
 ROUTES = (("office", True), ("office", False), ("corridor", True), ("maze", True))
+WALKERS: tuple[WalkerKind, ...] = ("stepping", "cylinder")
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,7 @@ class Result:
     max_ct_m: float
     contact_steps: int
     min_clearance_m: float
+    min_feet_clearance_m: float  # soles' outlines to obstacles (stepping walker)
     final_error_m: float
     tick_us: float  # median controller compute per tick
 
@@ -97,8 +101,8 @@ def plan_route(name: str, merge: bool = True) -> Route:
     )
 
 
-def drive(route: Route, controller: ControllerName) -> Result:
-    sim = Simulator(route.world, SimConfig())
+def drive(route: Route, controller: ControllerName, walker: WalkerKind = "stepping") -> Result:
+    sim = Simulator(route.world, SimConfig(walker=walker))
     follower = Follower(FollowerConfig(controller=controller))
     follower.set_costs(route.gate_costs)
     follower.set_path(route.waypoints, sim.time_ns, route.world.name)
@@ -107,6 +111,7 @@ def drive(route: Route, controller: ControllerName) -> Result:
     ticks: list[float] = []
     contact_steps = 0
     min_clear = math.inf
+    min_feet = math.inf
     state = "following"
     for _ in range(int(TIME_LIMIT_S / sim.config.control_period_s)):
         p = sim.pose()
@@ -121,6 +126,7 @@ def drive(route: Route, controller: ControllerName) -> Result:
         errors.append(abs(path.project(q.x, q.y).cross_track_m))
         contact_steps += bool(sim.contacts())
         min_clear = min(min_clear, sim.clearance())
+        min_feet = min(min_feet, sim.feet_clearance())
     e = np.asarray(errors)
     q = sim.pose()
     gx, gy = path.end
@@ -133,6 +139,7 @@ def drive(route: Route, controller: ControllerName) -> Result:
         float(e.max()),
         contact_steps,
         min_clear,
+        min_feet,
         math.hypot(q.x - gx, q.y - gy),
         float(np.median(ticks) * 1e6),
     )
@@ -141,8 +148,10 @@ def drive(route: Route, controller: ControllerName) -> Result:
 def run(report: Report) -> None:
     report.heading("Path tracking in the simulator: thesis PD heading controller vs pursuit")
     report.note(
-        f"Simulator core in-process (`sim.core.Simulator`, default `SimConfig`: 50 ms lockstep "
-        f"period, 1 m/s² setpoint ramps, 0.05 s servo lag, 3 cm gait sway at 1.5 Hz). Routes: "
+        f"Simulator core in-process (`sim.core.Simulator`, default `SimConfig` but the walker: "
+        f"50 ms lockstep period; stepping: 0.4 s steps, pelvis at 0.95 m, 1 m/s² gait "
+        f"setpoint ramp; cylinder: 1 m/s² setpoint ramps, 0.05 s servo lag, 3 cm sway at "
+        f"1.5 Hz). Routes: "
         f"each world's default start → goal, planned with `services.planner.astar` on a "
         f"{RESOLUTION_M} m grid of exact obstacle distances (`World.distance_field`) with "
         f"the {MARGIN_M} m margin as its inscribed band; waypoints are the turn points "
@@ -157,39 +166,14 @@ def run(report: Report) -> None:
     rows = []
     for name, merge in ROUTES:
         route = plan_route(name, merge)
-        for controller in ("heading_pd", "pursuit"):
-            r = drive(route, controller)
-            target = ""
-            if name == "office" and merge and controller == "pursuit":
-                ok = (
-                    r.mean_ct_m <= TARGET_MEAN_M
-                    and r.max_ct_m <= TARGET_MAX_M
-                    and r.contact_steps == 0
-                    and r.state == "reached"
-                )
-                target = "met" if ok else "NOT met"
-            rows.append(
-                [
-                    name,
-                    f"{route.length_m:.1f} m / {len(route.waypoints)} "
-                    + ("turn points" if merge else "cell centres"),
-                    controller,
-                    r.state,
-                    f"{r.time_to_goal_s:.1f}",
-                    f"{r.mean_ct_m * 100:.1f}",
-                    f"{r.p95_ct_m * 100:.1f}",
-                    f"{r.max_ct_m * 100:.1f}",
-                    r.contact_steps,
-                    f"{r.min_clearance_m:.3f}",
-                    f"{r.final_error_m * 100:.1f}",
-                    f"{r.tick_us:.0f}",
-                    target,
-                ]
-            )
+        for walker in WALKERS:
+            for controller in ("heading_pd", "pursuit"):
+                rows.append(_row(route, name, merge, walker, controller))
     report.table(
         [
             "world",
             "route",
+            "walker",
             "controller",
             "end state",
             "time to goal (s)",
@@ -198,6 +182,7 @@ def run(report: Report) -> None:
             "max ct (cm)",
             "contact periods",
             "min clearance (m)",
+            "min feet clearance (m)",
             "final error (cm)",
             "tick (µs)",
             "target",
@@ -206,6 +191,41 @@ def run(report: Report) -> None:
     )
     report.note(
         "Min clearance is from the body centre to the nearest obstacle surface (the body "
-        f"itself is {BODY_RADIUS_M} m in radius). Time to goal is simulated time until the "
-        "goal checker reports reached (0.25 m tolerance, tracker settled)."
+        f"itself is {BODY_RADIUS_M} m in radius); min feet clearance from the soles' "
+        "outlines (stepping walker). Time to goal is simulated time until the goal checker "
+        "reports reached (0.25 m tolerance, tracker settled)."
     )
+
+
+def _row(
+    route: Route, name: str, merge: bool, walker: WalkerKind, controller: ControllerName
+) -> list[object]:
+    r = drive(route, controller, walker)
+    target = ""
+    if name == "office" and merge and controller == "pursuit":
+        ok = (
+            r.mean_ct_m <= TARGET_MEAN_M
+            and r.max_ct_m <= TARGET_MAX_M
+            and r.contact_steps == 0
+            and r.state == "reached"
+        )
+        target = "met" if ok else "NOT met"
+    feet = f"{r.min_feet_clearance_m:.3f}" if math.isfinite(r.min_feet_clearance_m) else "-"
+    return [
+        name,
+        f"{route.length_m:.1f} m / {len(route.waypoints)} "
+        + ("turn points" if merge else "cell centres"),
+        walker,
+        controller,
+        r.state,
+        f"{r.time_to_goal_s:.1f}",
+        f"{r.mean_ct_m * 100:.1f}",
+        f"{r.p95_ct_m * 100:.1f}",
+        f"{r.max_ct_m * 100:.1f}",
+        r.contact_steps,
+        f"{r.min_clearance_m:.3f}",
+        feet,
+        f"{r.final_error_m * 100:.1f}",
+        f"{r.tick_us:.0f}",
+        target,
+    ]

@@ -5,13 +5,19 @@
    ray-geom tests on the obstacles along each beam's azimuth) against the peer: one plain
    full-range `mj_multiRay` call over the same model (the straightforward use, and the exact
    same ranges; the tests check equality, and this table does too).
-2. Throughput of the core, in-process, walking the forest trail with the goto walker: physics
+2. The walker's cost per 10 ms physics step, in-process in the forest (1000 poles) at a
+   constant command: the stepping walker (the biped model's update, posing the robot's nine
+   MuJoCo bodies, `mj_kinematics` + `mj_collision`) against the cylinder (one `mj_step` with
+   its servos), and the stepping walker's parts timed alone.
+3. Throughput of the core, in-process, walking the forest trail with the goto walker: physics
    at 100 Hz, pose at 100 Hz, 2D lidar at 10 Hz, (a) bare core calls, (b) plus building and
-   encoding the Odometry / LaserScan messages as the node does; the peer row is the same loop
-   with single-call `mj_multiRay` ray casting.
-3. The real process: `python -m sim --world forest --speed 1e6` on a router, publishing pose
-   at 100 Hz and scans at 10 Hz over Zenoh; simulated seconds per wall second are read off the
-   Clock messages a subscriber receives. The issue's target is 50x real time.
+   encoding the Odometry / LaserScan messages as the node does, for both walkers; the peer
+   row is the same loop with single-call `mj_multiRay` ray casting.
+4. The real process: `python -m sim --world forest --speed 1e6` on a router, publishing pose
+   at 100 Hz and scans at 10 Hz over Zenoh, with the stepping walker and every sensor on
+   (`cloud_enabled`, `depth_enabled`), and the cylinder likewise for comparison; simulated
+   seconds per wall second are read off the Clock messages a subscriber receives. The issue's
+   target is 50x real time.
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ from proto import codec, keys
 from proto.arrays import Array
 from proto.messages import Header, LaserScan, Odometry, Pose3D
 from services.runtime.node import Node
-from sim.core import RayCaster, SimConfig, Simulator
+from sim.core import RayCaster, SimConfig, Simulator, WalkerKind
 from sim.walker import GotoTarget, GotoWalker
 from sim.world import load_world
 from tests import support
@@ -114,9 +120,62 @@ def _ray_costs(report: Report) -> None:
     )
 
 
-def _core_loop(seconds: float, encode: bool, reference: bool) -> tuple[float, float]:
+def _walker_cost(report: Report) -> None:
+    world = load_world("forest")
+    repeat, n = 7, 400  # batches of 4 simulated seconds
+    rows = []
+    kinds: tuple[WalkerKind, ...] = ("stepping", "cylinder")
+    for kind in kinds:
+        sim = Simulator(world, SimConfig(walker=kind), start=(11.0, 9.0, 0.0))
+        sim.set_command(0.5, 0.0, 0.1)
+        sim.advance(sim.step_ns * 100)
+        per_step: list[float] = []
+        model_s: list[float] = []
+        pose_s: list[float] = []
+        for _ in range(repeat):
+            sim.set_command(0.5, 0.0, 0.1)
+            t0 = time.perf_counter()
+            for _ in range(n):
+                sim.advance(sim.step_ns)
+            per_step.append((time.perf_counter() - t0) / n)
+            if sim.biped is not None:
+                b = sim.biped
+                t0 = time.perf_counter()
+                for _ in range(n):
+                    b.step((0.5, 0.0, 0.1))
+                model_s.append((time.perf_counter() - t0) / n)
+                t0 = time.perf_counter()
+                for _ in range(n):
+                    sim._pose_robot()
+                pose_s.append((time.perf_counter() - t0) / n)
+        st = Stats(tuple(per_step))
+        parts = (
+            f"model {Stats(tuple(model_s)).median * 1e6:.1f} µs, bodies + kinematics + "
+            f"collisions {Stats(tuple(pose_s)).median * 1e6:.1f} µs"
+            if model_s
+            else "one mj_step (servos, contacts)"
+        )
+        rows.append(
+            [
+                kind,
+                f"{st.min * 1e6:.1f} / {st.median * 1e6:.1f}",
+                f"{st.median * 100 * 1e3:.2f}",
+                parts,
+            ]
+        )
+    report.heading("The walker's cost per 10 ms physics step, forest (1000 poles), in-process")
+    report.note("min / median over 7 batches of 400 steps; no sensors in the loop.")
+    report.table(
+        ["walker", "µs per step (min / median)", "ms per simulated s", "stepping's parts (median)"],
+        rows,
+    )
+
+
+def _core_loop(
+    seconds: float, encode: bool, reference: bool, kind: WalkerKind = "stepping"
+) -> tuple[float, float]:
     """Walk the forest trail for `seconds` of simulated time; returns (wall, CPU) seconds."""
-    sim = Simulator(load_world("forest"), SimConfig(), start=(1.5, 1.5, 0.9))
+    sim = Simulator(load_world("forest"), SimConfig(walker=kind), start=(1.5, 1.5, 0.9))
     walker = GotoWalker()
     targets = list(TRAIL)
     walker.start(GotoTarget("t0", *targets.pop(0), None, 0.3, 0.3))
@@ -163,21 +222,22 @@ def _core_loop(seconds: float, encode: bool, reference: bool) -> tuple[float, fl
 
 def _throughput(report: Report) -> None:
     sim_s = 30.0
-    loops = (
-        ("core: physics + pose 100 Hz + scan 10 Hz", False, False),
-        ("core + Odometry/LaserScan messages encoded", True, False),
-        ("peer: same with one mj_multiRay per scan", True, True),
+    loops: tuple[tuple[str, bool, bool, WalkerKind], ...] = (
+        ("stepping core: physics + pose 100 Hz + scan 10 Hz", False, False, "stepping"),
+        ("stepping core + Odometry/LaserScan messages encoded", True, False, "stepping"),
+        ("cylinder core + messages encoded", True, False, "cylinder"),
+        ("peer: stepping, encoded, one mj_multiRay per scan", True, True, "stepping"),
     )
-    walls: dict[str, list[float]] = {label: [] for label, _, _ in loops}
-    cpus: dict[str, list[float]] = {label: [] for label, _, _ in loops}
+    walls: dict[str, list[float]] = {label: [] for label, *_ in loops}
+    cpus: dict[str, list[float]] = {label: [] for label, *_ in loops}
     for _ in range(3):  # interleaved, so a burst of load on the shared machine hits all alike
-        for label, encode, reference in loops:
-            wall, cpu = _core_loop(sim_s, encode, reference)
+        for label, encode, reference, walker in loops:
+            wall, cpu = _core_loop(sim_s, encode, reference, walker)
             walls[label].append(wall)
             cpus[label].append(cpu)
     rows = []
     results: dict[str, Stats] = {}
-    for label, _, _ in loops:
+    for label, *_ in loops:
         st = results[label] = Stats(tuple(walls[label]))
         cpu_st = Stats(tuple(cpus[label]))
         rows.append(
@@ -196,8 +256,8 @@ def _throughput(report: Report) -> None:
     report.table(
         ["loop", "median", "range", "÷ 50x target", "sim s per CPU s (load-independent)"], rows
     )
-    ours = results["core + Odometry/LaserScan messages encoded"]
-    peer = results["peer: same with one mj_multiRay per scan"]
+    ours = results["stepping core + Odometry/LaserScan messages encoded"]
+    peer = results["peer: stepping, encoded, one mj_multiRay per scan"]
     report.note(
         f"Compiled ray casting makes the whole encoded loop {ratio(ours, peer)} faster than "
         "single-call casting."
@@ -211,6 +271,29 @@ def _cpu_s(pid: int) -> float:
 
 
 def _process(report: Report) -> None:
+    rows = [_process_row(walker) for walker in ("stepping", "cylinder")]
+    report.heading(
+        "The `python -m sim` process, forest, as fast as possible, over Zenoh, every sensor on"
+    )
+    report.note(
+        "2D lidar 10 Hz, 3D lidar 5 Hz, depth camera 10 Hz, pose 100 Hz "
+        "(`--set cloud_enabled=true --set depth_enabled=true`)."
+    )
+    report.table(
+        [
+            "walker",
+            "start-up to first Clock",
+            "sim s per wall s",
+            "÷ 50x target",
+            "poses received per sim s",
+            "scans received per sim s",
+            "sim s per CPU s of the process",
+        ],
+        rows,
+    )
+
+
+def _process_row(walker: str) -> list[str]:
     with support.router() as ep:
         rt = support.runtime_for(ep, robot="bench")
         clocks: list[tuple[float, int]] = []
@@ -245,6 +328,12 @@ def _process(report: Report) -> None:
                     "1e6",
                     "--set",
                     "start=[11.0, 9.0, 0.0]",
+                    "--set",
+                    "cloud_enabled=true",
+                    "--set",
+                    "depth_enabled=true",
+                    "--set",
+                    f'walker="{walker}"',
                 ]
             )
             try:
@@ -261,31 +350,20 @@ def _process(report: Report) -> None:
         factor = (t1 - t0) / 1e9 / (w1 - w0)
         sim_window = (t1 - t0) / 1e9
         per_cpu = sim_window / max(cpu1 - cpu0, 1e-9)
-        report.heading("The `python -m sim` process, forest, as fast as possible, over Zenoh")
-        report.table(
-            [
-                "start-up to first Clock",
-                "sim s per wall s",
-                "÷ 50x target",
-                "poses received per sim s",
-                "scans received per sim s",
-                "sim s per CPU s of the process",
-            ],
-            [
-                [
-                    f"{startup:.2f} s",
-                    f"{factor:.1f}x",
-                    f"{factor / TARGET_X:.2f}",
-                    f"{(poses[0] - p0) / sim_window:.1f}",
-                    f"{(scans[0] - s0) / sim_window:.1f}",
-                    f"{per_cpu:.1f}x",
-                ]
-            ],
-        )
+        return [
+            walker,
+            f"{startup:.2f} s",
+            f"{factor:.1f}x",
+            f"{factor / TARGET_X:.2f}",
+            f"{(poses[0] - p0) / sim_window:.1f}",
+            f"{(scans[0] - s0) / sim_window:.1f}",
+            f"{per_cpu:.1f}x",
+        ]
 
 
 def run(report: Report) -> None:
     report.note(__doc__ or "")
     _ray_costs(report)
+    _walker_cost(report)
     _throughput(report)
     _process(report)
