@@ -35,8 +35,10 @@ mirroring), after flipping their rows so that image row 0 is the grid's top row 
 Timelines: `sim_time` (a duration since the simulation started) = the message's
 `header.stamp_ns` when it is a simulated time; a stamp on the wall clock (ns since the epoch:
 a stack run without the simulator, or a service's first messages before the simulator's clock
-reached it) goes on `wall_time` (a timestamp) instead, decided message by message, so a few
-wall-stamped rows never turn the simulated timeline into dates. `step` (sequence) = the index
+reached it, or a static map served before the simulation started) goes on `wall_time` (a
+timestamp) and on `sim_time` at the newest simulated stamp seen so far (0 before any), decided
+message by message, so a few wall-stamped rows never turn the simulated timeline into dates,
+and a map stamped before the simulation shows from its start. `step` (sequence) = the index
 of the message in the mapper's input order, so a converted recording and the live bridge
 number samples the same way. The blueprint opens on `sim_time` with every time series and the
 walked trajectory shown over the whole mission.
@@ -441,6 +443,7 @@ class _Rows:
     kind: str
     wall: bool  # stamps on the wall clock (`wall_time`) rather than simulated (`sim_time`)
     stamps_ns: list[int] = field(default_factory=list)
+    sim_ns: list[int] = field(default_factory=list)  # sim_time of wall-stamped rows
     steps: list[int] = field(default_factory=list)
     values: list[tuple[float, ...]] = field(default_factory=list)
 
@@ -511,6 +514,7 @@ class RerunMapper:
         # Decided message by message (see the module docstring): a wall-clock stamp goes on
         # `wall_time`, a simulated one on `sim_time`.
         self._wall = False
+        self._sim_ns = 0  # newest simulated stamp seen
         self._time_set = False
         self._route: dict[str, Callable[[Any], bool] | None] = {}
         self._step = 0
@@ -563,6 +567,8 @@ class RerunMapper:
         self._wall = self._stamp_ns >= WALL_CLOCK_MIN_NS
         if self._wall:
             self.stats.wall_stamped += 1
+        else:
+            self._sim_ns = max(self._sim_ns, self._stamp_ns)
         self._time_set = False  # timelines are set on the first row-by-row log of this message
         done = handler(msg)
         self._step += 1
@@ -586,6 +592,7 @@ class RerunMapper:
         if rows is None:
             rows = self._batches[slot] = _Rows(kind, self._wall)
         rows.stamps_ns.append(self._stamp_ns)
+        rows.sim_ns.append(self._sim_ns)
         rows.steps.append(self._step)
         rows.values.append(values)
         if len(rows.values) >= self.batch_rows:
@@ -598,12 +605,21 @@ class RerunMapper:
         self.rec.send_columns(
             slot[0],
             indexes=[
-                (
-                    rr.TimeColumn(WALL_TIME, timestamp=np.asarray(rows.stamps_ns, "datetime64[ns]"))
+                *(
+                    [
+                        rr.TimeColumn(
+                            WALL_TIME, timestamp=np.asarray(rows.stamps_ns, "datetime64[ns]")
+                        ),
+                        rr.TimeColumn(
+                            SIM_TIME, duration=np.asarray(rows.sim_ns, "timedelta64[ns]")
+                        ),
+                    ]
                     if rows.wall
-                    else rr.TimeColumn(
-                        SIM_TIME, duration=np.asarray(rows.stamps_ns, "timedelta64[ns]")
-                    )
+                    else [
+                        rr.TimeColumn(
+                            SIM_TIME, duration=np.asarray(rows.stamps_ns, "timedelta64[ns]")
+                        )
+                    ]
                 ),
                 rr.TimeColumn(STEP, sequence=np.asarray(rows.steps, np.int64)),
             ],
@@ -676,11 +692,11 @@ class RerunMapper:
     def _log(self, entity: str, *archetypes: Any) -> None:
         """`rec.log` on this message's timelines (set lazily: batched series rows need none)."""
         if not self._time_set:
-            # A row carries only the timeline of its own clock: reset the other one, which
-            # the stream would otherwise keep from the previous message.
+            # A simulated row carries no wall_time: reset it, as the stream would otherwise
+            # keep it from the previous message.
             if self._wall:
-                self.rec.disable_timeline(SIM_TIME)
                 self.rec.set_time(WALL_TIME, timestamp=np.datetime64(self._stamp_ns, "ns"))
+                self.rec.set_time(SIM_TIME, duration=np.timedelta64(self._sim_ns, "ns"))
             else:
                 self.rec.disable_timeline(WALL_TIME)
                 self.rec.set_time(SIM_TIME, duration=np.timedelta64(self._stamp_ns, "ns"))

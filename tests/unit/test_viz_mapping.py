@@ -343,7 +343,8 @@ def test_wall_clock_stamps_go_on_wall_time_and_never_turn_sim_time_into_dates(
     tmp_path: Path, batch_rows: int
 ) -> None:
     """A service's first rows stamped on the wall clock, before the simulator's clock reached
-    it, must not decide the type of `sim_time` (it once ran from 1970 to 2026)."""
+    it, must not decide the type of `sim_time` (it once ran from 1970 to 2026), yet stay visible
+    on it (a static map is stamped before the simulation starts)."""
     out = tmp_path / "wall.rrd"
     rec = new_stream(out)
     m = RerunMapper(rec, "digit", batch_rows=batch_rows)
@@ -364,14 +365,14 @@ def test_wall_clock_stamps_go_on_wall_time_and_never_turn_sim_time_into_dates(
         if chunk.entity_path == "/digit/metrics/vx/measured" and not chunk.is_static:
             batch = chunk.to_record_batch()
             names = batch.schema.names
-            assert ("sim_time" in names) != ("wall_time" in names)  # one clock per row
-            if "sim_time" in names:
-                col = batch.column("sim_time")
-                assert pa.types.is_duration(col.type)
-                sim += [v for v in col.cast(pa.int64()).to_pylist() if v is not None]
-            else:
-                col = batch.column("wall_time")
-                assert pa.types.is_timestamp(col.type)
-                wall += col.cast(pa.int64()).to_pylist()
-    assert sorted(sim) == [50_000_000, 60_000_000, 70_000_000]
+            assert "sim_time" in names
+            col = batch.column("sim_time")
+            assert pa.types.is_duration(col.type)  # never dates
+            sim += col.cast(pa.int64()).to_pylist()
+            if "wall_time" in names:
+                wcol = batch.column("wall_time")
+                assert pa.types.is_timestamp(wcol.type)
+                wall += [v for v in wcol.cast(pa.int64()).to_pylist() if v is not None]
+    # wall-stamped rows sit at the newest simulated stamp seen before them (0 before any)
+    assert sorted(sim) == [0, 0, 50_000_000, 60_000_000, 60_000_000, 70_000_000]
     assert sorted(wall) == [t0, t0 + 10_000_000, t0 + 20_000_000]
