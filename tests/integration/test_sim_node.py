@@ -179,7 +179,12 @@ def test_goto_walks_to_the_target_and_reports_reached_with_the_3d_lidar_and_dept
 
 
 def _lockstep_run(
-    endpoint: str, robot: str, periods: int, delays: dict[int, float], warmup_s: float = 0.0
+    endpoint: str,
+    robot: str,
+    periods: int,
+    delays: dict[int, float],
+    warmup_s: float = 0.0,
+    walker: str = "cylinder",
 ) -> tuple[list[tuple[Any, ...]], list[bytes]]:
     """Drive a lockstep sim: answer each Clock with a command that depends only on its step;
     sleep `delays[step]` wall seconds before answering some of them (a loaded machine). For
@@ -237,6 +242,8 @@ def _lockstep_run(
             "lockstep",
             "--set",
             "lockstep_timeout_s=2.0",
+            "--set",
+            f'walker="{walker}"',
         ):
             probe.spin_until(
                 lambda: bool(probe.poses) and probe.poses[-1].header.stamp_ns >= end,
@@ -257,13 +264,19 @@ def _lockstep_run(
         return poses, scans
 
 
-def test_lockstep_runs_are_bit_for_bit_repeatable(router_endpoint: str) -> None:
+@pytest.mark.parametrize("walker", ["cylinder", "stepping"])
+def test_lockstep_runs_are_bit_for_bit_repeatable(router_endpoint: str, walker: str) -> None:
     periods = 80  # 4 s of simulated time
-    poses_a, scans_a = _lockstep_run(router_endpoint, "ls_a", periods, {})
+    poses_a, scans_a = _lockstep_run(router_endpoint, f"ls_a_{walker}", periods, {}, walker=walker)
     # Run b answers late several times, and its "controller" starts on the wall clock for
     # longer than the 2 s lockstep timeout: neither may change a single bit.
     poses_b, scans_b = _lockstep_run(
-        router_endpoint, "ls_b", periods, {5: 0.3, 30: 0.5, 31: 0.2}, warmup_s=2.5
+        router_endpoint,
+        f"ls_b_{walker}",
+        periods,
+        {5: 0.3, 30: 0.5, 31: 0.2},
+        warmup_s=2.5,
+        walker=walker,
     )
     assert len(poses_a) == periods * 5 + 1  # 100 Hz poses, from t = 0
     assert [p[0] for p in poses_a] == [T0_NS + k * 10_000_000 for k in range(periods * 5 + 1)]
