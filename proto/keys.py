@@ -24,6 +24,7 @@ from proto.messages import (
     ControllerStatus,
     CostGrid,
     Diagnostics,
+    GoalStatus,
     HeightGrid,
     LaserScan,
     Message,
@@ -109,6 +110,9 @@ CIRCLES = Topic("mapper", "circles", CircleSet, latched=True)
 HEIGHT = Topic("mapper", "height", HeightGrid, latched=True)
 # Planner
 PATH = Topic("planner", "path", Path, latched=True, publishers=("cli", "planner"))
+# Goal answers (accepted, refused, failed): never on the path key, which holds only the plan
+# being followed. Latched, so a late reader learns how its goal was answered.
+GOAL_STATUS = Topic("planner", "goal_status", GoalStatus, latched=True, publishers=("planner",))
 PLAN = Service("planner", "plan", PlanRequest, PlanReply)
 # Controller
 CMD_VEL = Topic("controller", "cmd_vel", VelocityCommand, publishers=("controller",))
@@ -131,6 +135,7 @@ TOPICS: Final[tuple[Topic, ...]] = (
     CIRCLES,
     HEIGHT,
     PATH,
+    GOAL_STATUS,
     CMD_VEL,
     CONTROLLER_STATUS,
     GOAL,

@@ -247,6 +247,29 @@ class Path(Message, frozen=True, kw_only=True):
     min_clearance_m: float = 0.0  # least distance from the path to an obstacle edge
 
 
+GoalState = Literal["accepted", "refused", "failed"]
+
+
+class GoalStatus(Message, frozen=True, kw_only=True):
+    """The planner's answer to a goal, as an action server answers: `accepted` (its plan is on
+    the path key, being followed), `refused` (it cannot be planned: the goal is not taken up and
+    the robot goes on with the plan it follows, if any; the path key is not touched) or
+    `failed` (the goal being followed cannot be planned any more: the path key holds an
+    explicit no-plan for it, and the robot stops). `status` is the planner's status ("ok" when
+    accepted); the figures describe the accepted plan."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    goal_id: str = ""
+    state: GoalState = "accepted"
+    status: PathStatus = "ok"
+    message: str = ""  # human-readable reason when not accepted
+    planner: str = ""
+    length_m: NonNegative = 0.0
+    planning_time_ms: NonNegative = 0.0
+    waypoints: Count = 0
+    min_clearance_m: float = 0.0
+
+
 class PlanRequest(Message, frozen=True, kw_only=True):
     """Ask the planner's queryable for a path between two points (offline or for another client)."""
 

@@ -42,6 +42,7 @@ from proto.messages import (
     Clock,
     ControllerStatus,
     CostGrid,
+    GoalStatus,
     Header,
     Odometry,
     Path,
@@ -120,6 +121,7 @@ class ControllerNode:
         node.subscribe(keys.PATH, self.on_path, mode="queue", depth=16, fetch_latest=True)
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.GOAL, self.on_goal, mode="queue", depth=16)
+        node.subscribe(keys.GOAL_STATUS, self.on_goal_status, mode="queue", depth=16)
         node.subscribe(keys.CLOCK, self.on_clock, mode="latest")
         self._map_stamp_ns = 0  # stamp of the latest cost grid
         self._sim_started = False
@@ -175,6 +177,16 @@ class ControllerNode:
             self.goals.pop(next(iter(self.goals)))
         if msg.goal_id == self.follower.goal_id and self.follower.path is not None:
             self.follower.set_goal_heading(msg.yaw, msg.position_tolerance_m, msg.yaw_tolerance_rad)
+
+    def on_goal_status(self, msg: GoalStatus, key: str) -> None:
+        # A refused goal never reaches the path key: its answer is what ends the wait for it
+        # (an accepted or failed goal's path follows on the path key).
+        if msg.state != "refused":
+            return
+        self._planner_spoke = True
+        if msg.goal_id == self._awaiting:
+            self._awaiting = None
+        self._answer_pending()
 
     def on_path(self, msg: Path, key: str) -> None:
         ident = (msg.header.stamp_ns, msg.header.seq, msg.goal_id)

@@ -18,7 +18,7 @@ from pathlib import Path
 from types import FrameType
 
 from proto import keys
-from proto.messages import ControllerStatus
+from proto.messages import ControllerStatus, GoalStatus
 from proto.messages import Path as PathMsg
 from services.runtime.config import ConfigError
 from services.runtime.node import Node
@@ -72,7 +72,12 @@ def up(args: argparse.Namespace) -> int:
                         last["state"] = s.state
                         print(f"footpath: controller {s.state} {s.message}".rstrip(), flush=True)
 
+                def on_goal_status(g: GoalStatus, key: str) -> None:
+                    if g.state != "accepted":  # plans show on the path key
+                        print(f"footpath: goal {g.goal_id} {g.state}: {g.message}", flush=True)
+
                 node.subscribe(keys.PATH, on_path, mode="queue")
+                node.subscribe(keys.GOAL_STATUS, on_goal_status, mode="queue")
                 node.subscribe(keys.CONTROLLER_STATUS, on_status, mode="queue")
                 if stack.stack.send_default_goal:
                     goal = launch.default_goal(the_world, goal_id="default")

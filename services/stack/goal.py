@@ -1,4 +1,5 @@
-"""`footpath goal X Y`: send a position goal to a running stack and report the planner's answer."""
+"""`footpath goal X Y`: send a position goal to a running stack and report the planner's answer
+(its goal status: accepted with the plan's figures, or refused with the reason)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import typing
 from typing import Any
 
 from proto import keys
-from proto.messages import Path, PlannerName, PositionGoal
+from proto.messages import GoalStatus, PlannerName, PositionGoal
 from services.runtime.config import RuntimeConfig
 from services.runtime.node import Node
 
@@ -23,12 +24,13 @@ def finite(text: str) -> float:
     return value
 
 
-def send_goal(node: Node, goal: PositionGoal, wait_s: float) -> Path | None:
-    """Publish `goal` once the planner is listening; return its path (None if none in time)."""
-    answers: list[Path] = []
+def send_goal(node: Node, goal: PositionGoal, wait_s: float) -> GoalStatus | None:
+    """Publish `goal` once the planner is listening; return the planner's answer to it (None
+    if none came in time)."""
+    answers: list[GoalStatus] = []
     node.subscribe(
-        keys.PATH,
-        lambda p, k: answers.append(p) if p.goal_id == goal.goal_id else None,
+        keys.GOAL_STATUS,
+        lambda m, k: answers.append(m) if m.goal_id == goal.goal_id else None,
         mode="queue",
     )
     pub = node.publisher(keys.GOAL)
@@ -53,17 +55,17 @@ def run(args: argparse.Namespace) -> int:
         position_tolerance_m=args.tolerance,
     )
     with Node("cli", rt) as node:
-        path = send_goal(node, goal, args.wait)
-    if path is None:
-        print(f"goal ({args.x}, {args.y}) sent; no path from the planner within {args.wait} s")
+        answer = send_goal(node, goal, args.wait)
+    if answer is None:
+        print(f"goal ({args.x}, {args.y}) sent; no answer from the planner within {args.wait} s")
         return 1
-    if path.status != "ok":
-        print(f"goal ({args.x}, {args.y}): {path.status}: {path.message}")
+    if answer.state != "accepted":
+        print(f"goal ({args.x}, {args.y}) {answer.state}: {answer.status}: {answer.message}")
         return 1
-    n = path.waypoints.shape[0]
     print(
-        f"goal ({args.x}, {args.y}): path by {path.planner}, {path.length_m:.2f} m, {n} waypoints, "
-        f"planned in {path.planning_time_ms:.1f} ms, min clearance {path.min_clearance_m:.2f} m"
+        f"goal ({args.x}, {args.y}): path by {answer.planner}, {answer.length_m:.2f} m, "
+        f"{answer.waypoints} waypoints, planned in {answer.planning_time_ms:.1f} ms, "
+        f"min clearance {answer.min_clearance_m:.2f} m"
     )
     return 0
 

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 
 from proto import keys
-from proto.messages import ContactEvent, ControllerStatus, Odometry, PositionGoal
+from proto.messages import ContactEvent, ControllerStatus, GoalStatus, Odometry, PositionGoal
 from proto.messages import Path as PathMsg
 from services.runtime.node import Node
 from services.stack import launch
@@ -109,6 +109,13 @@ class _Watch:
             self.outcome = (False, f"planner: {m.status}: {m.message}".rstrip(": "))
             self.t_end_ns = m.header.stamp_ns
 
+    def on_goal_status(self, m: GoalStatus, key: str) -> None:
+        if m.goal_id != self.goal_id or m.state == "accepted":
+            return
+        if self.outcome is None:
+            self.outcome = (False, f"planner: {m.status}: {m.message}".rstrip(": "))
+            self.t_end_ns = m.header.stamp_ns
+
     def on_status(self, m: ControllerStatus, key: str) -> None:
         if m.goal_id != self.goal_id:
             return
@@ -183,6 +190,7 @@ def run_mission(
             node.subscribe(keys.POSE, watch.on_pose, mode="queue")
             node.subscribe(keys.CONTACT, watch.on_contact, mode="queue")
             node.subscribe(keys.PATH, watch.on_path, mode="queue")
+            node.subscribe(keys.GOAL_STATUS, watch.on_goal_status, mode="queue")
             node.subscribe(keys.CONTROLLER_STATUS, watch.on_status, mode="queue")
             goal = PositionGoal(goal_id=watch.goal_id, x=goal_xy[0], y=goal_xy[1], planner=planner)  # type: ignore[arg-type]
             launch.publish_goal_when_ready(node, goal)

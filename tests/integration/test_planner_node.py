@@ -14,6 +14,7 @@ from proto.messages import (
     CircleSet,
     ControllerStatus,
     CostGrid,
+    GoalStatus,
     Odometry,
     Path,
     PlanReply,
@@ -65,8 +66,10 @@ def _alive(node: Node) -> bool:
 
 def test_planner_node_end_to_end(runtime: RuntimeConfig, planner: subprocess.Popen[bytes]) -> None:
     paths: list[Path] = []
+    answers: list[GoalStatus] = []
     with Node("tester", runtime) as node:
         node.subscribe(keys.PATH, lambda m, k: paths.append(m), mode="queue")
+        node.subscribe(keys.GOAL_STATUS, lambda m, k: answers.append(m), mode="queue")
         costmap = node.publisher(keys.COSTMAP, latched=True)
         circles = node.publisher(keys.CIRCLES, latched=True)
         pose = node.publisher(keys.POSE)
@@ -97,12 +100,26 @@ def test_planner_node_end_to_end(runtime: RuntimeConfig, planner: subprocess.Pop
         assert wp[:, 1].max() > WALL_TOP and p1.min_clearance_m > 0.0
         assert p1.planner == "astar" and p1.iterations > 0 and p1.length_m > 8.0
 
-        # a goal inside the wall is a typed failure, published as such
+        def answer(goal_id: str) -> GoalStatus:
+            def arrived() -> bool:
+                return any(a.goal_id == goal_id for a in answers)
+
+            assert node.spin(until=arrived, timeout_s=30), f"no goal status for {goal_id}"
+            return next(a for a in answers if a.goal_id == goal_id)
+
+        a1 = answer("g1")
+        assert (a1.state, a1.status, a1.length_m) == ("accepted", "ok", p1.length_m)
+
+        # a goal inside the wall is refused with its typed status, on the goal-status key
+        # only: the path key keeps the plan being followed
         n = len(paths)
         goals.put(PositionGoal(goal_id="g2", x=WALL_X, y=3.0, planner="astar"))
-        p2 = next_path("g2", n)
-        assert p2.status == "goal_in_collision" and "goal" in p2.message
-        assert p2.waypoints.shape == (0, 2)
+        a2 = answer("g2")
+        assert (a2.state, a2.status) == ("refused", "goal_in_collision") and "goal" in a2.message
+        node.spin(timeout_s=0.5)
+        assert not [p for p in paths[n:] if p.goal_id == "g2"]
+        latest = node.fetch(keys.PATH, timeout_s=2.0)
+        assert isinstance(latest, Path) and latest.goal_id == "g1" and latest.status == "ok"
 
         # RRT* among the circles keeps the margin exactly
         n = len(paths)
@@ -148,3 +165,12 @@ def test_planner_node_end_to_end(runtime: RuntimeConfig, planner: subprocess.Pop
         n = len(paths)
         status.put(ControllerStatus(state="blocked", goal_id="g3"))
         assert next_path("g3", n).status == "ok"
+
+        # the goal being followed becomes unplannable (something now stands on it): the plan
+        # fails, the path key gets an explicit no-plan for it and the goal status says failed
+        n, m = len(paths), len(answers)
+        circles.put(_circles([(9.0, 1.0, 0.3)]))
+        p5 = next_path("g3", n)
+        assert p5.status == "goal_in_collision" and p5.waypoints.shape == (0, 2)
+        assert node.spin(until=lambda: len(answers) > m, timeout_s=30)
+        assert (answers[-1].goal_id, answers[-1].state) == ("g3", "failed")

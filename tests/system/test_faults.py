@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from proto import keys
-from proto.messages import ControllerStatus, Diagnostics, Odometry
+from proto.messages import ControllerStatus, Diagnostics, GoalStatus, Odometry, PositionGoal
+from proto.messages import Path as PathMsg
 from services.recorder.reader import iter_records
 from services.runtime.node import Node
 from services.runtime.status import collect
@@ -240,3 +241,69 @@ def test_with_the_controller_killed_the_watchdog_stops_the_robot(tmp_path: Path)
         f"(watchdog 0.5 s + braking {braking_s:.2f} s)"
     )
     assert (stopped - t0) / 1e9 <= allowed_s
+
+
+def test_a_refused_goal_leaves_the_plan_that_a_restarted_controller_resumes(
+    tmp_path: Path,
+) -> None:
+    # Robot under way; a goal inside a wall is refused on the goal-status key while the robot
+    # walks on; then kill -9 the controller: its successor fetches the latched path, which
+    # holds the plan being followed (never the refusal), and the mission ends at the goal.
+    seen: dict[str, Any] = {"refusal": None, "states_after": []}
+    wall = load_world("office").boxes[0]
+    inside = (float(wall[0]), float(wall[1]))
+
+    def refuse_then_kill(stack: Stack) -> None:
+        state = {"s": "", "goal": ""}
+        answers: list[GoalStatus] = []
+        with Node("faults", stack.runtime()) as node:
+            node.subscribe(
+                keys.CONTROLLER_STATUS,
+                lambda m, k: state.update(s=m.state, goal=m.goal_id),
+                mode="latest",
+            )
+            node.subscribe(keys.GOAL_STATUS, lambda m, k: answers.append(m), mode="queue")
+            assert node.spin(until=lambda: state["s"] == "following", timeout_s=180)
+            mission_goal = state["goal"]
+            goals = node.publisher(keys.GOAL)
+            wait_for(lambda: goals.has_subscribers, 10, "the planner's goal subscription")
+            goals.put(PositionGoal(goal_id="into-the-wall", x=inside[0], y=inside[1]))
+            assert node.spin(
+                until=lambda: any(a.goal_id == "into-the-wall" for a in answers), timeout_s=60
+            )
+            seen["refusal"] = next(a for a in answers if a.goal_id == "into-the-wall")
+            node.spin(timeout_s=0.5)
+            seen["goal_after_refusal"] = (state["s"], state["goal"], mission_goal)
+            pid = stack.pid_of("controller")
+            os.kill(pid, signal.SIGKILL)
+            wait_for(
+                lambda: (
+                    stack.pid_of("controller") not in (0, pid) and "controller" in stack.alive()
+                ),
+                60,
+                "the controller to restart",
+            )
+            state["s"] = ""
+            assert node.spin(until=lambda: state["s"] == "following", timeout_s=60), state
+            seen["states_after"].append((state["s"], state["goal"]))
+
+    report = run_mission(
+        "office",
+        None,
+        map_mode="static",
+        lockstep=True,
+        timeout_s=300,
+        run_dir=tmp_path,
+        convert_rrd=False,
+        during=refuse_then_kill,
+    )
+    refusal = seen["refusal"]
+    assert refusal is not None and refusal.state == "refused", refusal
+    assert refusal.status == "goal_in_collision"
+    state, goal, mission_goal = seen["goal_after_refusal"]
+    assert (state, goal) == ("following", mission_goal), "the refusal stopped the robot"
+    assert seen["states_after"] == [("following", mission_goal)], seen
+    assert_success(report)
+    # The latched path never held the refusal.
+    paths = [m for _, _, _, m in iter_records(report.mcap, include=[keys.PATH.key()])]
+    assert paths and all(isinstance(p, PathMsg) and p.goal_id != "into-the-wall" for p in paths)
