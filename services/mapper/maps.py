@@ -55,7 +55,7 @@ DEFAULT_OCCUPIED_THRESH = 0.65
 DEFAULT_FREE_THRESH = 0.196
 
 
-class InvalidMap(ValueError):  # noqa: N818 (name fixed by DESIGN.md)
+class InvalidMap(ValueError):  # noqa: N818 (a typed failure, named as docs/design.md names it)
     """A map file (or grid) cannot be used; the message names the file and the problem."""
 
 

@@ -17,31 +17,31 @@ class PlanningError(RuntimeError):
     status: ClassVar[PathStatus] = "no_path"
 
 
-class StartInCollision(PlanningError):  # noqa: N818 (names fixed by DESIGN.md)
+class StartInCollision(PlanningError):  # noqa: N818 (typed failures, named as docs/design.md names them)
     """The start lies inside an obstacle (a lethal cell, or within the margin of a circle)."""
 
     status: ClassVar[PathStatus] = "start_in_collision"
 
 
-class GoalInCollision(PlanningError):  # noqa: N818 (names fixed by DESIGN.md)
+class GoalInCollision(PlanningError):  # noqa: N818 (typed failures, named as docs/design.md names them)
     """The goal lies inside an obstacle or too close to one for the robot to stand there."""
 
     status: ClassVar[PathStatus] = "goal_in_collision"
 
 
-class NoPath(PlanningError):  # noqa: N818 (names fixed by DESIGN.md)
+class NoPath(PlanningError):  # noqa: N818 (typed failures, named as docs/design.md names them)
     """No collision-free path joins start and goal (proved on the grid / raster)."""
 
     status: ClassVar[PathStatus] = "no_path"
 
 
-class Timeout(PlanningError):  # noqa: N818 (names fixed by DESIGN.md)
+class Timeout(PlanningError):  # noqa: N818 (typed failures, named as docs/design.md names them)
     """The planner's time or iteration budget ran out before an exact solution was found."""
 
     status: ClassVar[PathStatus] = "timeout"
 
 
-class InvalidRequest(PlanningError, ValueError):  # noqa: N818 (names fixed by DESIGN.md)
+class InvalidRequest(PlanningError, ValueError):  # noqa: N818 (typed failures, named as docs/design.md names them)
     """The request itself is malformed: unknown planner, point outside the map, bad option."""
 
     status: ClassVar[PathStatus] = "invalid_request"

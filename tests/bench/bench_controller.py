@@ -32,7 +32,7 @@ from sim.world import World, load_world
 from tests.bench.harness import Report
 
 RESOLUTION_M = 0.05
-MARGIN_M = 0.35  # planning safety margin (DESIGN.md)
+MARGIN_M = 0.35  # planning safety margin (docs/design.md, safety semantics)
 BODY_RADIUS_M = 0.25  # the simulated body (the gate's default footprint)
 TIME_LIMIT_S = 240.0
 TARGET_MEAN_M, TARGET_MAX_M = 0.05, 0.15  # for the pursuit tracker on the office route
