@@ -737,11 +737,9 @@ def _native_section(
                     native.append(peer.query(planner, seed, BUDGET_S))
                     ours.append(run_ours())
             n_first = [n["first_ms"] for n in native if n["solved"] and n["first_ms"] >= 0]
-            o_first = [o["first_ms"] for o in ours]
-            o_med, n_med = (
-                statistics.median(o_first),
-                statistics.median(n_first) if n_first else math.nan,
-            )
+            o_first = [o["first_ms"] for o in ours if o["first_ms"] is not None]
+            o_med = statistics.median(o_first) if o_first else math.nan
+            n_med = statistics.median(n_first) if n_first else math.nan
             rows_first.append(
                 [
                     planner,
@@ -750,7 +748,7 @@ def _native_section(
                     f"{o_med:.2f}",
                     f"{n_med:.2f}",
                     f"{n_med / o_med:.2f}×",
-                    f"{statistics.fmean(o['first_cost'] for o in ours):.3f}",
+                    _mean([o["first_cost"] for o in ours]),
                     _mean([n["first_cost"] for n in native if n["solved"]]),
                     f"{statistics.fmean(n['iterations'] for n in native):.0f}",
                 ]

@@ -80,6 +80,7 @@ def run(report: Report) -> None:
     rows = []
     peak_by_proc: dict[str, float] = {}
     cpu_by_proc: dict[str, float] = {}  # CPU seconds over all missions
+    rtfs: list[float] = []
     peak_total = 0.0
     successes = contacts = 0
     for world, goal, planner, map_mode in MISSIONS:
@@ -140,6 +141,7 @@ def run(report: Report) -> None:
         for name, sec in cpu.items():
             cpu_by_proc[name] = cpu_by_proc.get(name, 0.0) + sec
         rtf = r.time_s / r.wall_time_s if r.wall_time_s > 0 else float("nan")
+        rtfs.append(rtf)
         rows.append(
             [
                 world,
@@ -197,7 +199,11 @@ def run(report: Report) -> None:
         ),
         flush=True,
     )
+    slowest = min(rtfs) if rtfs else float("nan")
     report.note(
         "Target: 100% success, 0 contacts, whole stack under 1.5 GB resident. "
-        f"Measured: {successes}/{len(MISSIONS)}, {contacts} contacts, {peak_total:.0f} MB."
+        f"Measured: {successes}/{len(MISSIONS)}, {contacts} contacts, {peak_total:.0f} MB. "
+        f"Issue 19's bars, every lockstep mission ≥ 50× real time and the whole stack ≤ 500 MB: "
+        f"{'met' if slowest >= 50 else 'NOT met'} (slowest {slowest:.1f}×), "
+        f"{'met' if peak_total <= 500 else 'NOT met'} ({peak_total:.0f} MB)."
     )
