@@ -4,8 +4,8 @@
 
 Every numba kernel here is `cache=True`: compiled on its first call in any process, then
 loaded from `__pycache__` beside its source. On a fresh clone that first call costs seconds
-in each service (the planner's search kernels about 9 s, the simulator's ray caster about
-3.5 s), so the first mission after set-up would wait on compilers, and a lockstep mission
+in each service (the planner's search kernels and the simulator's ray caster most), so the
+first mission after set-up would wait on compilers, and a lockstep mission
 would see a planner that answers its first goal late. This calls each kernel once on small
 inputs of the types the services use (the office world), so that services, tests and
 benchmarks start warm. It changes nothing else and is safe to run again.

@@ -40,12 +40,13 @@ import math
 import sys
 import time
 from collections.abc import Sequence
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 
 from proto import keys
 from proto.arrays import Array
+from proto.keys import Topic
 from proto.messages import (
     Clock,
     ContactEvent,
@@ -59,7 +60,7 @@ from proto.messages import (
     VelocityCommand,
 )
 from services.runtime.config import ConfigError
-from services.runtime.node import Node
+from services.runtime.node import Node, Publisher
 from services.runtime.service import load_all, standard_parser
 from sim.core import NS_PER_S, SimConfig, SimConfigError, Simulator
 from sim.walker import GotoTarget, GotoWalker, WalkerConfig
@@ -128,23 +129,27 @@ class SimNode:
         self.walker = GotoWalker(
             WalkerConfig(speed_mps=cfg.goto_speed_mps, turn_rate_radps=cfg.goto_turn_rate_radps)
         )
+
         # Express (unbatched) where a controller waits on each tick: lockstep and real time.
         # In speed mode the clock is a stream of thousands of ticks per wall second, and an
-        # express put blocked ~40 µs of wall time each (8 µs of CPU) while the pose stream
-        # was being sent: batched like the pose it stays in order with it, at a fraction.
+        # express put blocked for several times its CPU cost while the pose stream was being
+        # sent: batched like the pose it stays in order with it, at a fraction.
         # In real time the world does not wait for the network, so the sensor streams drop
         # rather than block when a link backs up (sensor QoS, as ROS's SensorDataQoS): a
         # blocking put waits for room in a congested link's queue, and the simulation loop
         # with it. Lockstep and speed runs keep every sample (the controller and the
-        # repeatability depend on it).
-        drop = cfg.mode == "realtime"
-        self.clock_pub = node.publisher(keys.CLOCK, express=cfg.mode != "speed", drop=drop)
-        self.pose_pub = node.publisher(keys.POSE, drop=drop)
-        self.scan_pub = node.publisher(keys.SCAN, drop=drop)
-        self.cloud_pub = node.publisher(keys.CLOUD, drop=drop) if cfg.cloud_enabled else None
-        self.depth_pub = node.publisher(keys.DEPTH, drop=drop) if cfg.depth_enabled else None
-        self.contact_pub = node.publisher(keys.CONTACT, drop=drop)
-        self.goto_pub = node.publisher(keys.GOTO_STATUS, latched=True, drop=drop)
+        # repeatability depend on it). Which topics are sensor streams, and latched, is
+        # declared with the topics (`proto.keys`).
+        def pub(topic: Topic, express: bool = False) -> Publisher[Any]:
+            return node.publisher(topic, express=express, drop=topic.drops(cfg.mode))
+
+        self.clock_pub = pub(keys.CLOCK, express=cfg.mode != "speed")
+        self.pose_pub = pub(keys.POSE)
+        self.scan_pub = pub(keys.SCAN)
+        self.cloud_pub = pub(keys.CLOUD) if cfg.cloud_enabled else None
+        self.depth_pub = pub(keys.DEPTH) if cfg.depth_enabled else None
+        self.contact_pub = pub(keys.CONTACT)
+        self.goto_pub = pub(keys.GOTO_STATUS)
         self.last_cmd: VelocityCommand | None = None
         self.commands = 0
         self.answered = 0  # lockstep periods that got their command in time

@@ -303,7 +303,8 @@ class RayCaster:
         self.azimuth_bins = AZ_BINS
         if self.compiled:
             # Load (or, after an edit, compile) the kernel now, at start-up: the first call
-            # costs ~0.5 s even from numba's on-disk cache, which must not stall the first scan.
+            # takes a noticeable while even from numba's on-disk cache, which must not stall the
+            # first scan.
             self.cast(data, np.zeros(3), np.array([[1.0, 0.0, 0.0]]))
 
     def cast(

@@ -520,11 +520,11 @@ def cover_circles(
     padded = cv2.copyMakeBorder(keep_out, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     occ = mask.view(np.bool_)
     # The occupied cells are gathered on a second thread while OpenCV computes the distance
-    # transform (both release the GIL): on a 2048² map the gather is a fifth of the work.
+    # transform (both release the GIL), so the gather costs no wall time of its own.
     gather = _Gather(occ, n_occ)
     # Depth only sizes the circles (coverage is tested exactly), so the 5x5 chamfer distance,
-    # 5x faster than the exact one, is used, scaled down to stay below the true distance (its
-    # over-estimate is under 2%).
+    # cheaper than the exact one, is used, scaled down to stay below the true distance (its
+    # over-estimate is bounded, under 2%).
     depth = np.asarray(cv2.distanceTransform(padded, cv2.DIST_L2, 5), np.float32)[1:-1, 1:-1]
     cells = gather.result()
     slack = _DEFAULT_SLACK_CELLS if slack_m is None else slack_m / resolution_m
