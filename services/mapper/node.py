@@ -153,10 +153,10 @@ class Mapper:
         self.node = node
         self.cfg = cfg
         self.settings = cfg.safety(live)
-        self.grid_pub = node.publisher(keys.GRID, latched=True)
-        self.cost_pub = node.publisher(keys.COSTMAP, latched=True)
-        self.circle_pub = node.publisher(keys.CIRCLES, latched=True)
-        self.height_pub = node.publisher(keys.HEIGHT, latched=True)
+        self.grid_pub = node.publisher(keys.GRID)
+        self.cost_pub = node.publisher(keys.COSTMAP)
+        self.circle_pub = node.publisher(keys.CIRCLES)
+        self.height_pub = node.publisher(keys.HEIGHT)
         self.dirty = False
         self.live: VoxelGrid | None = None
         self.inserted = {"scan": 0, "cloud": 0, "depth": 0}

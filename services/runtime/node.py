@@ -8,8 +8,9 @@ stalls the session (an undrained Zenoh FIFO channel would freeze it, see ecosyst
 - `subscribe(topic, handler, mode="latest")`: ring buffer of `depth` samples for state streams
   (older samples are dropped and counted); `mode="queue"` keeps up to `depth` samples in order
   for commands and streams that must not be thinned.
-- `publisher(topic, latched=True)`: also answers queries on its key with the last message, so a
-  late joiner can `fetch` the latest map or path at once (`subscribe(..., fetch_latest=True)`).
+- `publisher(topic)`: a latched topic (declared in `proto.keys`) also answers queries on its
+  key with the last message, so a late joiner can `fetch` the latest map or path at once
+  (`subscribe(..., fetch_latest=True)`).
 - Decode failures are counted per key, logged once per key with the reason, and never raised.
 - One liveliness token per running service; `Diagnostics` at 1 Hz (rates, counters, errors).
 - The clock follows the simulator's `Clock` messages when published, wall time otherwise;

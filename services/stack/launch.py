@@ -145,7 +145,7 @@ def publish_goal_when_ready(node: Node, goal: PositionGoal, timeout_s: float = 3
     """Publish `goal` once the planner listens and the robot's pose and a costmap exist."""
     pose = node.subscribe(keys.POSE)
     # Latched: a planner that restarts mid-mission fetches the goal it was working on.
-    pub = node.publisher(keys.GOAL, latched=True)
+    pub = node.publisher(keys.GOAL)
     deadline = time.monotonic() + timeout_s
     have_map = False
     while time.monotonic() < deadline:
