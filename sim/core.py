@@ -17,6 +17,7 @@
   capture point and stopping distance are in `walker_state()`. When the watchdog trips, the
   walker makes a capture stop (the setpoint drops to zero at once and the footstep controller
   brings it to rest in the steps it needs); `watchdog_stop` holds the prediction made then.
+  `stepping` is the default.
 - `cylinder` (kept for comparison): a 1.6 m, 48 kg collision cylinder of 0.25 m radius on
   planar x/y slides and a yaw hinge driven by velocity servos behind a setpoint ramped at
   bounded accelerations; the servos push with bounded force, so walls stop the body (contact
@@ -83,7 +84,7 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     control_period_s: Pos = 0.05  # one lockstep period (the controller runs at 20 Hz)
     seed: int = 0  # sensor noise generator
     start_time_s: NonNeg = 0.0  # simulated time at the start, a whole number of control periods
-    walker: WalkerKind = "cylinder"  # the robot: a biped on feet, or the planar cylinder
+    walker: WalkerKind = "stepping"  # the robot: a biped on feet, or the planar cylinder
     gait: BipedConfig = msgspec.field(default_factory=BipedConfig)  # the stepping walker
     # Stepping robot's envelope: capsules within the 0.25 m footprint (pelvis and torso across
     # the body, legs hip to knee to ankle), box soles from the gait's sole size

@@ -68,12 +68,24 @@ class Probe:
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
-def test_realtime_sim_publishes_and_obeys_commands_and_the_watchdog(router_endpoint: str) -> None:
-    rt = runtime_for(router_endpoint, robot="rt1")
+# Per walker: the longest the watchdog stop may take from the last command (the cylinder's
+# 0.5 s ramp; the biped finishes its step, takes its stopping steps and settles), and how far
+# the body stays from a wall it backs into (the cylinder's radius; the biped's shoulders).
+STOP_S = {"cylinder": 1.5, "stepping": 2.5}
+BODY_DEPTH_M = {"cylinder": 0.25, "stepping": 0.17}
+
+
+@pytest.mark.parametrize("walker", ["stepping", "cylinder"])
+def test_realtime_sim_publishes_and_obeys_commands_and_the_watchdog(
+    router_endpoint: str, walker: str
+) -> None:
+    rt = runtime_for(router_endpoint, robot=f"rt_{walker}")
     with Node("probe", rt) as node:
         probe = Probe(node)
         t0 = time.monotonic()
-        with sim_process(router_endpoint, "rt1", "--world", "corridor"):
+        with sim_process(
+            router_endpoint, f"rt_{walker}", "--world", "corridor", "--set", f'walker="{walker}"'
+        ):
             probe.spin_until(lambda: bool(probe.poses and probe.scans), 20, "first pose and scan")
             startup_s = time.monotonic() - t0
             assert startup_s < 8.0, f"start-up took {startup_s:.1f} s"
@@ -114,7 +126,7 @@ def test_realtime_sim_publishes_and_obeys_commands_and_the_watchdog(router_endpo
             halted = next(
                 p for p in probe.poses if p.header.stamp_ns > stop_stamp and abs(p.vx) < 0.01
             )
-            assert halted.header.stamp_ns - stop_stamp < 1.5e9  # 0.5 s watchdog + 0.5 s ramp
+            assert halted.header.stamp_ns - stop_stamp < STOP_S[walker] * 1e9
             x_rest = probe.poses[-1].x
             node.spin(timeout_s=0.5)
             assert abs(probe.poses[-1].x - x_rest) < 0.005
@@ -127,7 +139,7 @@ def test_realtime_sim_publishes_and_obeys_commands_and_the_watchdog(router_endpo
                 node.spin_once(0.05)
             assert len(probe.contacts) > n_contacts, "no contact event"
             assert probe.contacts[-1].other == "wall2"
-            assert probe.poses[-1].x > 0.1 + 0.25 - 0.02  # face at x = 0.1, radius 0.25
+            assert probe.poses[-1].x > 0.1 + BODY_DEPTH_M[walker] - 0.02  # face at x = 0.1
 
 
 def test_goto_walks_to_the_target_and_reports_reached_with_the_3d_lidar_and_depth_on(
@@ -316,8 +328,10 @@ def test_lockstep_counts_missed_deadlines_and_advances_at_rest(router_endpoint: 
             )
             t_sim = probe.clocks[-1].header.stamp_ns
             assert t_sim > T0_NS + 10 * 50_000_000  # time goes on without the controller
-            # ... at rest: each missed period runs with a zero command (0.5 s ramp down).
-            assert abs(probe.poses[-1].vx) < 0.01
+            # ... and comes to rest: each missed period runs with a zero command (the gait's
+            # 0.5 s ramp down, the steps to a stand, settling between the feet).
+            probe.spin_until(lambda: abs(probe.poses[-1].vx) < 0.01, 60, "the robot at rest")
+            assert probe.poses[-1].header.stamp_ns < T0_NS + 10 * 50_000_000 + 4_000_000_000
         out = proc.stdout.read().decode() if proc.stdout else ""
         assert "missed deadline" in out
 
