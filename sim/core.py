@@ -370,6 +370,7 @@ class Simulator:
         x0, y0, yaw0 = start if start is not None else world.start
         self.robot_body = self.model.body("robot").id
         self.stepping = c.walker == "stepping"
+        self._contacts_possible = True  # the cylinder's contacts come from every mj_step
         self.footsteps: list[FootstepEvent] = []  # every touchdown so far (stepping)
         # The watchdog's capture stop: (sim time of the trip, the prediction made then).
         self.watchdog_stop: tuple[int, StopPrediction] | None = None
@@ -386,6 +387,17 @@ class Simulator:
             self._qadr = {
                 name: int(m.jnt_qposadr[m.body(name).jntadr[0]]) for name in ("robot", *PARTS[2:])
             }
+            self._qbuf = [0.0] * m.nq
+            # Contacts need MuJoCo's collision pass only near obstacles: a coarse distance
+            # field (capped where no part of the robot can reach) tells when to skip it.
+            xmin, ymin, xmax, ymax = world.bounds()
+            pad = 2.0
+            self._field_res = 0.1
+            field_m, self._field_origin = world.distance_field(
+                self._field_res, 1.5, (xmin - pad, ymin - pad, xmax + pad, ymax + pad)
+            )
+            self._field: list[list[float]] = field_m.tolist()  # plain floats to look up
+            self._contacts_possible = True
             self._pose_robot()
         else:
             self.biped = None
@@ -577,13 +589,32 @@ class Simulator:
         self._pose_robot()
         self._push_out()
 
+    def _near_obstacle(self) -> bool:
+        """Whether some part of the robot could touch an obstacle now: the CoM's distance to
+        the nearest obstacle (from the field, less its cell's half-diagonal) against the
+        farthest reach of a part (a sole's corner, or the 0.25 m body)."""
+        b = self.biped
+        assert b is not None
+        ox, oy = self._field_origin
+        res = self._field_res
+        i, j = int((b.cy - oy) // res), int((b.cx - ox) // res)
+        f = self._field
+        if not (0 <= i < len(f) and 0 <= j < len(f[0])):
+            return True  # outside the field: check
+        g = self.config.gait
+        corner = math.hypot(g.sole_length_m, g.sole_width_m) / 2
+        reach = 0.25
+        for foot in b.feet.values():
+            reach = max(reach, math.hypot(foot.x - b.cx, foot.y - b.cy) + corner)
+        t = b.target
+        reach = max(reach, math.hypot(t.x - b.cx, t.y - b.cy) + corner) + 0.05
+        return f[i][j] - res * 0.75 < reach
+
     def _set_free(
         self, name: str, x: float, y: float, z: float, qw: float, qz_: tuple[float, float, float]
     ) -> None:
         a = self._qadr[name]
-        q = self.data.qpos
-        q[a], q[a + 1], q[a + 2] = x, y, z
-        q[a + 3], q[a + 4], q[a + 5], q[a + 6] = qw, qz_[0], qz_[1], qz_[2]
+        self._qbuf[a : a + 7] = (x, y, z, qw, qz_[0], qz_[1], qz_[2])
 
     def _segment(
         self, name: str, p0: tuple[float, float, float], p1: tuple[float, float, float]
@@ -631,8 +662,11 @@ class Simulator:
             knee = _knee(hip, ankle, l1, l2, math.cos(foot.yaw), math.sin(foot.yaw))
             self._segment(f"{side}_thigh", hip, knee)
             self._segment(f"{side}_shin", knee, ankle)
+        self.data.qpos[:] = self._qbuf  # one write: the free joints are the model's only ones
         mujoco.mj_kinematics(self.model, self.data)
-        mujoco.mj_collision(self.model, self.data)
+        self._contacts_possible = self._near_obstacle()
+        if self._contacts_possible:
+            mujoco.mj_collision(self.model, self.data)
 
     def _push_out(self) -> None:
         """Pelvis or torso inside an obstacle: move the robot (CoM and feet together) back out
@@ -641,6 +675,8 @@ class Simulator:
         state the footstep limits cannot capture, and the pendulum would fall."""
         b = self.biped
         assert b is not None
+        if not self._contacts_possible:
+            return
         d = self.data
         best = None
         for i in range(d.ncon):
@@ -826,6 +862,8 @@ class Simulator:
 
     def contacts(self) -> list[Contact]:
         """Current contacts between the robot (any part) and obstacles."""
+        if not self._contacts_possible:
+            return []  # far from every obstacle: the collision pass was skipped
         d = self.data
         parts = self.part_geoms
         out: list[Contact] = []
