@@ -7,16 +7,18 @@
   pendulum over footsteps placed one step ahead, see there) gives the pelvis (CoM) and both
   soles; MuJoCo holds the robot as kinematic bodies (pelvis and torso capsules, thigh and shin
   capsules per leg, box soles of 0.2 x 0.1 m), each on a free joint whose position is set from
-  the model every physics step, followed by `mj_kinematics` and `mj_collision` (no
+  the model every physics step, followed by `mj_kinematics` and, wherever a part could
+  reach an obstacle (a coarse distance field of the world says), `mj_collision` (no
   integration: the reduced-order model is the robot's dynamics). Joints rather than mocap
   bodies because MuJoCo never collides mocap bodies with static geoms, and the contacts are
   the point: a sole or a leg touching an obstacle is a `Contact` naming the part and the
   geom. The robot's parts do not collide with each other nor with the floor. Pelvis or torso
-  pressed into an obstacle pushes the CoM back out and stops its motion into it (a wall stops
-  the body); soles and legs only report. Touchdowns accumulate in `footsteps`; the gait state,
-  capture point and stopping distance are in `walker_state()`. When the watchdog trips, the
-  walker makes a capture stop (the setpoint drops to zero at once and the footstep controller
-  brings it to rest in the steps it needs); `watchdog_stop` holds the prediction made then.
+  pressed into an obstacle moves the whole robot back out (a wall stops the body, and the
+  gait stays balanced over its feet); soles and legs only report. Touchdowns accumulate in
+  `footsteps`; the gait state, capture point and stopping distance are in `walker_state()`.
+  When the watchdog trips, the walker makes a capture stop (the setpoint drops to zero at
+  once and the footstep controller brings it to rest in the steps it needs); `watchdog_stop`
+  holds the prediction made then.
   `stepping` is the default.
 - `cylinder` (kept for comparison): a 1.6 m, 48 kg collision cylinder of 0.25 m radius on
   planar x/y slides and a yaw hinge driven by velocity servos behind a setpoint ramped at
@@ -27,14 +29,15 @@
 Both: commands are body-frame velocities (vx, vy, wz), like Digit's `action-move`, clamped to
 the configured limits; the pose is the pelvis's in `map`; a watchdog (default 0.5 s of
 simulated time) zeroes the command when none arrives.
-- 2D lidar, 3D lidar (16 channels over ±15°, hitting the floor too) and a depth camera
-  looking forward and down at the ground ahead of the feet cast rays against the static
-  world with `sim.rays.RayCaster`: the same hits as one full-range `mj_multiRay` call, bit
-  for bit, at a fraction of the cost (a compiled kernel running MuJoCo's own ray-geom tests
-  on the few obstacles along each beam). Gaussian noise (range noise for the lidars, depth
-  noise growing with the square of depth for the camera) comes from a seeded generator, so
-  runs repeat bit for bit. The robot's own body is excluded from every cast, so
-  it never appears in its sensors.
+
+Sensors: the 2D lidar, the 3D lidar (16 channels over ±15°, hitting the floor too) and a
+depth camera looking forward and down at the ground ahead of the feet cast rays against the
+static world with `sim.rays.RayCaster`: the same hits as one full-range `mj_multiRay` call,
+bit for bit, at a fraction of the cost (a compiled kernel running MuJoCo's own ray-geom tests
+on the few obstacles along each beam). Gaussian noise (range noise for the lidars, depth
+noise growing with the square of depth for the camera) comes from a seeded generator, so runs
+repeat bit for bit. The robot's own parts are excluded from every cast, so they never appear
+in its sensors.
 
 Time (`time_ns`) is `start_time_s` plus an integer count of physics steps, so periods never
 drift.
