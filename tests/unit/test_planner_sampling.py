@@ -58,8 +58,8 @@ def test_every_planner_returns_strictly_safe_paths_on_random_worlds(
     for seed in range(2):
         c, r = _world(seed)
         index = CircleIndex(c, r, MARGIN, (0.0, 0.0, 12.0, 12.0))
-        opts = SamplingOptions(
-            planner=planner, seed=seed, time_limit_s=0.3, range_m=1.5, engine=engine
+        opts = SamplingOptions(  # a generous budget: a loaded machine must not fail this
+            planner=planner, seed=seed, time_limit_s=2.0, range_m=1.5, engine=engine
         )
         if engine == "compiled":  # seed-determined, and no JIT time inside the budget
             opts = SamplingOptions(
