@@ -40,22 +40,18 @@ down: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m tests.bench $(ROOMS)
 
-# Open the newest .rrd under runs/ in Rerun (headless: print how to serve it on loopback).
-# The web viewer (port 9090) fetches the data from the gRPC server (port 9876): a remote user
-# forwards both, e.g. ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 HOST.
-view:
+# Open the newest .rrd under runs/ in Rerun. Headless, serve it to a browser on loopback
+# (services/viz/serve.py): the viewer page on port 9090 loads the file from port 9877 over
+# HTTP, with no gRPC server (which would keep a core busy); a remote user forwards both ports.
+view: $(STAMP)
 	@f=$$(ls -t runs/*.rrd runs/*/*.rrd 2>/dev/null | head -n 1); \
 	if [ -z "$$f" ]; then \
 		echo "no .rrd under runs/: record one with 'python -m services.viz' or convert a run with 'python -m services.viz.convert RUN.mcap'"; exit 1; \
 	elif [ -n "$$DISPLAY$$WAYLAND_DISPLAY" ]; then \
 		echo "opening $$f"; $(VENV)/bin/rerun "$$f"; \
 	else \
-		echo "no display here; serve $$f to a browser with:"; \
-		echo "  $(VENV)/bin/rerun --serve-web --bind 127.0.0.1 --port 9876 --web-viewer-port 9090 $$f"; \
-		echo "then open http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy"; \
-		echo "from another machine forward both ports first (the page fetches its data from 9876):"; \
-		echo "  ssh -L 9090:127.0.0.1:9090 -L 9876:127.0.0.1:9876 $$(hostname)"; \
-		echo "stop the server with Ctrl-C when done: it keeps a core busy after loading the file"; \
+		echo "no display here: serving $$f to a browser"; \
+		$(PY) -m services.viz.serve "$$f"; \
 	fi
 
 # The browser test of the Rerun view (tests/system/test_viewer.py): a mission's .rrd served and

@@ -56,6 +56,8 @@ import numpy as np
 import numpy.typing as npt
 import rerun as rr
 import rerun.blueprint as rrb
+import rerun.blueprint.archetypes as rrba
+import rerun.blueprint.encodings as rrbe
 
 from proto import keys
 from proto.messages import (
@@ -338,6 +340,18 @@ def legend_markdown() -> str:
     return "\n".join(lines)
 
 
+# The events table: time on the simulated timeline, level and text; the entity column would
+# repeat one path on every row and crowd the text out.
+_EVENT_COLUMNS = rrba.TextLogColumns(
+    timeline_columns=[rrbe.TimelineColumn(SIM_TIME)],
+    text_log_columns=[
+        rrbe.TextLogColumn("loglevel"),
+        rrbe.TextLogColumn("body"),
+        rrbe.TextLogColumn("entitypath", visible=False),
+    ],
+)
+
+
 def _all_time(timeline: str) -> rrb.VisibleTimeRange:
     return rrb.VisibleTimeRange(
         timeline,
@@ -404,19 +418,21 @@ def blueprint(robot: str = keys.DEFAULT_ROBOT) -> rrb.Blueprint:
             rrb.Vertical(
                 map_view,
                 rrb.Horizontal(
-                    rrb.TextLogView(origin=p.events, name="events"),
+                    rrb.TextLogView(origin=p.events, name="events", columns=_EVENT_COLUMNS),
                     rrb.TextDocumentView(origin=p.legend, name="legend"),
                     column_shares=[3, 2],
                 ),
-                row_shares=[4, 1],
+                # Room for the legend's eight rows under a map still most of the height.
+                row_shares=[3, 1],
             ),
             rrb.Vertical(*series, tracking, distance),
             column_shares=[3, 2],
             name=robot,
         ),
         # Following: the cursor ends at the newest data, so a finished recording opens on its
-        # last moment, with the whole walked trajectory drawn.
-        rrb.TimePanel(timeline=SIM_TIME, play_state="following"),
+        # last moment, with the whole walked trajectory drawn. Collapsed: the playback bar
+        # only, so the views keep the height the stream tree would take.
+        rrb.TimePanel(timeline=SIM_TIME, play_state="following", state="collapsed"),
         collapse_panels=True,
     )
 
@@ -653,15 +669,16 @@ class RerunMapper:
             (
                 p.pose,
                 [
-                    rr.Points2D.from_fields(colors=ROBOT_BLUE, radii=0.05),
-                    rr.Arrows2D.from_fields(colors=ROBOT_BLUE, radii=0.02),
+                    # Large enough to find at a glance on a whole floor, at the goal's marker.
+                    rr.Points2D.from_fields(colors=ROBOT_BLUE, radii=0.08),
+                    rr.Arrows2D.from_fields(colors=ROBOT_BLUE, radii=0.03),
                 ],
             ),
             (
                 p.footprint,
                 [
                     rr.Ellipses2D.from_fields(
-                        half_sizes=[[r, r]], colors=ROBOT_BLUE, line_radii=0.01
+                        half_sizes=[[r, r]], colors=ROBOT_BLUE, line_radii=0.02
                     )
                 ],
             ),
