@@ -141,7 +141,8 @@ def run(report: Report) -> None:
         for name, sec in cpu.items():
             cpu_by_proc[name] = cpu_by_proc.get(name, 0.0) + sec
         rtf = r.time_s / r.wall_time_s if r.wall_time_s > 0 else float("nan")
-        rtfs.append(rtf)
+        if r.time_s > 0:  # a mission that starts at its goal has no real-time factor
+            rtfs.append(rtf)
         rows.append(
             [
                 world,
