@@ -58,6 +58,8 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.DEPTH,
             keys.CONTACT,
             keys.GOTO_STATUS,
+            keys.FOOTSTEP,
+            keys.WALKER,
         ),
         reads=(keys.CMD_VEL, keys.GOTO),
     ),

@@ -24,6 +24,7 @@ from proto.messages import (
     ControllerStatus,
     CostGrid,
     Diagnostics,
+    Footstep,
     GoalStatus,
     HeightGrid,
     LaserScan,
@@ -36,6 +37,7 @@ from proto.messages import (
     PointCloud,
     PositionGoal,
     VelocityCommand,
+    WalkerState,
 )
 
 ROOT: Final = "footpath"
@@ -103,6 +105,8 @@ CLOUD = Topic("sim", "cloud", PointCloud, delivery="sensor")
 DEPTH = Topic("sim", "depth", PointCloud, delivery="sensor")  # forward-down depth camera
 CONTACT = Topic("sim", "contact", ContactEvent, delivery="sensor")
 GOTO_STATUS = Topic("sim", "goto_status", ControllerStatus, latched=True, delivery="sensor")
+FOOTSTEP = Topic("sim", "footstep", Footstep, delivery="sensor")  # every touchdown
+WALKER = Topic("sim", "walker", WalkerState, delivery="sensor")  # gait, capture point, stop
 # Mapper
 GRID = Topic("mapper", "grid", OccupancyGrid, latched=True)
 COSTMAP = Topic("mapper", "costmap", CostGrid, latched=True)
@@ -130,6 +134,8 @@ TOPICS: Final[tuple[Topic, ...]] = (
     DEPTH,
     CONTACT,
     GOTO_STATUS,
+    FOOTSTEP,
+    WALKER,
     GRID,
     COSTMAP,
     CIRCLES,

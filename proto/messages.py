@@ -329,6 +329,38 @@ class ContactEvent(Message, frozen=True, kw_only=True):
     y: float = 0.0
     other: str = ""  # name of the obstacle geom
     depth_m: float = 0.0  # penetration depth (positive = overlap)
+    part: str = ""  # robot part: body (cylinder), pelvis, torso, {left,right}_{thigh,shin,foot}
+    z: float = 0.0  # m, contact point height above the floor
+
+
+FootSide = Literal["left", "right"]
+
+
+class Footstep(Message, frozen=True, kw_only=True):
+    """A sole's touchdown (stepping walker), map frame; the stamp is the touchdown time."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    side: FootSide
+    x: float  # m, sole centre
+    y: float  # m
+    yaw: float  # rad
+    length_m: Positive = 0.2  # sole size along its heading
+    width_m: Positive = 0.1
+
+
+class WalkerState(Message, frozen=True, kw_only=True):
+    """The gait now and what stopping would take (map frame, SI units)."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    walker: Literal["stepping", "cylinder"]
+    mode: str  # stepping: standing | starting | walking; cylinder: standing | walking
+    stance: Literal["left", "right", "double", "none"]
+    capture_x: float  # m, instantaneous capture point CoM + v / omega
+    capture_y: float  # m
+    stop_distance_m: NonNegative  # farthest the pelvis gets if it stops now
+    rest_x: float  # m, where it would come to rest
+    rest_y: float  # m
+    step_phase: NonNegative = 0.0  # 0..1 through the current step
 
 
 DiagnosticLevel = Literal["ok", "warn", "error"]

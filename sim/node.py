@@ -51,6 +51,7 @@ from proto.messages import (
     Clock,
     ContactEvent,
     ControllerStatus,
+    Footstep,
     Header,
     LaserScan,
     Odometry,
@@ -59,6 +60,7 @@ from proto.messages import (
     PositionGoal,
     VelocityCommand,
 )
+from proto.messages import WalkerState as WalkerStateMsg
 from services.runtime.config import ConfigError
 from services.runtime.node import Node, Publisher
 from services.runtime.service import load_all, standard_parser
@@ -89,6 +91,7 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     cloud_rate_hz: Pos = 5.0
     depth_enabled: bool = False
     depth_rate_hz: Pos = 10.0
+    walker_rate_hz: Pos = 2.0  # WalkerState (its stop prediction replays the gait model)
     lockstep_timeout_s: Pos = 1.0  # wall seconds to wait for each period's command
     lockstep_start_timeout_s: Pos = 10.0  # the same, until a first period has been answered
     lockstep_resend_s: Pos = 0.25  # until then, Clock and pose are resent this often (wall s)
@@ -126,6 +129,7 @@ class SimNode:
         self.scan_ns = _period_ns(cfg.scan_rate_hz, "scan_rate_hz", self.pose_ns)
         self.cloud_ns = _period_ns(cfg.cloud_rate_hz, "cloud_rate_hz", self.pose_ns)
         self.depth_ns = _period_ns(cfg.depth_rate_hz, "depth_rate_hz", self.pose_ns)
+        self.walker_ns = _period_ns(cfg.walker_rate_hz, "walker_rate_hz", self.pose_ns)
         self.walker = GotoWalker(
             WalkerConfig(speed_mps=cfg.goto_speed_mps, turn_rate_radps=cfg.goto_turn_rate_radps)
         )
@@ -150,6 +154,8 @@ class SimNode:
         self.depth_pub = pub(keys.DEPTH) if cfg.depth_enabled else None
         self.contact_pub = pub(keys.CONTACT)
         self.goto_pub = pub(keys.GOTO_STATUS)
+        self.footstep_pub = pub(keys.FOOTSTEP)
+        self.walker_pub = pub(keys.WALKER)
         self.last_cmd: VelocityCommand | None = None
         self.commands = 0
         self.answered = 0  # lockstep periods that got their command in time
@@ -302,6 +308,8 @@ class SimNode:
                 y=deepest.y,
                 other=deepest.other,
                 depth_m=deepest.depth_m,
+                part=deepest.part,
+                z=deepest.z,
             )
         )
 
@@ -309,8 +317,20 @@ class SimNode:
         """Stepping walker: count and log touchdowns and the watchdog's capture stop."""
         sim = self.sim
         steps = sim.footsteps
+        g = self.cfg.gait
         for f in steps[self._footsteps_seen :]:
             log.debug("footstep %s at (%.3f, %.3f, %.3f)", f.side, f.x, f.y, f.yaw)
+            self.footstep_pub.put(
+                Footstep(
+                    header=Header(stamp_ns=f.stamp_ns, frame_id="map"),
+                    side=f.side,
+                    x=f.x,
+                    y=f.y,
+                    yaw=f.yaw,
+                    length_m=g.sole_length_m,
+                    width_m=g.sole_width_m,
+                )
+            )
         self._footsteps_seen = len(steps)
         self.node.values["footsteps"] = float(len(steps))
         stop = sim.watchdog_stop
@@ -326,6 +346,23 @@ class SimNode:
                 pred.distance_m,
                 pred.steps,
             )
+
+    def _publish_walker(self) -> None:
+        st = self.sim.walker_state()
+        self.walker_pub.put(
+            WalkerStateMsg(
+                header=self._header(),
+                walker=st.walker,
+                mode=st.mode,
+                stance=st.stance,  # type: ignore[arg-type]
+                capture_x=st.capture_x,
+                capture_y=st.capture_y,
+                stop_distance_m=max(0.0, st.stop_distance_m),
+                rest_x=st.rest_x,
+                rest_y=st.rest_y,
+                step_phase=min(max(st.step_phase, 0.0), 1.0),
+            )
+        )
 
     def _update_walker_values(self) -> None:
         st = self.sim.walker_state()
@@ -454,6 +491,8 @@ class SimNode:
                 self._publish_cloud()
             if rel % self.depth_ns == 0:
                 self._publish_depth()
+            if rel % self.walker_ns == 0:
+                self._publish_walker()
             now = time.monotonic()
             if now - rate_wall >= 1.0:
                 node.values["sim_time_s"] = t / NS_PER_S

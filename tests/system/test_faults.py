@@ -232,9 +232,13 @@ def test_with_the_controller_killed_the_watchdog_stops_the_robot(tmp_path: Path)
     )
     t0 = before[-1].header.stamp_ns
     stopped = next(m.header.stamp_ns for m in after if abs(m.vx) < 0.02)
-    # The watchdog drops the setpoint to zero 0.5 s after the last command; the walker then
-    # brakes at its acceleration limit (a biped cannot stop dead), plus the servo's lag.
-    braking_s = speed0 / SimConfig().accel_lin_mps2
+    # The watchdog drops the setpoint to zero 0.5 s after the last command; then a biped
+    # cannot stop dead: the cylinder brakes at its acceleration limit, the stepping walker
+    # finishes its step and takes the steps its capture point needs (up to two more).
+    cfg = SimConfig()
+    braking_s = (
+        speed0 / cfg.accel_lin_mps2 if cfg.walker == "cylinder" else 3 * cfg.gait.step_period_s
+    )
     allowed_s = 0.5 + braking_s + 0.15
     print(
         f"\ncontroller killed at {speed0:.2f} m/s: at rest after {(stopped - t0) / 1e9:.2f} s "

@@ -127,10 +127,13 @@ def test_mission_over_three_hosts_stops_on_a_cut_cable_and_resumes(tmp_path: Pat
     assert _reached(watcher)
     assert contacts == []
     assert late_cmds == [], f"{len(late_cmds)} velocity commands crossed a cut cable"
-    # The watchdog trips 0.5 s after the last command (which left before the cut) and the
-    # walker brakes at its acceleration limit: a biped cannot stop dead.
+    # The watchdog trips 0.5 s after the last command (which left before the cut), and a biped
+    # cannot stop dead: the cylinder brakes at its acceleration limit, the stepping walker
+    # finishes its step and takes the steps its capture point needs (up to two more).
+    cfg = SimConfig()
+    braking_s = v0 / cfg.accel_lin_mps2 if cfg.walker == "cylinder" else 3 * cfg.gait.step_period_s
     assert braking - t_cut <= WATCHDOG_S + 0.2
-    assert at_rest - t_cut <= WATCHDOG_S + v0 / SimConfig().accel_lin_mps2 + 0.3
+    assert at_rest - t_cut <= WATCHDOG_S + braking_s + 0.3
     assert still and all(abs(p["vx"]) < 0.05 for p in still), "the robot moved while cut off"
     assert moving_again - t_restore <= 5.0
     assert info.complete
