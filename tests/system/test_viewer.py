@@ -1,14 +1,17 @@
 """The Rerun view of a real mission as a user sees it: served, opened in headless Chromium.
 
-A lockstep office mission is recorded and converted to `.rrd`, served with
-`rerun --serve-web` on loopback, and opened in Debian's `chromium` (installed with apt-get when
-missing: the test set-up brings what it needs) on its software rasteriser. The browser is driven
-over the DevTools protocol on a pipe (`--remote-debugging-pipe`, no extra packages), with real
-waiting: a screenshot every `POLL_S` until the map view shows the grid, the path, the robot and
-the goal by their colours, or `DEADLINE_S` passes. Set FOOTPATH_SAVE_SCREENSHOT=1 to store the
-final screenshot as docs/viewer.png. The browser part is slow (minutes on a 2-core machine), so
-it runs only with FOOTPATH_BROWSER_TEST=1, which `make test-slow` sets; the Foxglove export of
-the same mission runs in `make test`.
+A lockstep static-map office mission is recorded and converted to `.rrd`, served as
+`make view` serves it (`services.viz.serve`: the file over HTTP, `rerun --serve-web` for the
+viewer page), and opened in Debian's `chromium` (installed with apt-get when missing: the test
+set-up brings what it needs) on its software rasteriser. The browser is driven over the
+DevTools protocol on a pipe (`--remote-debugging-pipe`, no extra packages), with real waiting:
+screenshots one after another until two in a row show the same map view with the grid, the
+costs, the path, the robot and the goal by their colours (the view has settled), or
+`DEADLINE_S` passes. Set FOOTPATH_SAVE_SCREENSHOT=1 to store the final screenshot as
+docs/viewer.png. The browser part takes minutes (the viewer ingests the recording while it draws
+every frame in software), so it runs only with FOOTPATH_BROWSER_TEST=1, which
+`make test-slow` sets; the same mission's Foxglove export, checked against Foxglove's schemas,
+runs in `make test`.
 """
 
 from __future__ import annotations
@@ -20,23 +23,23 @@ import select
 import shutil
 import subprocess
 import time
-import urllib.parse
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+import numpy.typing as npt
 import pytest
 
 from services.export import cli as export_cli
 from services.stack.mission import MissionReport, run_mission
 from services.viz import mapping
+from services.viz.serve import Served
 from tests.support import ROOT, free_port
 from tests.unit.test_foxglove_export import fetch_official_schemas, read_back, validate
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(1200)]
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1500)]
 
 CHROMIUM_FLAGS = (
     "--headless",
@@ -51,26 +54,63 @@ CHROMIUM_FLAGS = (
     "--no-first-run",
 )
 WIDTH, HEIGHT = 1600, 1000  # CSS pixels of the page
-POLL_S = 20.0  # wall seconds between screenshots
-DEADLINE_S = 600.0  # the software rasteriser ingests a 7 MB recording in minutes
+# Wall seconds for the page to load the recording and settle: minutes on the software
+# rasteriser, many more when other work shares the cores.
+DEADLINE_S = 900.0
 # The map view in the default blueprint: the left 3/5 of the window above the events row,
 # as fractions of the screenshot (x0, y0, x1, y1).
 MAP_REGION = (0.005, 0.06, 0.59, 0.68)
 
 
-def _rgb(c: tuple[int, ...]) -> tuple[int, int, int]:
-    return c[0], c[1], c[2]
+def _hue(c: tuple[int, ...]) -> int:
+    """OpenCV's hue (0..179) of an RGB colour."""
+    px = np.array([[c[:3]]], np.uint8)
+    return int(cv2.cvtColor(px, cv2.COLOR_RGB2HSV)[0, 0, 0])
 
 
-# What must be drawn (pixel counts in the map region within a tolerance of the palette).
-EXPECTED: dict[str, tuple[tuple[int, int, int], int, int]] = {
-    # name: (colour, tolerance per channel, least pixel count)
-    "safety layer (grid)": (_rgb(mapping.PURPLE), 50, 5000),
-    "obstacles (grid)": (_rgb(mapping.RED), 60, 300),
-    "path": (_rgb(mapping.PATH_GREEN), 45, 150),
-    "robot and trajectory": (_rgb(mapping.ROBOT_BLUE), 45, 40),
-    "goal": (_rgb(mapping.GOAL_ORANGE), 45, 20),
+# What must be drawn: pixels of each palette hue in the map region. By hue, not exact colour:
+# the cost grid is drawn translucent over the occupancy image, and lines are anti-aliased.
+EXPECTED: dict[str, tuple[int, int]] = {
+    # name: (hue, least pixel count)
+    "safety layer (costs)": (_hue(mapping.PURPLE), 5000),
+    "obstacles": (_hue(mapping.RED), 300),
+    "path": (_hue(mapping.PATH_GREEN), 150),
+    "robot and trajectory": (_hue(mapping.ROBOT_BLUE), 100),
+    "goal": (_hue(mapping.GOAL_ORANGE), 20),
 }
+HUE_TOL = 8  # of 180; the nearest palette hues (robot blue, cyan) are further apart
+MIN_SATURATION = 90  # of 255: the faint graded-cost band and grey unknown cells are below it
+
+
+def map_region(png: bytes) -> npt.NDArray[np.uint8]:
+    """The map view's pixels (RGB) of a screenshot."""
+    decoded = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    assert decoded is not None, "the screenshot is not a PNG"
+    h, w, _ = decoded.shape
+    x0, y0, x1, y1 = MAP_REGION
+    return np.ascontiguousarray(decoded[int(y0 * h) : int(y1 * h), int(x0 * w) : int(x1 * w), ::-1])
+
+
+def colour_counts(region: npt.NDArray[np.uint8]) -> dict[str, int]:
+    """Pixels of each `EXPECTED` hue in a map region, and how many are not background."""
+    hsv = cv2.cvtColor(region, cv2.COLOR_RGB2HSV).astype(int)
+    hue, vivid = hsv[:, :, 0], (hsv[:, :, 1] >= MIN_SATURATION) & (hsv[:, :, 2] >= 60)
+    counts = {}
+    for name, (want, _least) in EXPECTED.items():
+        d = np.abs(hue - want)
+        d = np.minimum(d, 180 - d)  # hue is an angle: red sits at both ends
+        counts[name] = int((vivid & (d <= HUE_TOL)).sum())
+    background = np.array([255, 255, 255])  # the viewer's light theme behind an empty view
+    counts["not background"] = int((np.abs(region.astype(int) - background).max(axis=2) > 20).sum())
+    counts["pixels"] = region.shape[0] * region.shape[1]
+    return counts
+
+
+def missing(counts: dict[str, int]) -> list[str]:
+    out = [n for n, (_h, least) in EXPECTED.items() if counts[n] < least]
+    if counts["not background"] < 0.3 * counts["pixels"]:
+        out.append("a non-blank map")
+    return out
 
 
 def _ensure_chromium() -> str:
@@ -87,6 +127,10 @@ def _ensure_chromium() -> str:
     found = shutil.which("chromium")
     assert found, "apt-get installed chromium but it is not on PATH"
     return found
+
+
+class DevToolsError(RuntimeError):
+    """Chromium answered a DevTools call with an error."""
 
 
 class Browser:
@@ -140,7 +184,8 @@ class Browser:
                 line, self._buf = self._buf.split(b"\0", 1)
                 reply = json.loads(line)
                 if reply.get("id") == self._id:
-                    assert "error" not in reply, f"{method}: {reply['error']}"
+                    if "error" in reply:
+                        raise DevToolsError(f"{method}: {reply['error']}")
                     return dict(reply["result"])
             ready, _, _ = select.select([self._from_r], [], [], max(0.0, end - time.monotonic()))
             assert ready, f"chromium did not answer {method} within {timeout_s} s"
@@ -148,39 +193,23 @@ class Browser:
             assert chunk, "chromium closed its DevTools pipe"
             self._buf += chunk
 
-    def screenshot(self) -> bytes:
-        data = self.call("Page.captureScreenshot", {"format": "png"}, self.session)["data"]
-        return base64.b64decode(data)
+    def screenshot(self, timeout_s: float = 60.0) -> bytes:
+        end = time.monotonic() + timeout_s
+        while True:
+            try:
+                data = self.call("Page.captureScreenshot", {"format": "png"}, self.session)
+                return base64.b64decode(data["data"])
+            except DevToolsError as exc:
+                # Between a navigation's start and its commit there is no page to capture.
+                if "Not attached to an active page" not in str(exc) or time.monotonic() > end:
+                    raise
+                time.sleep(0.5)
 
     def close(self) -> None:
         self.proc.kill()  # the browser's helper processes exit with it
         self.proc.wait(10)
         os.close(self._to_w)
         os.close(self._from_r)
-
-
-def colour_counts(png: bytes) -> dict[str, int]:
-    """Pixels of each `EXPECTED` colour inside the map region of a screenshot."""
-    decoded = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-    assert decoded is not None, "the screenshot is not a PNG"
-    img = decoded[:, :, ::-1].astype(int)
-    h, w, _ = img.shape
-    x0, y0, x1, y1 = MAP_REGION
-    region = img[int(y0 * h) : int(y1 * h), int(x0 * w) : int(x1 * w)]
-    counts = {}
-    for name, (rgb, tol, _least) in EXPECTED.items():
-        counts[name] = int((np.abs(region - np.array(rgb)).max(axis=2) <= tol).sum())
-    background = np.array([255, 255, 255])  # the viewer's light theme behind an empty view
-    counts["not background"] = int((np.abs(region - background).max(axis=2) > 20).sum())
-    counts["pixels"] = region.shape[0] * region.shape[1]
-    return counts
-
-
-def missing(counts: dict[str, int]) -> list[str]:
-    out = [n for n, (_c, _t, least) in EXPECTED.items() if counts[n] < least]
-    if counts["not background"] < 0.3 * counts["pixels"]:
-        out.append("a non-blank map")
-    return out
 
 
 @pytest.fixture(scope="module")
@@ -194,33 +223,10 @@ def mission(tmp_path_factory: pytest.TempPathFactory) -> MissionReport:
 
 @pytest.fixture
 def served(mission: MissionReport) -> Iterator[str]:
-    """The mission's .rrd served by `rerun --serve-web`; yields the viewer URL."""
-    grpc, web = free_port(), free_port()
-    rerun = ROOT / ".venv" / "bin" / "rerun"
-    exe = str(rerun) if rerun.exists() else "rerun"
-    proc = subprocess.Popen(
-        [exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc),
-         "--web-viewer-port", str(web), str(mission.rrd)],
-        start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-    )  # fmt: skip
-    try:
-        end = time.monotonic() + 60
-        while True:
-            try:
-                with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=5) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            assert proc.poll() is None, "rerun --serve-web exited"
-            assert time.monotonic() < end, "the web viewer did not come up in 60 s"
-            time.sleep(0.5)
-        source = urllib.parse.quote(f"rerun+http://127.0.0.1:{grpc}/proxy", safe="")
-        yield f"http://127.0.0.1:{web}/?url={source}"
-    finally:
-        # The server ignores SIGTERM (its wrapper passes it on, the binary does not stop).
-        os.killpg(proc.pid, 9)
-        proc.wait(10)
+    """The mission's .rrd served as `make view` serves it; yields the viewer URL."""
+    with Served(mission.rrd, port=free_port(), data_port=free_port()) as s:
+        s.wait_ready()
+        yield s.url
 
 
 @pytest.mark.skipif(
@@ -231,15 +237,20 @@ def test_the_map_view_shows_grid_path_robot_and_goal_in_a_real_browser(
     served: str, tmp_path: Path
 ) -> None:
     browser = Browser(_ensure_chromium(), tmp_path / "profile")
+    previous: npt.NDArray[np.uint8] | None = None
     try:
         browser.call("Page.navigate", {"url": served}, browser.session)
         end = time.monotonic() + DEADLINE_S
         while True:
-            time.sleep(POLL_S)
+            # No sleep: a screenshot waits for the page's next frame, which is slow while the
+            # viewer ingests the recording and quick once it has settled.
             png = browser.screenshot()
-            counts = colour_counts(png)
-            if not missing(counts) or time.monotonic() > end:
+            region = map_region(png)
+            counts = colour_counts(region)
+            settled = previous is not None and np.array_equal(region, previous)
+            if (settled and not missing(counts)) or time.monotonic() > end:
                 break
+            previous = region
     finally:
         browser.close()
     (tmp_path / "viewer.png").write_bytes(png)
@@ -247,6 +258,7 @@ def test_the_map_view_shows_grid_path_robot_and_goal_in_a_real_browser(
         f"the map view lacks {missing(counts)} after {DEADLINE_S:.0f} s: {counts} "
         f"(screenshot {tmp_path / 'viewer.png'})"
     )
+    assert settled, f"the map view still changed after {DEADLINE_S:.0f} s"
     if os.environ.get("FOOTPATH_SAVE_SCREENSHOT"):
         (ROOT / "docs").mkdir(exist_ok=True)
         (ROOT / "docs" / "viewer.png").write_bytes(png)
