@@ -19,8 +19,8 @@
   When the watchdog trips, the walker makes a capture stop (the setpoint drops to zero at
   once and the footstep controller brings it to rest in the steps it needs); `watchdog_stop`
   holds the prediction made then.
-  `stepping` is the default.
-- `cylinder` (kept for comparison): a 1.6 m, 48 kg collision cylinder of 0.25 m radius on
+  `cylinder` is the default until footsteps are planned (see `walker`).
+- `cylinder` (the default): a 1.6 m, 48 kg collision cylinder of 0.25 m radius on
   planar x/y slides and a yaw hinge driven by velocity servos behind a setpoint ramped at
   bounded accelerations; the servos push with bounded force, so walls stop the body (contact
   resolved by MuJoCo). A lateral sway (default 3 cm at 1.5 Hz) is added to the body-frame
@@ -87,7 +87,11 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     control_period_s: Pos = 0.05  # one lockstep period (the controller runs at 20 Hz)
     seed: int = 0  # sensor noise generator
     start_time_s: NonNeg = 0.0  # simulated time at the start, a whole number of control periods
-    walker: WalkerKind = "stepping"  # the robot: a biped on feet, or the planar cylinder
+    # The robot: the planar cylinder (the default), or a biped on feet. The biped's soles and
+    # shins reach beyond the body's radius, and with the 0.35 m centre margin and velocity
+    # commands alone its legs have struck a door jamb (a mission with a restarted controller):
+    # it becomes the default once footsteps are planned and checked against the map.
+    walker: WalkerKind = "cylinder"
     gait: BipedConfig = msgspec.field(default_factory=BipedConfig)  # the stepping walker
     # Stepping robot's envelope: capsules within the 0.25 m footprint (pelvis and torso across
     # the body, legs hip to knee to ankle), box soles from the gait's sole size

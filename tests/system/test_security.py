@@ -114,8 +114,8 @@ def _covered(rule: dict[str, Any], key: str) -> bool:
     return any(zenoh.KeyExpr(k).includes(zenoh.KeyExpr(key)) for k in rule["key_exprs"])
 
 
-GUARDED = {keys.CMD_VEL: {"controller"}, keys.GOAL: {"cli", "planner"}}
-GUARDED |= {keys.GOTO: {"cli", "planner"}, keys.PATH: {"cli", "planner"}}
+# The topics only some roles may publish, as declared with the topics (`proto.keys`).
+GUARDED = {t: set(t.publishers) for t in keys.TOPICS if t.publishers}
 
 
 def test_every_topic_is_either_guarded_or_open_to_members() -> None:
