@@ -326,14 +326,15 @@ def scan_points(scan: LaserScan) -> F64:
 
 def legend_markdown() -> str:
     """The map's colour legend (a Markdown table), shown beside the map view."""
+    # Short rows: the legend panel is narrow, and every row should show without scrolling.
     rows = [
-        ("white / black / grey", "occupancy: free / occupied / unknown"),
-        ("red", "obstacle cells, obstacle circles, contacts"),
-        ("purple", "first safety layer (lethal to the centre), circle margins"),
-        ("cyan → yellow", "graded safety layers, high to low cost"),
-        ("green", "planned path and its waypoints"),
-        ("blue", "robot (pose, heading, footprint) and its walked trajectory"),
-        ("orange", "goal and its position tolerance"),
+        ("white / black / grey", "free / occupied / unknown"),
+        ("red", "obstacles (cells, circles), contacts"),
+        ("purple", "first safety layer, circle margins"),
+        ("cyan → yellow", "graded safety layers"),
+        ("green", "planned path"),
+        ("blue", "robot and walked trajectory"),
+        ("orange", "goal and its tolerance"),
         ("magenta", "latest lidar hits"),
     ]
     lines = ["| colour | meaning |", "|---|---|", *(f"| {c} | {m} |" for c, m in rows)]
@@ -423,7 +424,7 @@ def blueprint(robot: str = keys.DEFAULT_ROBOT) -> rrb.Blueprint:
                     column_shares=[3, 2],
                 ),
                 # Room for the legend's eight rows under a map still most of the height.
-                row_shares=[3, 1],
+                row_shares=[5, 2],
             ),
             rrb.Vertical(*series, tracking, distance),
             column_shares=[3, 2],
