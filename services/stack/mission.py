@@ -90,10 +90,13 @@ class _Watch:
     cross_track: list[float] = field(default_factory=list)
     outcome: tuple[bool, str] | None = None
     t_goal_ns: int = 0
+    goal_sent: bool = False
     t_end_ns: int = 0
 
     def on_pose(self, m: Odometry, key: str) -> None:
         self.poses.append((m.header.stamp_ns, m.x, m.y))
+        if self.t_goal_ns == 0 and self.goal_sent:
+            self.t_goal_ns = m.header.stamp_ns
 
     def on_contact(self, m: ContactEvent, key: str) -> None:
         self.contacts.append(m)
@@ -194,9 +197,12 @@ def run_mission(
             node.subscribe(keys.CONTROLLER_STATUS, watch.on_status, mode="queue")
             goal = PositionGoal(goal_id=watch.goal_id, x=goal_xy[0], y=goal_xy[1], planner=planner)  # type: ignore[arg-type]
             launch.publish_goal_when_ready(node, goal)
+            watch.goal_sent = True
             # Simulated time of the goal: the latest pose's stamp (the node's own clock may not
             # have seen a Clock message yet, and then reads wall time).
-            watch.t_goal_ns = watch.poses[-1][0] if watch.poses else node.clock.now_ns()
+            # With no pose yet, the first pose to come stamps it (the node's clock could still
+            # read wall time, which would make the mission's simulated time meaningless).
+            watch.t_goal_ns = watch.poses[-1][0] if watch.poses else 0
             t_goal_wall = time.monotonic()
             side = threading.Thread(target=during, args=(running,), daemon=True) if during else None
             if side is not None:
