@@ -56,7 +56,8 @@ view: $(STAMP)
 
 # The browser test of the Rerun view (tests/system/test_viewer.py): a mission's .rrd served and
 # screenshotted in headless Chromium (installed with apt-get when missing). Minutes on the
-# software rasteriser, so it is not part of `make test`.
+# software rasteriser, many more on a busy machine, so it is not part of `make test`.
+# FOOTPATH_SAVE_SCREENSHOT=1 make test-slow stores the screenshot as docs/viewer.png.
 test-slow: $(STAMP)
 	FOOTPATH_BROWSER_TEST=1 $(PY) -m pytest -q -p no:cacheprovider tests/system/test_viewer.py
 
