@@ -15,9 +15,11 @@ the one place where non-finite values are legal data; they live inside packed `A
 from __future__ import annotations
 
 import math
-from typing import Annotated, ClassVar, Literal
+from typing import Annotated, ClassVar, Final, Literal
 
 import msgspec
+import numpy as np
+import numpy.typing as npt
 
 from proto.arrays import Array
 
@@ -183,20 +185,38 @@ class OccupancyGrid(Message, frozen=True, kw_only=True):
     data: Array
 
 
+HEIGHT_UNIT_M: Final = 0.01  # HeightGrid cells count centimetres
+
+
 class HeightGrid(Message, frozen=True, kw_only=True):
-    """Obstacle heights, float32 (height, width), same geometry as `OccupancyGrid` (and the
-    same extent as the mapper's grid): the top (m above the floor) of the highest occupied voxel
-    of each cell's column within the obstacle band `[band_min_m, band_max_m]`; 0 where the
-    column holds no occupied voxel. Voxels are `voxel_m` tall, so a top is exact to a voxel."""
+    """Obstacle heights, uint8 (height, width) in centimetres, same geometry as `OccupancyGrid`
+    (and the same extent as the mapper's grid): the top (above the floor) of the highest
+    occupied voxel of each cell's column within the obstacle band `[band_min_m, band_max_m]`;
+    0 where the column holds no occupied voxel. Voxels are `voxel_m` tall, so a top is exact
+    to a voxel; `heights_m()` and `encode_heights()` convert."""
 
     header: Header = msgspec.field(default_factory=Header)
     resolution_m: Positive = 0.05  # cell edge, m
     origin: Pose2D = msgspec.field(default_factory=Pose2D)  # map pose of cell (0,0)'s corner
-    data: Array
+    data: Array  # uint8, cm
     band_min_m: NonNegative = 0.0  # m above the floor: lowest voxel's bottom
     band_max_m: NonNegative = 0.0  # m above the floor: highest voxel's top
     voxel_m: Positive = 0.05  # voxel height, m
     source_stamp_ns: Count = 0  # stamp of the occupancy grid this column set projects to
+
+    def heights_m(self) -> npt.NDArray[np.float32]:
+        """The heights in metres, float32 (height, width)."""
+        cm = self.data.to_numpy((None, None)).astype(np.float64)
+        return (cm * HEIGHT_UNIT_M).astype(np.float32)
+
+    @staticmethod
+    def encode_heights(heights_m: npt.ArrayLike) -> Array:
+        """Heights in metres (2-D) as the message's uint8 centimetres (rounded; at most 2.55 m)."""
+        h = np.asarray(heights_m, dtype=np.float64)
+        if h.ndim != 2:
+            raise ValueError(f"heights must be 2-D, got shape {h.shape}")
+        cm = np.rint(np.clip(h, 0.0, 255 * HEIGHT_UNIT_M) / HEIGHT_UNIT_M).astype(np.uint8)
+        return Array.from_numpy(np.ascontiguousarray(cm), dtype="|u1")
 
 
 class CostGrid(Message, frozen=True, kw_only=True):

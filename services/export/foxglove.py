@@ -243,8 +243,7 @@ def cost_grid(msg: CostGrid) -> JsonDict:
 
 
 def height_grid(msg: HeightGrid) -> JsonDict:
-    data = msg.data.to_numpy((None, None)).astype(np.float32, copy=False)
-    return grid(msg.header.stamp_ns, msg.origin, msg.resolution_m, data, "height_m")
+    return grid(msg.header.stamp_ns, msg.origin, msg.resolution_m, msg.heights_m(), "height_m")
 
 
 def laser_scan(msg: LaserScan, frame_id: str) -> JsonDict:

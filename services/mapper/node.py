@@ -40,7 +40,6 @@ import msgspec
 import numpy as np
 
 from proto import keys
-from proto.arrays import Array
 from proto.messages import (
     NO_INFORMATION,
     Header,
@@ -168,7 +167,7 @@ class Mapper:
 
     def publish(self, grid: GridMap, heights: np.ndarray, stamp_ns: int = 0) -> None:
         """Publish grid, height grid, cost grid and circles computed from `grid` (and its
-        float32 heights), stamped `stamp_ns` (default: the newest sensor data in a live grid,
+        heights, m; sent as centimetres), stamped `stamp_ns` (default: the newest sensor data in a live grid,
         else now)."""
         t0 = time.perf_counter()
         stamp = stamp_ns or self.data_stamp_ns or self.node.clock.now_ns()
@@ -180,7 +179,7 @@ class Mapper:
                 header=Header(stamp_ns=stamp),
                 resolution_m=grid.resolution_m,
                 origin=Pose2D(x=grid.origin_x, y=grid.origin_y, yaw=grid.origin_yaw),
-                data=Array.from_numpy(np.ascontiguousarray(heights, np.float32), dtype="<f4"),
+                data=HeightGrid.encode_heights(heights),
                 band_min_m=c.band_min_m,
                 band_max_m=c.band_max_m,
                 voxel_m=c.voxel_m,
@@ -328,7 +327,7 @@ def _restored_heights(
         log.info("the height grid on the bus does not belong to that map: obstacles fill the band")
         return None
     try:
-        return msg.data.to_numpy((grid.height, grid.width)).astype(np.float32)
+        return msg.heights_m()
     except ValueError as exc:
         log.warning("not restoring the height grid on the bus: %s", exc)
         return None

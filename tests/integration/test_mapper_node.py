@@ -85,8 +85,9 @@ def test_static_map_is_served_to_late_joiners(router_endpoint, shared_data):
         with Node("mapwait2", support.runtime_for(router_endpoint)) as node:
             hg = node.fetch(keys.HEIGHT, timeout_s=10)
         assert isinstance(hg, HeightGrid) and hg.source_stamp_ns == grid.header.stamp_ns
-        h = hg.data.to_numpy((10, 10))
-        assert (h[expected.occupied()] == hg.band_max_m).all() and hg.band_max_m == 1.65
+        h = hg.heights_m()
+        assert h.shape == (10, 10) and hg.band_max_m == 1.65
+        assert (np.abs(h[expected.occupied()] - hg.band_max_m) < 1e-6).all()
         assert (h[~expected.occupied()] == 0).all()
     finally:
         assert stop_process(proc) == 0
@@ -268,7 +269,7 @@ def _depth_into_height_grid(router_endpoint):
                     return False
                 g = from_message(grids[-1])
                 ix, iy = g.world_to_cell((1.4, 0.0))
-                h = heights[-1].data.to_numpy((200, 200))
+                h = heights[-1].heights_m()
                 return bool(g.occupancy[iy, ix] >= 50 and h[iy, ix] > 0)
 
             wait_for(box_seen, 30, "the depth camera's low box in the grid and the height grid")
@@ -288,7 +289,7 @@ def _depth_into_height_grid(router_endpoint):
         assert hg.source_stamp_ns == grids[-1].header.stamp_ns
         assert (hg.band_min_m, hg.band_max_m, hg.voxel_m) == (0.05, 1.65, 0.05)
         assert (hg.origin.x, hg.origin.y, hg.resolution_m) == (-5.0, -5.0, 0.05)
-        h = hg.data.to_numpy((200, 200))
+        h = hg.heights_m()
         ix, iy = g.world_to_cell((1.4, 0.0))
         assert g.occupancy[iy, ix] >= 50 and 0.2 <= h[iy, ix] <= 0.25 + 1e-6
         # The floor before the box and the scan's room: known free, height 0.

@@ -86,7 +86,7 @@ def test_mission_among_low_obstacles_succeeds_safely(
         assert heights, "no height grid recorded"
         last = heights[-1]
         assert isinstance(last, HeightGrid)
-        top = last.data.to_numpy((None, None))
+        top = last.heights_m()
         assert 0.05 < float(top[(top > 0) & (top < 0.5)].max(initial=0.0)) < 0.5
 
 

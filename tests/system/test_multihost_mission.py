@@ -109,11 +109,13 @@ def test_mission_over_three_hosts_stops_on_a_cut_cable_and_resumes(tmp_path: Pat
             assert isinstance(m, Odometry)
             poses.append((lt, m))
     missing_outside = 0
+    gaps_outside: list[tuple[float, int]] = []  # (s after the cut, poses missing)
     for (lt_a, a), (lt_b, b) in itertools.pairwise(poses):
         gap = b.header.seq - a.header.seq - 1
         in_outage = lt_a >= t_cut_wall_ns - 200_000_000 and lt_b <= t_restore_wall_ns + 10**10
         if gap > 0 and not in_outage:
             missing_outside += gap
+            gaps_outside.append((round((lt_a - t_cut_wall_ns) / 1e9, 2), gap))
     missing_total = poses[-1][1].header.seq - poses[0][1].header.seq + 1 - len(poses)
 
     print(
@@ -137,7 +139,10 @@ def test_mission_over_three_hosts_stops_on_a_cut_cable_and_resumes(tmp_path: Pat
     assert still and all(abs(p["vx"]) < 0.05 for p in still), "the robot moved while cut off"
     assert moving_again - t_restore <= 5.0
     assert info.complete
-    assert missing_outside == 0, f"{missing_outside} poses missing outside the outage"
+    assert missing_outside == 0, (
+        f"{missing_outside} poses missing outside the outage: (s after the cut, missing) "
+        f"{gaps_outside}"
+    )
     assert info.crc_problems == []
     assert missing_total > 0, "no pose was missed on rec: the cut did not cut"
 

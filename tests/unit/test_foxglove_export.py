@@ -192,7 +192,7 @@ def test_grid_bytes_keep_footpath_s_row_order(official) -> None:
 def test_height_grid_and_clouds_map_to_valid_messages(official) -> None:
     m = foxglove.FoxgloveMapper()
     heights = np.array([[0.0, 0.4], [1.2, 0.05]], np.float32)
-    hg = HeightGrid(resolution_m=0.05, data=Array.from_numpy(heights), band_max_m=2.0)
+    hg = HeightGrid(resolution_m=0.05, data=HeightGrid.encode_heights(heights), band_max_m=2.0)
     (out,) = m.map(keys.HEIGHT.key(), hg)
     validate(official, out.schema, out.message)
     assert out.topic == "/digit/map/height"
