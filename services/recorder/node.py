@@ -74,8 +74,8 @@ class Intake:
     """The recorder's own Zenoh subscription: receive time and payload copied into a queue.
 
     `Node.subscribe_raw` does the same and also wakes the node's loop for every sample; at
-    50 000 samples/s that wake-up and the per-sample handler call measured 2-3 µs of CPU per
-    sample (about a tenth of the recorder's budget), so the recorder keeps its own callback,
+    tens of thousands of samples a second that wake-up and the per-sample handler call cost a
+    noticeable share of the recorder's budget, so the recorder keeps its own callback,
     as short as possible, and drains the queue from a 10 ms wall timer on the node's loop.
     """
 

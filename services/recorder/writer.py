@@ -146,15 +146,14 @@ class _MessageAppender:
     """Appends Message records straight into an mcap `Writer`'s open chunk, and closes chunks.
 
     `Writer.add_message` builds a `Message` object and writes its fields one `struct.pack` at a
-    time (about 5 µs per message), and the Writer compresses every chunk at zstd's default
-    level 3 (about 6 ms per 1 MB chunk of scans, 9 µs per message). Those two were half of the
-    recorder's per-sample budget. This packs a record's head in one call, doing the same
-    bookkeeping (chunk message index, chunk and file statistics, chunk size check) on the
-    Writer's own structures, and closes chunks as the Writer does but at `zstd_level` (level 1
-    halves the time at the same ratio on our data), so the records, indexes and summary stay
-    the library's. It relies on internals of the pinned mcap release;
-    `tests/unit/test_recorder_files.py` checks that at level 3 a file written this way is
-    byte-for-byte the file `Writer.add_message` writes. Without those internals, `add` is the
+    time, and the Writer compresses every chunk at zstd's default level 3: together about half
+    of the recorder's per-sample budget (BENCHMARKS.md, recorder). This packs a record's head in
+    one call, doing the same bookkeeping (chunk message index, chunk and file statistics, chunk
+    size check) on the Writer's own structures, and closes chunks as the Writer does but at
+    `zstd_level` (level 1 is much faster at about the same ratio on our data), so the records,
+    indexes and summary stay the library's. It relies on internals of the pinned mcap release;
+    `tests/unit/test_recorder_files.py` checks that at level 3 a file written this way is byte-
+    for-byte the file `Writer.add_message` writes. Without those internals, `add` is the
     library's `add_message` and chunks are the library's.
     """
 
