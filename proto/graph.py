@@ -206,6 +206,7 @@ def describe() -> dict[str, Any]:
                     mode: "drop" if t.drops(mode) else "block"
                     for mode in ("realtime", "speed", "lockstep")
                 },
+                "priority": t.priority,
                 "recorded": t.recorded,
                 "publish_roles": list(t.publishers) or ["any member"],
                 "published_by": producers(t),

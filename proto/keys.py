@@ -5,7 +5,8 @@ message type carried there, so a subscriber (or the recorder) can decode any key
 its registered type, and declares how it is delivered: latched or not (the last sample kept on
 the bus for late joiners, by its publisher and by the router's store), `reliable` (Zenoh's
 BLOCK congestion control: a slow link slows the publisher, nothing is dropped) or `sensor`
-(DROP in real time, like ROS's sensor QoS, BLOCK in lockstep and speed runs), recorded or not,
+(DROP in real time, like ROS's sensor QoS, BLOCK in lockstep and speed runs), its priority,
+recorded or not,
 and which security roles may publish it (none named = any member). Which node publishes and
 subscribes to what is declared in `proto.graph`. Diagnostics use the topic name `diagnostics`
 under any producer, and liveliness tokens use `alive`; both are spelled here too.
@@ -57,6 +58,9 @@ def check_chunk(chunk: str, what: str = "chunk") -> str:
 
 
 Delivery = Literal["reliable", "sensor"]
+# Zenoh priority: each level has its own transmission queue, so bulk samples (point clouds)
+# queued on a busy link never crowd out the clock and pose, which a drop would lose.
+Priority = Literal["data_high", "data", "data_low"]
 ClockMode = Literal["realtime", "speed", "lockstep"]
 
 
@@ -71,6 +75,7 @@ class Topic:
     delivery: Delivery = "reliable"
     recorded: bool = True  # the recorder writes it to MCAP
     publishers: tuple[str, ...] = ()  # security roles allowed to publish; () = any member
+    priority: Priority = "data"
 
     def key(self, robot: str = DEFAULT_ROBOT) -> str:
         return f"{ROOT}/{check_chunk(robot, 'robot')}/{self.producer}/{self.name}"
@@ -98,11 +103,12 @@ class Service:
 
 
 # Simulator
-CLOCK = Topic("sim", "clock", Clock, delivery="sensor")
-POSE = Topic("sim", "pose", Odometry, delivery="sensor")
+CLOCK = Topic("sim", "clock", Clock, delivery="sensor", priority="data_high")
+POSE = Topic("sim", "pose", Odometry, delivery="sensor", priority="data_high")
 SCAN = Topic("sim", "scan", LaserScan, delivery="sensor")
-CLOUD = Topic("sim", "cloud", PointCloud, delivery="sensor")
-DEPTH = Topic("sim", "depth", PointCloud, delivery="sensor")  # forward-down depth camera
+CLOUD = Topic("sim", "cloud", PointCloud, delivery="sensor", priority="data_low")
+# forward-down depth camera
+DEPTH = Topic("sim", "depth", PointCloud, delivery="sensor", priority="data_low")
 CONTACT = Topic("sim", "contact", ContactEvent, delivery="sensor")
 GOTO_STATUS = Topic("sim", "goto_status", ControllerStatus, latched=True, delivery="sensor")
 FOOTSTEP = Topic("sim", "footstep", Footstep, delivery="sensor")  # every touchdown

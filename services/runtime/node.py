@@ -51,6 +51,13 @@ RawHandler = Callable[[str, bytes, str, int], None]  # (key, payload, encoding, 
 Mode = Literal["latest", "queue"]
 
 
+_PRIORITY: dict[str, zenoh.Priority] = {
+    "data_high": zenoh.Priority.DATA_HIGH,
+    "data": zenoh.Priority.DATA,
+    "data_low": zenoh.Priority.DATA_LOW,
+}
+
+
 class RequestError(RuntimeError):
     """A request to a queryable failed: no reply in time, or the service answered with an error."""
 
@@ -240,6 +247,7 @@ class Publisher(Generic[M]):
             congestion_control=zenoh.CongestionControl.DROP
             if drop
             else zenoh.CongestionControl.BLOCK,
+            priority=_PRIORITY[topic.priority],
             express=express,
         )
         self.last_payload: bytes | None = None
