@@ -13,7 +13,9 @@ else derives from the two:
   does not list (`GraphError`), so the declaration cannot drift from the code.
 
 Every node also publishes its `diagnostics` and holds an `alive` token, and reads the
-simulator's `Clock` (the stack's time): those are implied, not listed.
+simulator's `Clock` (the stack's time) and lockstep `Step`s: those are implied, not listed.
+A node with a `lockstep_timeout_s` is a lockstep participant (`services.runtime.lockstep`):
+it answers each step on its own `ack` topic, and the simulator's barrier waits for it.
 """
 
 from __future__ import annotations
@@ -41,6 +43,9 @@ class NodeSpec:
     serves: tuple[Service, ...] = ()
     reads_everything: bool = False  # the recorder: every key under footpath/**
     role: str = ""  # security role of its certificate ("" = the node's name)
+    # A lockstep participant: the simulator's barrier waits for its acknowledgement of every
+    # step, up to this many wall seconds before it names it in the run's failure (0 = not one).
+    lockstep_timeout_s: float = 0.0
 
     def security_role(self) -> str:
         return self.role or self.name
@@ -60,6 +65,8 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.GOTO_STATUS,
             keys.FOOTSTEP,
             keys.WALKER,
+            keys.STEP,
+            keys.LOCKSTEP,
         ),
         reads=(keys.CMD_VEL, keys.GOTO),
     ),
@@ -68,6 +75,9 @@ NODES: Final[tuple[NodeSpec, ...]] = (
         "map files and sensors -> occupancy, heights, cost grid, circles",
         publishes=(keys.GRID, keys.COSTMAP, keys.CIRCLES, keys.HEIGHT),
         reads=(keys.SCAN, keys.CLOUD, keys.DEPTH, keys.GRID),  # its own last map on restart
+        # A depth cloud into the voxel grid and a map publish take a fraction of a second;
+        # under heavy load several times that.
+        lockstep_timeout_s=10.0,
     ),
     NodeSpec(
         "planner",
@@ -75,12 +85,14 @@ NODES: Final[tuple[NodeSpec, ...]] = (
         publishes=(keys.PATH, keys.GOAL_STATUS),
         reads=(keys.POSE, keys.COSTMAP, keys.CIRCLES, keys.GOAL, keys.CONTROLLER_STATUS),
         serves=(keys.PLAN,),
+        lockstep_timeout_s=10.0,  # a sampling plan has a budget of its own (0.5 s by default)
     ),
     NodeSpec(
         "controller",
         "path following behind a safety gate",
         publishes=(keys.CMD_VEL, keys.CONTROLLER_STATUS),
-        reads=(keys.POSE, keys.PATH, keys.GOAL_STATUS, keys.COSTMAP, keys.GOAL, keys.CLOCK),
+        reads=(keys.POSE, keys.PATH, keys.GOAL_STATUS, keys.COSTMAP, keys.GOAL),
+        lockstep_timeout_s=5.0,
     ),
     NodeSpec("recorder", "every sample under footpath/** -> MCAP", reads_everything=True),
     NodeSpec(
@@ -127,12 +139,29 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.GOAL_STATUS,
             keys.CONTROLLER_STATUS,
             keys.CONTACT,
+            keys.LOCKSTEP,
         ),
         role="cli",
+        # Joins a lockstep run for its start only: its goal is taken in at the first period.
+        lockstep_timeout_s=30.0,
     ),
 )
 BY_NAME: Final[dict[str, NodeSpec]] = {n.name: n for n in NODES}
-IMPLIED_READS: Final[tuple[Topic, ...]] = (keys.CLOCK,)  # every node follows the stack's clock
+# Every node follows the stack's clock; a lockstep participant takes the barrier's steps (and
+# answers on its own `ack` topic, like its diagnostics).
+IMPLIED_READS: Final[tuple[Topic, ...]] = (keys.CLOCK, keys.STEP)
+FAMILIES: Final[tuple[str, ...]] = (keys.DIAGNOSTICS_NAME, keys.ACK_NAME)  # one per service
+
+
+def lockstep_participants() -> tuple[str, ...]:
+    """Every node the simulator's lockstep barrier waits for, when it runs."""
+    return tuple(n.name for n in NODES if n.lockstep_timeout_s > 0.0)
+
+
+def lockstep_timeout_s(name: str) -> float:
+    """A participant's declared timeout (s of wall time); 0 for a node that is not one."""
+    spec = BY_NAME.get(name)
+    return spec.lockstep_timeout_s if spec is not None else 0.0
 
 
 def node(name: str) -> NodeSpec | None:
@@ -143,7 +172,7 @@ def node(name: str) -> NodeSpec | None:
 def check_publish(service: str, topic: Topic) -> None:
     """Raise `GraphError` if declared `service` may not publish `topic`."""
     spec = BY_NAME.get(service)
-    if spec is None or topic.name == keys.DIAGNOSTICS_NAME or topic in spec.publishes:
+    if spec is None or topic.name in FAMILIES or topic in spec.publishes:
         return
     raise GraphError(
         f"service {service!r} publishes {topic.pattern()} but proto/graph.py does not declare "
@@ -157,7 +186,7 @@ def check_read(service: str, topic: Topic) -> None:
     if (
         spec is None
         or spec.reads_everything
-        or topic.name == keys.DIAGNOSTICS_NAME
+        or topic.name in FAMILIES
         or topic in spec.reads
         or topic in IMPLIED_READS
     ):
@@ -231,6 +260,7 @@ def describe() -> dict[str, Any]:
                 "reads": ["footpath/**"] if n.reads_everything else [t.pattern() for t in n.reads],
                 "serves": [f"{keys.ROOT}/*/{s.producer}/{s.name}" for s in n.serves],
                 "security_role": n.security_role(),
+                "lockstep_timeout_s": n.lockstep_timeout_s,
             }
             for n in NODES
         ],

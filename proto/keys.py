@@ -9,7 +9,8 @@ BLOCK congestion control: a slow link slows the publisher, nothing is dropped) o
 recorded or not,
 and which security roles may publish it (none named = any member). Which node publishes and
 subscribes to what is declared in `proto.graph`. Diagnostics use the topic name `diagnostics`
-under any producer, and liveliness tokens use `alive`; both are spelled here too.
+under any producer, lockstep acknowledgements `ack` under each participant, and liveliness
+tokens use `alive`; all three are spelled here too.
 """
 
 from __future__ import annotations
@@ -29,6 +30,9 @@ from proto.messages import (
     GoalStatus,
     HeightGrid,
     LaserScan,
+    LockstepAck,
+    LockstepStatus,
+    LockstepStep,
     Message,
     OccupancyGrid,
     Odometry,
@@ -113,6 +117,10 @@ CONTACT = Topic("sim", "contact", ContactEvent, delivery="sensor")
 GOTO_STATUS = Topic("sim", "goto_status", ControllerStatus, latched=True, delivery="sensor")
 FOOTSTEP = Topic("sim", "footstep", Footstep, delivery="sensor")  # every touchdown
 WALKER = Topic("sim", "walker", WalkerState, delivery="sensor")  # gait, capture point, stop
+# Lockstep barrier (`services.runtime.lockstep`): the step every participant takes, and the
+# barrier's state (who it waits for, who is past its timeout), latched for late readers.
+STEP = Topic("sim", "step", LockstepStep, priority="data_high")
+LOCKSTEP = Topic("sim", "lockstep", LockstepStatus, latched=True)
 # Mapper
 GRID = Topic("mapper", "grid", OccupancyGrid, latched=True)
 COSTMAP = Topic("mapper", "costmap", CostGrid, latched=True)
@@ -142,6 +150,8 @@ TOPICS: Final[tuple[Topic, ...]] = (
     GOTO_STATUS,
     FOOTSTEP,
     WALKER,
+    STEP,
+    LOCKSTEP,
     GRID,
     COSTMAP,
     CIRCLES,
@@ -156,6 +166,7 @@ TOPICS: Final[tuple[Topic, ...]] = (
 SERVICES: Final[tuple[Service, ...]] = (PLAN,)
 
 DIAGNOSTICS_NAME: Final = "diagnostics"
+ACK_NAME: Final = "ack"
 ALIVE_NAME: Final = "alive"
 _BY_SUFFIX: Final[dict[tuple[str, str], type[Message]]] = {
     (t.producer, t.name): t.type for t in TOPICS
@@ -165,6 +176,16 @@ _BY_SUFFIX: Final[dict[tuple[str, str], type[Message]]] = {
 def diagnostics(producer: str) -> Topic:
     """The diagnostics topic of one service (1 Hz; dropped rather than block, in any mode)."""
     return Topic(check_chunk(producer, "service"), DIAGNOSTICS_NAME, Diagnostics, delivery="sensor")
+
+
+def ack(producer: str) -> Topic:
+    """The lockstep acknowledgements of one participant (every one kept, in any mode)."""
+    return Topic(check_chunk(producer, "service"), ACK_NAME, LockstepAck, priority="data_high")
+
+
+def ack_pattern(robot: str = DEFAULT_ROBOT) -> str:
+    """Key expression of every participant's acknowledgements."""
+    return f"{ROOT}/{check_chunk(robot, 'robot')}/*/{ACK_NAME}"
 
 
 def alive_key(robot: str, service: str) -> str:
@@ -204,6 +225,8 @@ def type_for_key(key: str) -> type[Message]:
     p = parse(key)
     if p.name == DIAGNOSTICS_NAME:
         return Diagnostics
+    if p.name == ACK_NAME:
+        return LockstepAck
     try:
         return _BY_SUFFIX[(p.producer, p.name)]
     except KeyError:

@@ -341,6 +341,48 @@ class Clock(Message, frozen=True, kw_only=True):
     step: Count = 0  # control periods advanced so far
 
 
+class LockstepStep(Message, frozen=True, kw_only=True):
+    """The simulator's lockstep barrier: period `step` begins at `header.stamp_ns`.
+
+    Every name in `participants` takes in exactly the samples `released` lists (per key, up
+    to and including that sequence number: the simulator's own for this instant and what the
+    participants published for the step before), runs its timers at this time, and answers
+    with a `LockstepAck` of the same step; the simulator advances only when all have. Step -1
+    is the join: nothing is released, every participant answers once it is subscribed.
+    `services.runtime.lockstep` holds the rules."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    step: Annotated[int, msgspec.Meta(ge=-1)] = 0
+    period_ns: Count = 0
+    participants: tuple[str, ...] = ()
+    released: dict[str, Annotated[int, msgspec.Meta(ge=-1)]] = msgspec.field(
+        default_factory=dict
+    )  # key -> last sequence number to take in (-1: nothing published there yet)
+
+
+class LockstepAck(Message, frozen=True, kw_only=True):
+    """A participant has finished a lockstep step: what it published up to now, per key (the
+    sequence number of its last sample, -1 for none), and whether it leaves the barrier."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    step: Annotated[int, msgspec.Meta(ge=-1)] = 0
+    participant: str = ""
+    outputs: dict[str, Annotated[int, msgspec.Meta(ge=-1)]] = msgspec.field(default_factory=dict)
+    leave: bool = False
+
+
+class LockstepStatus(Message, frozen=True, kw_only=True):
+    """The barrier's state as the simulator sees it, published when it changes: who it is
+    waiting for, and which participants are past their timeout (a run with one failed)."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    step: Annotated[int, msgspec.Meta(ge=-1)] = 0
+    participants: tuple[str, ...] = ()
+    waiting_for: tuple[str, ...] = ()
+    failed: tuple[str, ...] = ()  # past their timeout, not back
+    message: str = ""
+
+
 class ContactEvent(Message, frozen=True, kw_only=True):
     """The robot's body touched an obstacle."""
 
@@ -428,6 +470,9 @@ ALL_MESSAGES: tuple[type[Message], ...] = (
     PlanReply,
     ControllerStatus,
     Clock,
+    LockstepStep,
+    LockstepAck,
+    LockstepStatus,
     ContactEvent,
     Diagnostics,
 )

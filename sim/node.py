@@ -19,18 +19,15 @@ straight-line walk by the built-in walker; a non-zero `CMD_VEL` cancels it).
 
 Modes: `realtime` paces simulated time to the wall clock; `speed` runs `speed_factor` times
 faster (a huge factor = as fast as the machine allows); `lockstep` advances one control period
-only after the controller's `CMD_VEL` for it has arrived. Lockstep protocol:
-at each period start T the simulator publishes Clock (stamp T) and then Pose (stamp T) and
-waits up to `lockstep_timeout_s` (wall) for a command with T <= `header.stamp_ns` < T + period
-(the period's answer; an older one is late, a later one is on a foreign clock); it then
-simulates [T, T + period) with that command. If none arrives in time it counts a missed
-deadline (`lockstep_missed` in diagnostics, and a log line) and simulates the period with zero
-velocity. Until a first period has been answered it waits up to `lockstep_start_timeout_s`
-per period, so a slow start costs wall time but not simulated time, and resends that period's
-Clock and pose every `lockstep_resend_s` (they are not latched: a controller whose
-subscriptions came up after them would otherwise wait for a clock that never comes). While a
-`goto` walk is active the walker drives and lockstep does not wait. Simulated time starts at
-`start_time_s` (1 s).
+only when every lockstep participant has acknowledged the last (the barrier of
+`services.runtime.lockstep`: participants declared in `proto.graph`, or those named by
+`lockstep_participants`). At each period start T the simulator publishes its samples for T,
+then the `STEP` (resent every `lockstep_resend_s` until answered), and simulates
+[T, T + period) with the controller's last command released by its acknowledgement. A
+participant past its timeout (declared, or `lockstep_timeouts`; the join at start-up waits at
+least `lockstep_join_timeout_s`) is named on `LOCKSTEP` and in a log line, and the world waits
+for it; when it answers again it has rejoined. While a `goto` walk is active the walker drives
+and the controller's commands are not applied. Simulated time starts at `start_time_s` (1 s).
 """
 
 from __future__ import annotations
@@ -44,7 +41,7 @@ from typing import Annotated, Any, Literal
 
 import msgspec
 
-from proto import keys
+from proto import graph, keys
 from proto.arrays import Array
 from proto.keys import Topic
 from proto.messages import (
@@ -54,6 +51,7 @@ from proto.messages import (
     Footstep,
     Header,
     LaserScan,
+    LockstepAck,
     Odometry,
     PointCloud,
     Pose3D,
@@ -62,6 +60,7 @@ from proto.messages import (
 )
 from proto.messages import WalkerState as WalkerStateMsg
 from services.runtime.config import ConfigError
+from services.runtime.lockstep import JOIN_STEP, NONE_YET, Barrier
 from services.runtime.node import Node, Publisher
 from services.runtime.service import load_all, standard_parser
 from sim.core import NS_PER_S, SimConfig, SimConfigError, Simulator
@@ -92,9 +91,13 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     depth_enabled: bool = False
     depth_rate_hz: Pos = 10.0
     walker_rate_hz: Pos = 2.0  # WalkerState (its stop prediction replays the gait model)
-    lockstep_timeout_s: Pos = 1.0  # wall seconds to wait for each period's command
-    lockstep_start_timeout_s: Pos = 10.0  # the same, until a first period has been answered
-    lockstep_resend_s: Pos = 0.25  # until then, Clock and pose are resent this often (wall s)
+    # Lockstep: who the barrier waits for (None = every participant `proto.graph` declares),
+    # per-participant timeouts in wall seconds overriding the declared ones, the least wait
+    # for the join at start-up, and how often an unanswered step is sent again (wall s).
+    lockstep_participants: tuple[str, ...] | None = None
+    lockstep_timeouts: dict[str, Pos] = msgspec.field(default_factory=dict)
+    lockstep_join_timeout_s: Pos = 60.0
+    lockstep_resend_s: Pos = 0.25
     goto_speed_mps: Pos = 0.5
     goto_turn_rate_radps: Pos = 0.6
 
@@ -158,18 +161,29 @@ class SimNode:
         self.walker_pub = pub(keys.WALKER)
         self.last_cmd: VelocityCommand | None = None
         self.commands = 0
-        self.answered = 0  # lockstep periods that got their command in time
-        self.missed = 0
+        self.barrier: Barrier | None = None
+        self._cmds: dict[int, VelocityCommand] = {}  # lockstep: recent commands by seq
+        self._cmd_key = keys.CMD_VEL.key(node.robot)
+        self._foreign_cmd_logged = False
+        if cfg.mode == "lockstep":
+            self.barrier = Barrier(_participants(cfg), cfg.lockstep_join_timeout_s)
+            self.step_pub = node.publisher(keys.STEP, express=True)
+            self.lockstep_pub = node.publisher(keys.LOCKSTEP)
+            for name in self.barrier.participants:
+                node.subscribe(keys.ack(name), self._on_ack, mode="queue")
         self.contacts = 0
         self._contact_period = -1
         self._footsteps_seen = 0
         self._watchdog_stop_seen: object = None
-        node.subscribe(keys.CMD_VEL, self._on_cmd, mode="latest")
+        node.subscribe(
+            keys.CMD_VEL, self._on_cmd, mode="queue" if self.barrier is not None else "latest"
+        )
         node.subscribe(keys.GOTO, self._on_goto, mode="queue")
         node.values.update(
             sim_time_s=0.0,
             real_time_factor=0.0,
-            lockstep_missed=0.0,
+            lockstep_failed=0.0,
+            lockstep_wait_ms=0.0,
             contacts=0.0,
             commands=0.0,
             scan_ms=0.0,
@@ -193,12 +207,27 @@ class SimNode:
         self.last_cmd = msg
         self.commands += 1
         self.node.values["commands"] = float(self.commands)
+        if self.barrier is None:
+            self._use_command(msg)
+            return
+        self._cmds[msg.header.seq] = msg  # applied when a step's acknowledgement releases it
+        while len(self._cmds) > 64:
+            self._cmds.pop(next(iter(self._cmds)))
+
+    def _use_command(self, msg: VelocityCommand) -> None:
         moving = abs(msg.vx) + abs(msg.vy) + abs(msg.wz) > 1e-6
         if moving and self.walker.active:
             self.walker.cancel("cancelled by a cmd_vel")
             self._publish_goto()
-        if self.cfg.mode != "lockstep" and not self.walker.active:
+        if not self.walker.active:
             self.sim.set_command(msg.vx, msg.vy, msg.wz)
+
+    def _on_ack(self, msg: LockstepAck, key: str) -> None:
+        b = self.barrier
+        if b is not None and b.ack(msg) == "rejoined":
+            why = f"lockstep participant {msg.participant!r} is back at step {msg.step}"
+            log.warning("%s", why)
+            self.lockstep_pub.put(b.status(self.sim.time_ns, why))
 
     def _on_goto(self, msg: PositionGoal, key: str) -> None:
         self.walker.start(
@@ -398,65 +427,77 @@ class SimNode:
             log.info("goto %s: %s", self.walker.state, self.walker.message)
             self._publish_goto()
 
-    def _await_command(self, period_start_ns: int) -> None:
-        """Lockstep: wait for this period's command, then apply it (or zero on timeout)."""
-        node = self.node
-        # Until a period has been answered the controller may still be starting (commands
-        # it sends before it follows the simulator's clock carry wall stamps and never count).
-        first = self.answered == 0
-        timeout = self.cfg.lockstep_start_timeout_s if first else self.cfg.lockstep_timeout_s
-        deadline = time.monotonic() + timeout
+    def _own_released(self) -> dict[str, int]:
+        """Per key of the simulator's samples (the barrier's own aside), its last seq."""
+        skip = {keys.STEP.key(self.node.robot), keys.LOCKSTEP.key(self.node.robot)}
+        return {k: v for k, v in self.node.outputs().items() if k not in skip}
 
-        end_ns = period_start_ns + self.period_ns
-
-        def ready() -> bool:
-            # The answer for this period: stamped in [T, T + period). A later stamp (a clock
-            # that is not the simulator's) would otherwise be reused for periods to come.
-            c = self.last_cmd
-            return c is not None and period_start_ns <= c.header.stamp_ns < end_ns
-
-        node.spin_once(0.0)
-        resend = time.monotonic() + self.cfg.lockstep_resend_s
-        while not ready() and not node.stopping:
+    def _lockstep(self, step: int) -> None:
+        """Run one step of the barrier: send it, wait for every answer, take the command."""
+        b, node = self.barrier, self.node
+        assert b is not None
+        t0 = now = time.monotonic()
+        b.begin(step, now)
+        msg = b.message(self.sim.time_ns, self.period_ns, self._own_released())
+        self.step_pub.put(msg)
+        if step == JOIN_STEP:
+            self.lockstep_pub.put(b.status(self.sim.time_ns, "joining"))
+            log.info("lockstep: waiting for %s to join", ", ".join(b.participants))
+        resend = now + self.cfg.lockstep_resend_s
+        while not b.complete() and not node.stopping:
+            node.spin_once(max(0.0, min(0.05, resend - now)))
             now = time.monotonic()
-            left = deadline - now
-            if left <= 0:
-                break
-            if first and now >= resend:
-                # Until the controller has answered once, its subscriptions may have come up
-                # after this period's Clock and pose were sent (they are not latched): send
-                # them again, so a controller that starts late still sees the world's time.
-                self._publish_clock()
-                self._publish_pose()
+            for name in b.poll(now):
+                why = b.describe_failure(name, now)
+                log.error("%s", why)
+                node.values["lockstep_failed"] = float(len(b.failed()))
+                self.lockstep_pub.put(b.status(self.sim.time_ns, why))
+            if now >= resend and not b.complete():
+                self.step_pub.put(msg)  # lost while a subscription was still coming up
                 resend = now + self.cfg.lockstep_resend_s
-            node.spin_once(min(left, resend - now) if first else left)
         if node.stopping:
             return
-        if ready():
-            c = self.last_cmd
-            assert c is not None
-            self.answered += 1
-            self.sim.set_command(c.vx, c.vy, c.wz)
-        elif first:
-            self.sim.set_command(0.0, 0.0, 0.0)
-            log.info("lockstep: no command yet after %.1f s, advancing one period at rest", timeout)
-        else:
-            self.missed += 1
-            node.values["lockstep_missed"] = float(self.missed)
-            self.sim.set_command(0.0, 0.0, 0.0)
-            log.warning(
-                "lockstep: missed deadline at t=%.3f s (no cmd_vel within %.2f s), "
-                "advancing with zero velocity (%d missed)",
-                period_start_ns / NS_PER_S,
-                timeout,
-                self.missed,
-            )
+        if step == JOIN_STEP:
+            log.info("lockstep: %s joined", ", ".join(b.participants))
+            self.lockstep_pub.put(b.status(self.sim.time_ns, "running"))
+        node.values["lockstep_failed"] = float(len(b.failed()))
+        self._take_command(b.released.get(self._cmd_key))
+        node.values["lockstep_wait_ms"] = (time.monotonic() - t0) * 1e3
+
+    def _take_command(self, want: int | None) -> None:
+        """Apply the controller's last command that the step's answers release (seq `want`)."""
+        node, t = self.node, self.sim.time_ns
+        if want is None:  # no participant publishes commands: the last one that came
+            if self.last_cmd is not None:
+                self._use_command(self.last_cmd)
+            return
+        if want == NONE_YET:
+            return
+        deadline = time.monotonic() + 2.0
+        while want not in self._cmds and time.monotonic() < deadline and not node.stopping:
+            node.spin_once(0.01)  # released, so on its way: acknowledged after it was sent
+        cmd = self._cmds.get(want)
+        if cmd is None:
+            log.warning("lockstep: command %d was released but never came", want)
+            return
+        if cmd.header.stamp_ns > t:
+            # Stamped on a clock that is not the simulator's (sent before it followed it).
+            if not self._foreign_cmd_logged:
+                self._foreign_cmd_logged = True
+                log.info("lockstep: ignoring a command stamped ahead of the clock")
+            return
+        self._use_command(cmd)
 
     def run(self) -> None:
         node, sim, cfg = self.node, self.sim, self.cfg
-        lockstep = cfg.mode == "lockstep"
+        lockstep = self.barrier is not None
         factor = cfg.speed_factor if cfg.mode == "speed" else 1.0
         node.clock.update(sim.time_ns)
+        if lockstep:
+            # Nothing of the run before every participant is up and subscribed.
+            self._lockstep(JOIN_STEP)
+            if node.stopping:
+                return
         self._publish_clock()
         self._publish_pose()
         self._publish_scan()
@@ -468,8 +509,8 @@ class SimNode:
         t_start = sim.start_ns
         while not node.stopping:
             t = sim.time_ns
-            if (t - t_start) % self.period_ns == 0 and lockstep and not self.walker.active:
-                self._await_command(t)
+            if lockstep and (t - t_start) % self.period_ns == 0:
+                self._lockstep((t - t_start) // self.period_ns)
                 if node.stopping:
                     break
             self._drive_walker()
@@ -514,6 +555,26 @@ class SimNode:
                     node.spin_once(left)
             elif rel % self.period_ns == 0:  # behind the pace: take input once per period
                 node.spin_once(0.0)
+
+
+def _participants(cfg: SimNodeConfig) -> dict[str, float]:
+    """Participant -> timeout (wall s) of the lockstep barrier, from the graph and `cfg`."""
+    names = cfg.lockstep_participants
+    if names is None:
+        names = graph.lockstep_participants()
+    out = {}
+    for name in names:
+        timeout = cfg.lockstep_timeouts.get(name) or graph.lockstep_timeout_s(name)
+        if not timeout > 0.0:
+            raise SimConfigError(
+                f"lockstep participant {name!r} is not declared in proto/graph.py and has no "
+                f"timeout in lockstep_timeouts"
+            )
+        out[name] = timeout
+    unknown = set(cfg.lockstep_timeouts) - set(out)
+    if unknown:
+        raise SimConfigError(f"lockstep_timeouts names non-participants: {sorted(unknown)}")
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:

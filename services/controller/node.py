@@ -8,23 +8,14 @@ navigation goals (for the final heading and tolerances of the goal a path belong
 Publishes a body-frame `VelocityCommand` on every tick of `rate_hz` on the stack clock, even
 when idle (zero), stamped with the stack clock, and a `ControllerStatus` with it.
 
-Lockstep: the simulator publishes Clock and Pose for each control period and waits for a
-command stamped at or after that clock reading. When a tick fires before the pose of the
-same period has arrived, the tick is held until that pose arrives (or `max_defer_s` of wall
-time passes), so the command answers the current pose instead of one period ago. While the
-simulator's clock stands still (it is waiting), the last command is resent every
-`resend_after_s` of wall time, so an answer lost while the simulator's subscription was still
-propagating through the router cannot stall lockstep.
+On the simulator's clock, when a tick fires before the pose of the same period has arrived,
+the tick is held until that pose arrives (or `max_defer_s` of wall time passes), so the
+command answers the current pose instead of one period ago.
 
-Lockstep also keeps wall-clock latency out of simulated time, so a mission on a static map
-repeats to the bit on a loaded machine as on an idle one (a live map's updates, and the replans
-they cause, still come at wall-clock moments: those missions are safe but not bit-exact). A
-tick waits up to `lockstep_defer_s` (not `max_defer_s`) for its pose; a new goal's ticks wait
-for the planner's answer to it (a path or a refusal, up to `plan_wait_s` of wall time) instead
-of answering "idle" while the world runs on; and at the simulator's first period, until the
-planner's first path (or refusal), the controller does not answer at all, so the world waits
-(up to the simulator's `lockstep_start_timeout_s`) and the first goal's path takes effect at
-the same simulated instant in every run.
+In lockstep the controller is a participant of the simulator's barrier
+(`services.runtime.lockstep`, run by its `Node`): each step releases the pose of that instant
+and what the planner and mapper had published by the step before, and the tick's command is
+its answer. Nothing here depends on it: the same code runs in real time.
 """
 
 from __future__ import annotations
@@ -39,7 +30,6 @@ import zenoh
 
 from proto import keys
 from proto.messages import (
-    Clock,
     ControllerStatus,
     CostGrid,
     GoalStatus,
@@ -67,10 +57,6 @@ class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     controller: ControllerName = "pursuit"  # or "heading_pd" (the thesis controller)
     rate_hz: float = 20.0  # command rate on the stack clock
     max_defer_s: float = 0.02  # wall time a tick may wait for the pose of its own period
-    resend_after_s: float = 0.25  # wall time after which a stalled clock's answer is resent
-    # Lockstep only (the simulator's Clock says so): the world waits for every answer.
-    lockstep_defer_s: float = 0.5  # wall time a tick may wait for the pose of its own period
-    plan_wait_s: float = 0.8  # wall time a new goal's ticks may wait for the planner's answer
     heading_pd: HeadingPDConfig = msgspec.field(default_factory=HeadingPDConfig)
     pursuit: PursuitConfig = msgspec.field(default_factory=PursuitConfig)
     goal: GoalConfig = msgspec.field(default_factory=GoalConfig)
@@ -111,10 +97,8 @@ class ControllerNode:
         self._path_id: tuple[int, int, str] | None = None
         self._pending_ns: int | None = None  # tick waiting for the pose of its period
         self._pending_wall = 0.0
-        self._last_cmd: VelocityCommand | None = None
         self._period_ns = round(1e9 / cfg.rate_hz)
         self._pose_interval_ns = 0  # stamp spacing of the last two poses
-        self._last_cmd_wall = 0.0
         self.cmd_pub = node.publisher(keys.CMD_VEL, express=True)
         self.status_pub = node.publisher(keys.CONTROLLER_STATUS)
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
@@ -122,14 +106,7 @@ class ControllerNode:
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.GOAL, self.on_goal, mode="queue", depth=16)
         node.subscribe(keys.GOAL_STATUS, self.on_goal_status, mode="queue", depth=16)
-        node.subscribe(keys.CLOCK, self.on_clock, mode="latest")
         self._map_stamp_ns = 0  # stamp of the latest cost grid
-        self._sim_started = False
-        self._lockstep = False  # the simulator's Clock says lockstep
-        self._sim_step = -1  # its control period (0 = the first)
-        self._awaiting: str | None = None  # lockstep: a new goal whose path has not come yet
-        self._awaiting_wall = 0.0
-        self._planner_spoke = False  # any path (or refusal) has come from the planner
         self._last_state = "idle"
         self._refused_costmap = False
         node.every(1.0 / cfg.rate_hz, self.on_tick)
@@ -154,24 +131,7 @@ class ControllerNode:
         self.pose = msg
         self._answer_pending()
 
-    def on_clock(self, msg: Clock, key: str) -> None:
-        self._lockstep = msg.mode == "lockstep"
-        self._sim_step = msg.step
-        # The first simulator reading re-phases the node's timers, which then first fire one
-        # period later; answer this reading at once so a lockstep simulator never waits. It
-        # may come before the node's own clock has taken it in (another handler), and the
-        # answer needs that clock's stamp: then it is only marked pending, and answered once
-        # the clock follows the simulator (`_withheld`).
-        if not self._sim_started:
-            self._sim_started = True
-            self._pending_ns, self._pending_wall = msg.header.stamp_ns, time.monotonic()
-            pose = self.pose
-            if pose is not None and pose.header.stamp_ns >= msg.header.stamp_ns:
-                self._control()
-
     def on_goal(self, msg: PositionGoal, key: str) -> None:
-        if self._lockstep and msg.goal_id != self.follower.goal_id:
-            self._awaiting, self._awaiting_wall = msg.goal_id, time.monotonic()
         self.goals[msg.goal_id] = msg
         while len(self.goals) > 64:
             self.goals.pop(next(iter(self.goals)))
@@ -179,27 +139,16 @@ class ControllerNode:
             self.follower.set_goal_heading(msg.yaw, msg.position_tolerance_m, msg.yaw_tolerance_rad)
 
     def on_goal_status(self, msg: GoalStatus, key: str) -> None:
-        # A refused goal never reaches the path key: its answer is what ends the wait for it
-        # (an accepted or failed goal's path follows on the path key).
-        if msg.state != "refused":
-            return
-        self._planner_spoke = True
-        if msg.goal_id == self._awaiting:
-            self._awaiting = None
-        self._answer_pending()
+        # A refused goal never reaches the path key, and the robot goes on with its plan.
+        if msg.state == "refused":
+            log.info("goal %r refused: %s", msg.goal_id, msg.message or msg.status)
 
     def on_path(self, msg: Path, key: str) -> None:
         ident = (msg.header.stamp_ns, msg.header.seq, msg.goal_id)
         if ident == self._path_id:
             return  # the same path again (a latched re-delivery)
         self._path_id = ident
-        self._planner_spoke = True
-        if msg.goal_id == self._awaiting:
-            self._awaiting = None
         self._take_path(msg)
-        # A tick held for the planner (its pose already here) is answered now, if no longer
-        # held; `_control` decides.
-        self._answer_pending()
 
     def _answer_pending(self) -> None:
         """Answer the pending tick once the pose of its period has come."""
@@ -256,6 +205,7 @@ class ControllerNode:
         # the one for this very instant may never be published).
         if (
             self.node.clock.is_sim
+            and not self.node.in_lockstep  # a step has released every pose of its instant
             and pose is not None
             and pose.header.stamp_ns < now_ns
             and self.cfg.max_defer_s > 0.0
@@ -266,47 +216,12 @@ class ControllerNode:
         self._control()
 
     def on_wall(self, now_ns: int) -> None:
-        wall = time.monotonic()
-        if self._pending_ns is not None:
-            defer_s = self.cfg.lockstep_defer_s if self._lockstep else self.cfg.max_defer_s
-            if wall - self._pending_wall >= defer_s:
-                self._control()
-            return
-        last = self._last_cmd
-        if (
-            last is not None
-            and self.node.clock.is_sim
-            and last.header.stamp_ns >= self.node.clock.now_ns()
-            and wall - self._last_cmd_wall >= self.cfg.resend_after_s
+        if self._pending_ns is not None and (
+            time.monotonic() - self._pending_wall >= self.cfg.max_defer_s
         ):
-            self._last_cmd_wall = wall
-            self.cmd_pub.put(last)
-
-    def _withheld(self) -> bool:
-        """Lockstep: keep this period's answer back (the simulator waits for it)?"""
-        if not self._lockstep:
-            return False
-        if not self.node.clock.is_sim:
-            return True  # an answer stamped on the wall clock would not count
-        if self._awaiting is not None:
-            if time.monotonic() - self._awaiting_wall < self.cfg.plan_wait_s:
-                return True
-            log.warning(
-                "no path for goal %r after %.1f s: answering without it",
-                self._awaiting,
-                self.cfg.plan_wait_s,
-            )
-            self._awaiting = None
-        # The world's first period: nothing to do yet, so let it wait for the planner's first
-        # answer (a goal alone is not enough: it may have come before this clock, and its
-        # path is what the first answer must carry).
-        return self._sim_step == 0 and not self._planner_spoke
+            self._control()
 
     def _control(self) -> None:
-        if self._withheld():
-            if self._pending_ns is None:
-                self._pending_ns, self._pending_wall = self.node.clock.now_ns(), time.monotonic()
-            return
         self._pending_ns = None
         now = self.node.clock.now_ns()
         self.follower.hold(self._hold_reason(now))
@@ -335,7 +250,7 @@ class ControllerNode:
         return ""
 
     def publish(self, d: Decision, now_ns: int) -> None:
-        self._last_cmd = self.cmd_pub.put(
+        self.cmd_pub.put(
             VelocityCommand(
                 header=Header(stamp_ns=now_ns, frame_id="base"),
                 vx=float(d.twist.vx),  # plain floats: numpy scalars do not encode
@@ -343,7 +258,6 @@ class ControllerNode:
                 wz=float(d.twist.wz),
             )
         )
-        self._last_cmd_wall = time.monotonic()
         self._last_state = d.state
         self.status_pub.put(
             ControllerStatus(

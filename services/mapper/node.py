@@ -167,8 +167,8 @@ class Mapper:
 
     def publish(self, grid: GridMap, heights: np.ndarray, stamp_ns: int = 0) -> None:
         """Publish grid, height grid, cost grid and circles computed from `grid` (and its
-        heights, m; sent as centimetres), stamped `stamp_ns` (default: the newest sensor data in a live grid,
-        else now)."""
+        heights, m; sent as centimetres), stamped `stamp_ns` (default: the newest sensor data
+        in a live grid, else now)."""
         t0 = time.perf_counter()
         stamp = stamp_ns or self.data_stamp_ns or self.node.clock.now_ns()
         grid_msg = self.grid_pub.put(to_message(grid, Header(stamp_ns=stamp)))

@@ -15,6 +15,10 @@ stalls the session (an undrained Zenoh FIFO channel would freeze it, see ecosyst
 - One liveliness token per running service; `Diagnostics` at 1 Hz (rates, counters, errors).
 - The clock follows the simulator's `Clock` messages when published, wall time otherwise;
   `every(period_s, fn)` runs timers on it.
+- A lockstep participant (declared in `proto.graph`) takes the simulator's steps by the rules
+  of `services.runtime.lockstep`: while the simulator names it, every sample is held and
+  handed to its handler only when a step releases it; the step then sets the clock, runs the
+  timers and is acknowledged on the node's `ack` topic. Services need not know of it.
 - SIGINT/SIGTERM stop the loop; leaving the `with` block undeclares everything and closes the
   session, so the process exits 0 within a fraction of a second.
 """
@@ -37,9 +41,10 @@ import zenoh
 
 from proto import codec, graph, keys
 from proto.keys import Service, Topic
-from proto.messages import Clock, Diagnostics, Header, Message
+from proto.messages import Clock, Diagnostics, Header, LockstepStep, Message
 from services.runtime.clock import NS_PER_S, StackClock, Timer
 from services.runtime.config import ConfigError, RuntimeConfig
+from services.runtime.lockstep import Gate, release_order
 
 M = TypeVar("M", bound=Message)
 R = TypeVar("R", bound=Message)
@@ -110,7 +115,11 @@ class Subscription(Generic[M]):
         self.latest: M | None = None
         self.latest_key: str | None = None
         self._node = node
-        self._buf: deque[tuple[str, bytes]] = deque(maxlen=depth if mode == "latest" else None)
+        # Unbounded: a lockstep participant must not lose a held sample, so the ring's depth
+        # is kept by trimming (`_on_sample`) only while the node is not holding.
+        self._buf: deque[tuple[str, bytes]] = deque()
+        self._held: list[tuple[str, int, Any]] = []  # lockstep: (key, seq, message) not yet due
+        self.clocked = True  # False: handled on arrival even in lockstep (the steps themselves)
         self._overflow = 0  # written by the Zenoh thread in queue mode
         self._arrived = 0  # written by the Zenoh thread
         self._processed = 0
@@ -122,6 +131,12 @@ class Subscription(Generic[M]):
             self._overflow += 1
         else:
             self._buf.append((str(sample.key_expr), sample.payload.to_bytes()))
+            if self.mode == "latest" and not self._node._holding:
+                while len(self._buf) > self.depth:
+                    try:
+                        self._buf.popleft()
+                    except IndexError:  # the loop thread drained it meanwhile
+                        break
         self._node._wake.set()
 
     def _push(self, key: str, payload: bytes) -> None:
@@ -132,8 +147,11 @@ class Subscription(Generic[M]):
     def _drain(self) -> int:
         n = 0
         node = self._node
-        while self._buf:
-            key, payload = self._buf.popleft()
+        while True:
+            try:
+                key, payload = self._buf.popleft()
+            except IndexError:
+                break
             n += 1
             _Counters.bump(node._counters.received, key)
             try:
@@ -145,11 +163,38 @@ class Subscription(Generic[M]):
             except codec.ProtoDecodeError as exc:
                 node._decode_failed(key, exc.reason)
                 continue
-            self.latest, self.latest_key = msg, key  # type: ignore[assignment]
-            if self.handler is not None:
-                node._call(self.handler, msg, key)
+            gate = node._gate
+            if gate is not None and gate.participant and self.clocked:
+                header = getattr(msg, "header", None)
+                seq = int(header.seq) if header is not None else 0
+                gate.note(key, seq)
+                self._held.append((key, seq, msg))
+                continue
+            self._handle(msg, key)
         self._processed += n
         return n
+
+    def _handle(self, msg: Any, key: str) -> None:
+        self.latest, self.latest_key = msg, key
+        if self.handler is not None:
+            self._node._call(self.handler, msg, key)
+
+    def _take_held(self, gate: Gate | None) -> list[tuple[str, int, Any]]:
+        """The held samples a step releases (all of them when `gate` is None), in arrival
+        order; a ring keeps only its newest `depth` per key, as it would have on arrival."""
+        if not self._held:
+            return []
+        take: list[tuple[str, int, Any]] = []
+        keep: list[tuple[str, int, Any]] = []
+        if gate is None:
+            take, self._held = self._held, []
+        else:
+            for item in self._held:
+                (take if gate.releases(item[0], item[1]) else keep).append(item)
+            self._held = keep
+        if self.mode == "latest" and len(take) > self.depth:
+            take = take[-self.depth :]
+        return take
 
     @property
     def dropped(self) -> int:
@@ -329,6 +374,9 @@ class Node:
         self._old_handlers: dict[int, Any] = {}
         self._diag_pub: Publisher[Diagnostics] | None = None
         self._last_diag = (time.monotonic(), dict[str, int](), dict[str, int]())
+        timeout = graph.lockstep_timeout_s(self.service)
+        self._gate: Gate | None = Gate(self.service) if timeout > 0.0 else None
+        self._ack_pub: Publisher[Any] | None = None
 
     # ---------------------------------------------------------------- lifecycle
     @property
@@ -348,6 +396,10 @@ class Node:
         )
         if self.clock._follow_sim and not self._own_clock:
             self.subscribe(keys.CLOCK, self._on_clock, mode="latest")
+            if self._gate is not None:
+                steps = self.subscribe(keys.STEP, self._on_step, mode="queue")
+                steps.clocked = False
+                self._ack_pub = self.publisher(keys.ack(self.service))
         # Diagnostics are a periodic snapshot (the next one supersedes a lost one), so they
         # drop rather than block when a link backs up: a blocking put would hold the service's
         # loop behind a congested link.
@@ -545,6 +597,7 @@ class Node:
             raw._drain()
         for sub in self._subs:
             sub._drain()
+        self._take_step()
         for srv in self._served:
             while srv.pending:
                 self._answer(srv, srv.pending.popleft())
@@ -566,6 +619,74 @@ class Node:
         if deadline is not None:
             wait = min(wait, max(0.0, deadline - time.monotonic()))
         return wait
+
+    # ---------------------------------------------------------------- lockstep
+    @property
+    def _holding(self) -> bool:
+        return self._gate is not None and self._gate.participant
+
+    def lockstep_hold(self, hold: bool) -> None:
+        """Keep back (or let go) this participant's answer to the next step: the simulator
+        waits meanwhile (the mission runner holds its join until its goal is out)."""
+        if self._gate is not None:
+            self._gate.ack_ready = not hold
+            self._wake.set()
+
+    def lockstep_leave(self) -> None:
+        """Leave the lockstep barrier with the next answer: later steps do not wait for us."""
+        if self._gate is not None:
+            self._gate.leave = True
+            self._wake.set()
+
+    @property
+    def in_lockstep(self) -> bool:
+        """Whether this node takes the simulator's lockstep steps now: a step has released
+        every sample of its instant, so nothing more is worth waiting for."""
+        return self._holding
+
+    @property
+    def lockstep_step(self) -> int | None:
+        """The last lockstep step this node took (None: none yet, or not a participant)."""
+        return self._gate.done if self._gate is not None else None
+
+    def _on_step(self, msg: LockstepStep, key: str) -> None:
+        gate = self._gate
+        if gate is None:
+            return
+        again = gate.on_step(msg, time.monotonic())
+        if again is not None and self._ack_pub is not None:
+            self._ack_pub.put(again)  # the simulator has not had our answer: send it again
+
+    def outputs(self) -> dict[str, int]:
+        """Per key this node publishes (its diagnostics and answers aside), its last seq."""
+        return {p.key: p._seq - 1 for p in self._pubs if p.topic.name not in graph.FAMILIES}
+
+    def _take_step(self) -> None:
+        gate = self._gate
+        if gate is None:
+            return
+        if not gate.participant:
+            # No longer named (left, or the run is over): what was held is handed on now.
+            self._dispatch([(s, item) for s in self._subs for item in s._take_held(None)])
+            return
+        subscribed = [s.key_expr for s in self._subs if s.clocked]
+        if not gate.ready(subscribed, time.monotonic()):
+            return
+        step = gate.pending
+        assert step is not None
+        self.clock.update(step.header.stamp_ns)
+        self._dispatch([(s, item) for s in self._subs for item in s._take_held(gate)])
+        for t in self._timers:
+            if t.due(self.clock):
+                self._call_timer(t, self.clock)
+        ack = gate.finish(self.outputs())
+        if self._ack_pub is not None:
+            self._ack_pub.put(ack)
+
+    def _dispatch(self, items: list[tuple[Subscription[Any], tuple[str, int, Any]]]) -> None:
+        items.sort(key=lambda si: release_order(si[1][0], si[1][1]))
+        for sub, (key, _seq, msg) in items:
+            sub._handle(msg, key)
 
     # ---------------------------------------------------------------- internals
     def _on_clock(self, msg: Clock, key: str) -> None:

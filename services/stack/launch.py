@@ -7,6 +7,7 @@ of the processes and their defaults.
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 from pathlib import Path
@@ -16,7 +17,7 @@ import cv2
 import msgspec
 import numpy as np
 
-from proto import keys
+from proto import graph, keys
 from proto.messages import PositionGoal
 from services.mapper.maps import save_ros_map
 from services.runtime.node import Node
@@ -102,12 +103,16 @@ def overrides_for(
     viz: bool,
     start: tuple[float, float, float] | None = None,
     controller: str | None = None,
+    joining: tuple[str, ...] = (),
 ) -> dict[str, list[str]]:
     """`--set` overrides per process for one launch (`world` as the simulator is told it,
-    `the_world` the same world loaded)."""
+    `the_world` the same world loaded). In lockstep the barrier waits for the declared
+    participants among the stack's processes and for the clients named in `joining`."""
     sim = [f'world="{world}"']
     if lockstep:
         sim.append('mode="lockstep"')
+        names = [p.name for p in stack.processes if graph.lockstep_timeout_s(p.name) > 0.0]
+        sim.append(f"lockstep_participants={json.dumps([*names, *joining])}")
     if start is not None:
         sim.append(f"start=[{start[0]}, {start[1]}, {start[2]}]")
     mapper: list[str] = []

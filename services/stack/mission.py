@@ -31,7 +31,14 @@ from typing import Any
 import numpy as np
 
 from proto import keys
-from proto.messages import ContactEvent, ControllerStatus, GoalStatus, Odometry, PositionGoal
+from proto.messages import (
+    ContactEvent,
+    ControllerStatus,
+    GoalStatus,
+    LockstepStatus,
+    Odometry,
+    PositionGoal,
+)
 from proto.messages import Path as PathMsg
 from services.runtime.node import Node
 from services.stack import launch
@@ -39,7 +46,6 @@ from services.stack.goal import PLANNERS, finite
 from services.stack.stackfile import DEFAULT_STACK, load_stack
 from services.stack.supervise import Stack
 
-LOCKSTEP_START_TIMEOUT_S = 60.0  # wall seconds the world may wait at its start for a path
 MAX_LISTED_COLLISIONS = 50  # contact events listed in the report (all are counted)
 
 
@@ -119,6 +125,11 @@ class _Watch:
             self.outcome = (False, f"planner: {m.status}: {m.message}".rstrip(": "))
             self.t_end_ns = m.header.stamp_ns
 
+    def on_lockstep(self, m: LockstepStatus, key: str) -> None:
+        if m.failed and self.outcome is None:
+            self.outcome = (False, f"lockstep: {m.message}")
+            self.t_end_ns = m.header.stamp_ns
+
     def on_status(self, m: ControllerStatus, key: str) -> None:
         if m.goal_id != self.goal_id:
             return
@@ -167,13 +178,10 @@ def run_mission(
         viz=False,
         start=start,
         controller=controller,
+        # In lockstep the mission joins the barrier until its goal is out, so the goal is
+        # taken in at the first period of every run.
+        joining=("mission",),
     )
-    if lockstep:
-        # The world waits at its first period for the goal's path (the controller holds its
-        # first answer until the planner's first answer): a slow start-up gets a minute
-        # instead of the default 10 s, so the path takes effect at the same simulated instant
-        # in every run.
-        overrides["sim"].append(f"lockstep_start_timeout_s={LOCKSTEP_START_TIMEOUT_S}")
     report = MissionReport(
         success=False,
         reason="",
@@ -190,13 +198,18 @@ def run_mission(
     with Stack(stack, run_dir, overrides, skip=("viz",)) as running:
         running.wait_ready(stack.stack.ready_timeout_s)
         with Node("mission", running.runtime()) as node:
+            node.lockstep_hold(True)
+            node.subscribe(keys.LOCKSTEP, watch.on_lockstep, mode="queue")
             node.subscribe(keys.POSE, watch.on_pose, mode="queue")
             node.subscribe(keys.CONTACT, watch.on_contact, mode="queue")
             node.subscribe(keys.PATH, watch.on_path, mode="queue")
             node.subscribe(keys.GOAL_STATUS, watch.on_goal_status, mode="queue")
             node.subscribe(keys.CONTROLLER_STATUS, watch.on_status, mode="queue")
             goal = PositionGoal(goal_id=watch.goal_id, x=goal_xy[0], y=goal_xy[1], planner=planner)  # type: ignore[arg-type]
-            launch.publish_goal_when_ready(node, goal)
+            if lockstep:
+                _send_goal_in_lockstep(node, goal, timeout_s)
+            else:
+                launch.publish_goal_when_ready(node, goal)
             watch.goal_sent = True
             # Simulated time of the goal: the latest pose's stamp (the node's own clock may not
             # have seen a Clock message yet, and then reads wall time).
@@ -220,6 +233,19 @@ def run_mission(
         report.rrd = launch.convert_to_rrd(Path(report.mcap), report.notes)
     report.notes.append(f"stack wall time {time.monotonic() - t_wall0:.1f} s")
     return report
+
+
+def _send_goal_in_lockstep(node: Node, goal: PositionGoal, timeout_s: float) -> None:
+    """Join the barrier, send the goal during period 0, leave with the answer to it: every
+    participant has joined (so is subscribed) before the goal goes out, and the planner takes
+    it in at period 1 in every run (`services.runtime.lockstep`)."""
+    pub = node.publisher(keys.GOAL)  # declared before the join: its key is in the table
+    node.lockstep_hold(False)
+    node.spin(until=lambda: node.lockstep_step is not None, timeout_s=timeout_s)
+    node.lockstep_hold(True)
+    pub.put(goal)
+    node.lockstep_leave()
+    node.lockstep_hold(False)
 
 
 def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:

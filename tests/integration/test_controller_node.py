@@ -1,11 +1,11 @@
 """The controller process on a real router, driven in lockstep by a kinematic stand-in simulator.
 
-The test plays the simulator's part of the lockstep contract: publish Clock and Pose for a
-50 ms period, wait for a VelocityCommand stamped at or after that clock reading, integrate the
-command for the period, repeat. It checks that the controller answers every period (also when
-idle, after the world's first period: that one waits for a first path), follows an "ok" path to
-"reached", ignores and reports failed plans, stops on a stale pose, and that its gate stops
-the robot before lethal cost.
+The test plays the simulator's part of the lockstep protocol (`services.runtime.lockstep`):
+publish Clock and Pose for a 50 ms period, then the `LockstepStep` naming the controller;
+wait for its acknowledgement and take the command it releases; integrate the command for the
+period, repeat. It checks that the controller answers every step (also when idle), follows an
+"ok" path to "reached", ignores and reports failed plans, stops on a stale pose, that its gate
+stops the robot before lethal cost, and that a repeated step gets the same answer again.
 """
 
 from __future__ import annotations
@@ -26,6 +26,8 @@ from proto.messages import (
     ControllerStatus,
     CostGrid,
     Header,
+    LockstepAck,
+    LockstepStep,
     Odometry,
     Path,
     Pose2D,
@@ -65,11 +67,18 @@ class Lockstep:
         self.status: ControllerStatus | None = None
         self.clock_pub = node.publisher(keys.CLOCK)
         self.pose_pub = node.publisher(keys.POSE)
+        self.step_pub = node.publisher(keys.STEP)
         self.path_pub = node.publisher(keys.PATH, latched=True)
         self.cost_pub = node.publisher(keys.COSTMAP, latched=True)
+        self.acks: dict[int, LockstepAck] = {}
         node.subscribe(keys.CMD_VEL, lambda m, k: self.cmds.append(m), mode="queue")
         node.subscribe(keys.CONTROLLER_STATUS, self._on_status, mode="latest")
+        node.subscribe(keys.ack("controller"), self._on_ack, mode="queue")
         self.pose_stamp_ns = self.t_ns
+        self.cmd_key = keys.CMD_VEL.key(node.robot)
+
+    def _on_ack(self, msg: LockstepAck, key: str) -> None:
+        self.acks[msg.step] = msg
 
     def _on_status(self, msg: ControllerStatus, key: str) -> None:
         self.status = msg
@@ -77,36 +86,73 @@ class Lockstep:
     def state(self) -> str:
         return self.status.state if self.status is not None else "(no status yet)"
 
-    def answer(self, t_ns: int) -> VelocityCommand | None:
-        for c in self.cmds:
-            if t_ns <= c.header.stamp_ns < t_ns + PERIOD_NS:
-                return c
-        return None
+    def answer(self, step: int) -> VelocityCommand | None:
+        """The command that the controller's acknowledgement of `step` releases."""
+        ack = self.acks.get(step)
+        if ack is None:
+            return None
+        want = ack.outputs.get(self.cmd_key)
+        return next((c for c in self.cmds if c.header.seq == want), None)
+
+    def send_step(self, step: int, t: int) -> LockstepStep:
+        msg = LockstepStep(
+            header=Header(stamp_ns=t),
+            step=step,
+            period_ns=PERIOD_NS,
+            participants=("controller",),
+            released={
+                k: v for k, v in self.node.outputs().items() if k.endswith(("/clock", "/pose"))
+            },
+        )
+        self.step_pub.put(msg)
+        return msg
 
     def step(self, publish_pose: bool = True) -> VelocityCommand:
         """One lockstep period; returns the command that answered it."""
         t = self.t_ns
-        self.cmds = [c for c in self.cmds if c.header.stamp_ns >= t]
-        # Samples put right after a publisher is declared can be lost while the router is
-        # still propagating the subscriptions, so the period's Clock/Pose are repeated (as a
-        # simulator's start-up would) until an answer comes.
+        k = (t - T0_NS) // PERIOD_NS
+        self.cmds = self.cmds[-200:]
+        self.clock_pub.put(Clock(header=Header(stamp_ns=t), mode="lockstep", step=k))
+        if publish_pose:
+            self.pose_stamp_ns = t
+            p = self.pose
+            self.pose_pub.put(Odometry(header=Header(stamp_ns=t), x=p.x, y=p.y, yaw=p.yaw))
+        # The step is resent until answered, as the simulator does: samples put right after
+        # a publisher is declared can be lost while the router propagates subscriptions.
         for _ in range(6):
-            step = (t - T0_NS) // PERIOD_NS
-            self.clock_pub.put(Clock(header=Header(stamp_ns=t), mode="lockstep", step=step))
-            if publish_pose:
-                self.pose_stamp_ns = t
-                p = self.pose
-                self.pose_pub.put(Odometry(header=Header(stamp_ns=t), x=p.x, y=p.y, yaw=p.yaw))
-            if self.node.spin(until=lambda: self.answer(t) is not None, timeout_s=0.5):
+            self.send_step(k, t)
+            if self.node.spin(until=lambda: self.answer(k) is not None, timeout_s=0.5):
                 break
         else:
-            raise AssertionError(f"no command answered sim time {t} within 3 s")
-        cmd = self.answer(t)
+            ack = self.acks.get(k)
+            last = [(c.header.seq, c.header.stamp_ns) for c in self.cmds[-3:]]
+            raise AssertionError(
+                f"no answer to step {k} (sim time {t}) within 3 s: ack {ack}, commands {last}"
+            )
+        cmd = self.answer(k)
         assert cmd is not None
+        assert cmd.header.stamp_ns == t, "the command is stamped with the step's time"
         nxt = integrate_twist(self.pose, Twist(cmd.vx, cmd.vy, cmd.wz), 0.05)[0]
         self.pose = Pose(float(nxt[0]), float(nxt[1]), float(nxt[2]))
         self.t_ns += PERIOD_NS
         return cmd
+
+    def first_step(self) -> None:
+        """A participant's first step: answered, but by no command stamped at it."""
+        t = self.t_ns
+        k = (t - T0_NS) // PERIOD_NS
+        self.clock_pub.put(Clock(header=Header(stamp_ns=t), mode="lockstep", step=k))
+        p = self.pose
+        self.pose_pub.put(Odometry(header=Header(stamp_ns=t), x=p.x, y=p.y, yaw=p.yaw))
+        for _ in range(6):
+            self.send_step(k, t)
+            if self.node.spin(until=lambda: k in self.acks, timeout_s=0.5):
+                break
+        else:
+            raise AssertionError(f"no answer to step {k} within 3 s")
+        cmd = self.answer(k)
+        assert cmd is None or cmd.header.stamp_ns != t
+        self.t_ns += PERIOD_NS
 
     def advance_at_rest(self) -> None:
         """Simulate one period without an answer, as the simulator does after its timeout."""
@@ -150,13 +196,9 @@ def test_lockstep_idle_then_follow_to_reached_then_failed_plan(
 ) -> None:
     with Node("ctltest", runtime) as node:
         sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
-        # The world's first period, with no path yet: the controller holds its answer (the
-        # world waits for the planner's first answer, so a mission's path takes effect at the
-        # same simulated instant in every run); the simulator moves on at rest after its
-        # start timeout.
-        with pytest.raises(AssertionError, match="no command answered"):
-            sim.step()
-        sim.advance_at_rest()
+        # The first step: the controller's timers start on the simulator's clock then, so it
+        # answers without a command of this instant (its first tick is one period later).
+        sim.first_step()
         for _ in range(5):  # idle after that: every period is answered, with zero
             cmd = sim.step()
             assert (cmd.vx, cmd.vy, cmd.wz) == (0.0, 0.0, 0.0)
@@ -227,21 +269,26 @@ def test_gate_stops_before_a_lethal_wall(
         assert sim.pose.x > 1.5  # it walked up to the wall before stopping
 
 
-def test_answer_is_resent_while_the_clock_stands_still(
+def test_a_repeated_step_gets_the_same_answer_again(
     controller: subprocess.Popen[bytes], runtime: RuntimeConfig
 ) -> None:
-    # A simulator whose subscription was not yet known when the controller answered would
-    # otherwise wait for ever: the controller repeats its answer while the clock is stopped.
+    # A simulator whose subscription was not yet known when the controller answered resends
+    # the step: the controller answers it again, without a new command or a second tick.
     with Node("ctltest4", runtime) as node:
         sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
         sim.t_ns = T0_NS + 10_800 * 10**9
         sim.step()
         t = sim.t_ns
-        sim.step()  # answered for t; the clock now stands at t
-        sim.cmds.clear()  # as if that answer had been lost
-        assert node.spin(until=lambda: sim.answer(t) is not None, timeout_s=2.0), (
-            "the answer was not resent"
-        )
+        sim.step()  # answered
+        k = (t - T0_NS) // PERIOD_NS
+        first = sim.acks.pop(k)  # as if that answer had been lost
+        n_cmds = len(sim.cmds)
+        sim.send_step(k, t)
+        assert node.spin(until=lambda: k in sim.acks, timeout_s=2.0), "no second answer"
+        again = sim.acks[k]
+        assert (again.step, again.outputs) == (first.step, first.outputs)
+        node.spin(timeout_s=0.2)
+        assert len(sim.cmds) == n_cmds  # no new command for a step already answered
 
 
 def test_goal_heading_from_the_nav_goal_is_reached(
@@ -275,6 +322,7 @@ def test_holds_while_the_mapper_is_down_or_its_map_is_old() -> None:
             with Node("ctltest6", support.runtime_for(endpoint)) as node:
                 wait_alive(node, proc)
                 sim = Lockstep(node, Pose(0.0, 0.0, 0.0))
+                sim.first_step()  # a fresh controller: its timers start on this step
 
                 def fresh_map() -> None:
                     sim.cost_pub.put(

@@ -20,6 +20,9 @@ from proto.messages import (
     Diagnostics,
     Header,
     LaserScan,
+    LockstepAck,
+    LockstepStatus,
+    LockstepStep,
     Odometry,
     PointCloud,
     PositionGoal,
@@ -190,6 +193,66 @@ def test_goto_walks_to_the_target_and_reports_reached_with_the_3d_lidar_and_dept
             assert math.hypot(p.x - 6.0, p.y - 0.9) < 0.2
 
 
+class _Participant:
+    """A lockstep participant by hand, over the real bus: answers each `LockstepStep` with a
+    command that depends only on the step, and its acknowledgement releasing it."""
+
+    def __init__(self, node: Node, name: str, delays: dict[int, float]) -> None:
+        self.node, self.name, self.delays = node, name, delays
+        self.cmd_pub = node.publisher(keys.CMD_VEL, express=True)
+        self.ack_pub = node.publisher(keys.ack(name), express=True)
+        self.acks: dict[int, LockstepAck] = {}
+        self.answer_until: int | None = None  # stop answering after this step (a dead one)
+        self.warmup_s = 0.0  # before answering the join: wall-stamped commands
+        self.t0 = time.monotonic()
+        node.subscribe(keys.STEP, self.on_step, mode="queue")
+        node.every(0.05, self.tick, wall=True)
+
+    def tick(self, now_ns: int) -> None:
+        if time.monotonic() - self.t0 < self.warmup_s:  # not yet following the simulator
+            self.cmd_pub.put(VelocityCommand(header=Header(stamp_ns=time.time_ns()), vx=0.3))
+
+    def on_step(self, step: LockstepStep, key: str) -> None:
+        k = step.step
+        if k in self.acks:
+            self.ack_pub.put(self.acks[k])
+            return
+        if self.answer_until is not None and k > self.answer_until:
+            return
+        if k == -1 and time.monotonic() - self.t0 < self.warmup_s:
+            return  # still starting: the simulator resends the join
+        if k in self.delays:
+            time.sleep(self.delays[k])  # a loaded machine
+        if k >= 0:
+            self.cmd_pub.put(
+                VelocityCommand(
+                    header=Header(stamp_ns=step.header.stamp_ns, frame_id="base"),
+                    vx=0.8,
+                    vy=0.2 * math.sin(k / 7),
+                    wz=0.6 * math.cos(k / 11),
+                )
+            )
+        ack = LockstepAck(
+            header=Header(stamp_ns=step.header.stamp_ns),
+            step=k,
+            participant=self.name,
+            outputs=self.node.outputs(),
+        )
+        self.acks[k] = ack
+        self.ack_pub.put(ack)
+
+
+def _lockstep_args(name: str, timeout_s: float) -> tuple[str, ...]:
+    return (
+        "--mode",
+        "lockstep",
+        "--set",
+        f'lockstep_participants=["{name}"]',
+        "--set",
+        f"lockstep_timeouts={{{name} = {timeout_s}}}",
+    )
+
+
 def _lockstep_run(
     endpoint: str,
     robot: str,
@@ -198,81 +261,32 @@ def _lockstep_run(
     warmup_s: float = 0.0,
     walker: str = "cylinder",
 ) -> tuple[list[tuple[Any, ...]], list[bytes]]:
-    """Drive a lockstep sim: answer each Clock with a command that depends only on its step;
-    sleep `delays[step]` wall seconds before answering some of them (a loaded machine). For
-    the first `warmup_s` wall seconds, send wall-stamped commands instead (a controller that
-    does not follow the simulator's clock yet)."""
+    """Drive a lockstep sim with a participant whose commands depend only on the step; it
+    sleeps `delays[step]` wall seconds before answering some steps (a loaded machine) and,
+    for the first `warmup_s`, sends wall-stamped commands and does not join yet."""
     rt = runtime_for(endpoint, robot=robot)
     with Node("probe", rt) as node:
         probe = Probe(node)
-        cmd_pub = node.publisher(keys.CMD_VEL, express=True)
-        first_clock: list[float] = []
-        pending: list[Clock] = []
-
-        def warming() -> bool:
-            return warmup_s > 0 and (
-                not first_clock or time.monotonic() - first_clock[0] < warmup_s
-            )
-
-        def answer(clock: Clock) -> None:
-            k = clock.step
-            if k in delays:
-                time.sleep(delays[k])
-            cmd_pub.put(
-                VelocityCommand(
-                    header=Header(stamp_ns=clock.header.stamp_ns, frame_id="base"),
-                    vx=0.8,
-                    vy=0.2 * math.sin(k / 7),
-                    wz=0.6 * math.cos(k / 11),
-                )
-            )
-
-        def on_clock(clock: Clock, key: str) -> None:
-            if not first_clock:
-                first_clock.append(time.monotonic())
-            pending.append(clock)
-            if not warming():
-                while pending:
-                    answer(pending.pop(0))
-
-        def tick(now_ns: int) -> None:
-            if warming():  # commands on the wall clock, from before the simulator starts
-                cmd_pub.put(VelocityCommand(header=Header(stamp_ns=time.time_ns()), vx=0.3))
-            else:
-                while pending:
-                    answer(pending.pop(0))
-
-        node.every(0.05, tick, wall=True)
-        node.subscribe(keys.CLOCK, on_clock, mode="queue")
+        part = _Participant(node, "probe", delays)
+        part.warmup_s = warmup_s
         end = T0_NS + periods * 50_000_000
+        args = _lockstep_args("probe", 2.0)
         with sim_process(
-            endpoint,
-            robot,
-            "--world",
-            "office",
-            "--mode",
-            "lockstep",
-            "--set",
-            "lockstep_timeout_s=2.0",
-            "--set",
-            f'walker="{walker}"',
+            endpoint, robot, "--world", "office", *args, "--set", f'walker="{walker}"'
         ):
             probe.spin_until(
                 lambda: bool(probe.poses) and probe.poses[-1].header.stamp_ns >= end,
                 60,
                 f"{periods} lockstep periods",
             )
-        # One pose per stamp: until its first answer the simulator resends the first
-        # period's pose (the same reading) every lockstep_resend_s.
-        by_stamp = {
-            p.header.stamp_ns: (p.header.stamp_ns, p.x, p.y, p.yaw, p.vx, p.vy, p.wz)
+        poses = [
+            (p.header.stamp_ns, p.x, p.y, p.yaw, p.vx, p.vy, p.wz)
             for p in probe.poses
             if p.header.stamp_ns <= end
-        }
-        poses = [by_stamp[t] for t in sorted(by_stamp)]
+        ]
         scans = [s.ranges.data for s in probe.scans if s.header.stamp_ns < end]
-        missed = max((d.values.get("lockstep_missed", 0.0) for d in probe.diag), default=0.0)
-        assert missed == 0.0
+        failed = max((d.values.get("lockstep_failed", 0.0) for d in probe.diag), default=0.0)
+        assert failed == 0.0
         return poses, scans
 
 
@@ -280,8 +294,8 @@ def _lockstep_run(
 def test_lockstep_runs_are_bit_for_bit_repeatable(router_endpoint: str, walker: str) -> None:
     periods = 80  # 4 s of simulated time
     poses_a, scans_a = _lockstep_run(router_endpoint, f"ls_a_{walker}", periods, {}, walker=walker)
-    # Run b answers late several times, and its "controller" starts on the wall clock for
-    # longer than the 2 s lockstep timeout: neither may change a single bit.
+    # Run b answers late several times, and its participant sends wall-stamped commands and
+    # joins late (2.5 s, past its 2 s timeout): neither may change a single bit.
     poses_b, scans_b = _lockstep_run(
         router_endpoint,
         f"ls_b_{walker}",
@@ -290,7 +304,7 @@ def test_lockstep_runs_are_bit_for_bit_repeatable(router_endpoint: str, walker: 
         warmup_s=2.5,
         walker=walker,
     )
-    assert len(poses_a) == periods * 5 + 1  # 100 Hz poses, from t = 0
+    assert len(poses_a) == periods * 5 + 1  # 100 Hz poses, from t = 0, each sent once
     assert [p[0] for p in poses_a] == [T0_NS + k * 10_000_000 for k in range(periods * 5 + 1)]
     assert poses_a == poses_b  # exact floats
     assert scans_a == scans_b
@@ -298,42 +312,39 @@ def test_lockstep_runs_are_bit_for_bit_repeatable(router_endpoint: str, walker: 
     assert travelled > 1.0  # the commands really moved the robot
 
 
-def test_lockstep_counts_missed_deadlines_and_advances_at_rest(router_endpoint: str) -> None:
+def test_a_silent_participant_is_named_the_world_waits_and_it_rejoins(
+    router_endpoint: str,
+) -> None:
     rt = runtime_for(router_endpoint, robot="ls_m")
     with Node("probe", rt) as node:
         probe = Probe(node)
-        cmd_pub = node.publisher(keys.CMD_VEL, express=True)
-
-        def answer(clock: Clock, key: str) -> None:
-            # Ten good answers; then commands stamped on a foreign (wall) clock, which must
-            # not count as any period's answer.
-            stamp = clock.header.stamp_ns if clock.step < 10 else time.time_ns()
-            cmd_pub.put(VelocityCommand(header=Header(stamp_ns=stamp, frame_id="base"), vx=0.5))
-
-        node.subscribe(keys.CLOCK, answer, mode="queue")
+        statuses: list[LockstepStatus] = []
+        node.subscribe(keys.LOCKSTEP, lambda m, k: statuses.append(m), mode="queue")
+        part = _Participant(node, "probe", {})
+        part.answer_until = 10  # then silent, as a participant that has died
         with sim_process(
-            router_endpoint,
-            "ls_m",
-            "--world",
-            "office",
-            "--mode",
-            "lockstep",
-            "--set",
-            "lockstep_timeout_s=0.1",
+            router_endpoint, "ls_m", "--world", "office", *_lockstep_args("probe", 1.0)
         ) as proc:
-            probe.spin_until(
-                lambda: any(d.values.get("lockstep_missed", 0.0) >= 16 for d in probe.diag),
-                30,
-                "missed deadlines in diagnostics",
-            )
+            probe.spin_until(lambda: any(s.failed for s in statuses), 20, "a named failure")
+            t_failed = time.monotonic()
+            failed = next(s for s in statuses if s.failed)
+            assert failed.failed == ("probe",) and failed.step == 11
+            assert "'probe'" in failed.message and "step 11" in failed.message
+            assert "1.0 s timeout" in failed.message
             t_sim = probe.clocks[-1].header.stamp_ns
-            assert t_sim > T0_NS + 10 * 50_000_000  # time goes on without the controller
-            # ... and comes to rest: each missed period runs with a zero command (the gait's
-            # 0.5 s ramp down, the steps to a stand, settling between the feet).
-            probe.spin_until(lambda: abs(probe.poses[-1].vx) < 0.01, 60, "the robot at rest")
-            assert probe.poses[-1].header.stamp_ns < T0_NS + 10 * 50_000_000 + 4_000_000_000
+            assert t_sim == T0_NS + 11 * 50_000_000  # the world waits at the silent step
+            node.spin(timeout_s=1.0)
+            assert probe.clocks[-1].header.stamp_ns == t_sim
+            part.answer_until = None  # back (a restarted participant answers the same way)
+            probe.spin_until(
+                lambda: probe.clocks[-1].header.stamp_ns > t_sim + 1_000_000_000,
+                20,
+                "the world going on after the participant rejoined",
+            )
+            assert any("is back" in s.message and not s.failed for s in statuses)
+            assert time.monotonic() - t_failed < 20
         out = proc.stdout.read().decode() if proc.stdout else ""
-        assert "missed deadline" in out
+        assert "did not acknowledge step 11" in out
 
 
 def test_a_bad_world_file_exits_2_naming_file_and_line(

@@ -63,6 +63,7 @@ def test_the_security_profile_gives_publish_rights_as_declared() -> None:
         assert _publish_roles(acl, key) == want, f"{key}: the ACL disagrees with proto.keys"
     # Diagnostics and liveliness of any service are open to every member.
     assert _publish_roles(acl, keys.diagnostics("mapper").key("r1")) == {"any member"}
+    assert _publish_roles(acl, keys.ack("planner").key("r1")) == {"any member"}
     # Every declared node's role exists in the profile (a certificate per role).
     for role in {n.security_role() for n in graph.NODES}:
         assert (REPO_ROOT / "deploy" / "secure" / f"client-{role}.json5").exists(), role
