@@ -75,9 +75,10 @@ NODES: Final[tuple[NodeSpec, ...]] = (
         "map files and sensors -> occupancy, heights, cost grid, circles",
         publishes=(keys.GRID, keys.COSTMAP, keys.CIRCLES, keys.HEIGHT),
         reads=(keys.SCAN, keys.CLOUD, keys.DEPTH, keys.GRID),  # its own last map on restart
-        # A depth cloud into the voxel grid and a map publish take a fraction of a second;
-        # under heavy load several times that.
-        lockstep_timeout_s=10.0,
+        # A step takes a fraction of a second (a depth cloud, a map publish), but a killed
+        # mapper's restart (start-up, the map restored from the bus) must fit: then the run
+        # goes on as if nothing happened.
+        lockstep_timeout_s=20.0,
     ),
     NodeSpec(
         "planner",
@@ -85,14 +86,14 @@ NODES: Final[tuple[NodeSpec, ...]] = (
         publishes=(keys.PATH, keys.GOAL_STATUS),
         reads=(keys.POSE, keys.COSTMAP, keys.CIRCLES, keys.GOAL, keys.CONTROLLER_STATUS),
         serves=(keys.PLAN,),
-        lockstep_timeout_s=10.0,  # a sampling plan has a budget of its own (0.5 s by default)
+        lockstep_timeout_s=20.0,  # as the mapper's: a restart (compiled planners load) fits
     ),
     NodeSpec(
         "controller",
         "path following behind a safety gate",
         publishes=(keys.CMD_VEL, keys.CONTROLLER_STATUS),
         reads=(keys.POSE, keys.PATH, keys.GOAL_STATUS, keys.COSTMAP, keys.GOAL),
-        lockstep_timeout_s=5.0,
+        lockstep_timeout_s=10.0,  # a restart fits
     ),
     NodeSpec("recorder", "every sample under footpath/** -> MCAP", reads_everything=True),
     NodeSpec(

@@ -23,7 +23,7 @@ import json
 import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -154,6 +154,7 @@ def run_mission(
     convert_rrd: bool = True,
     during: Callable[[Stack], object] | None = None,
     stop_on_collision: bool = False,
+    settings: Mapping[str, Sequence[str]] | None = None,
 ) -> MissionReport:
     """Run one mission and return its report (never raises for a failed mission).
 
@@ -161,7 +162,8 @@ def run_mission(
     of watching on to the goal or the timeout.
 
     `during(stack)`, if given, runs in a thread from the moment the goal is sent (fault
-    injection in tests); the mission waits for it before stopping the stack.
+    injection in tests); the mission waits for it before stopping the stack. `settings` adds
+    `--set` values per process (`{"sim": ["lockstep_timeouts={planner = 2.0}"]}`).
     """
     stack = load_stack(stack_path)
     stack = launch.on_free_port(stack)
@@ -182,6 +184,8 @@ def run_mission(
         # taken in at the first period of every run.
         joining=("mission",),
     )
+    for name, values in (settings or {}).items():
+        overrides.setdefault(name, []).extend(values)
     report = MissionReport(
         success=False,
         reason="",

@@ -1,7 +1,8 @@
 """Faults on purpose during lockstep missions: bad samples on every key, and kill -9 of services.
 
-Both tests run a whole mission under supervisord while something hostile happens beside it, and
-require the mission to succeed anyway with no contact events.
+The tests run a whole mission under supervisord while something hostile happens beside it, and
+require the mission to succeed anyway with no contact events, except where a lockstep
+participant stays away past its timeout: then the mission must fail, naming it.
 """
 
 from __future__ import annotations
@@ -17,7 +18,14 @@ import numpy as np
 import pytest
 
 from proto import keys
-from proto.messages import ControllerStatus, Diagnostics, GoalStatus, Odometry, PositionGoal
+from proto.messages import (
+    ControllerStatus,
+    Diagnostics,
+    GoalStatus,
+    LockstepStatus,
+    Odometry,
+    PositionGoal,
+)
 from proto.messages import Path as PathMsg
 from services.recorder.reader import iter_records
 from services.runtime.node import Node
@@ -184,8 +192,8 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
     )
     assert lost_tail_s <= 1.0
     assert len(second) > 0
-    # While the controller was down (lockstep), the simulator advanced only on missed
-    # deadlines, with zero velocity: the robot barely moved until the new controller answered.
+    # While the controller was down (lockstep), the world waited for it at the step it had not
+    # answered: the robot barely moved until the new controller answered.
     t_kill_ctl, t_back_ctl = dict(kills)["controller"], restarted["controller"]
     down = [(msg.x, msg.y) for lt, msg in first if t_kill_ctl <= lt <= t_back_ctl]
     moved = float(np.hypot(*(np.array(down[-1]) - np.array(down[0])))) if len(down) > 1 else 0.0
@@ -311,3 +319,66 @@ def test_a_refused_goal_leaves_the_plan_that_a_restarted_controller_resumes(
     # The latched path never held the refusal.
     paths = [m for _, _, _, m in iter_records(report.mcap, include=[keys.PATH.key()])]
     assert paths and all(isinstance(p, PathMsg) and p.goal_id != "into-the-wall" for p in paths)
+
+
+def test_a_participant_gone_past_its_timeout_fails_the_mission_and_rejoins(
+    tmp_path: Path,
+) -> None:
+    """Lockstep: the planner hangs (SIGSTOP, so the supervisor does not restart it) past its
+    2 s timeout; the mission fails naming it, with no hang; killed, it is restarted by the
+    supervisor and rejoins the barrier, and the world goes on."""
+    seen: dict[str, Any] = {}
+
+    def hang_then_kill(stack: Stack) -> None:
+        statuses: list[LockstepStatus] = []
+        clock: dict[str, int] = {"t": 0}
+        state = {"s": ""}
+        with Node("faults", stack.runtime()) as node:
+            node.subscribe(keys.LOCKSTEP, lambda m, k: statuses.append(m), mode="queue")
+            node.subscribe(keys.POSE, lambda m, k: clock.update(t=m.header.stamp_ns))
+            node.subscribe(
+                keys.CONTROLLER_STATUS, lambda m, k: state.update(s=m.state), mode="latest"
+            )
+            assert node.spin(until=lambda: state["s"] == "following", timeout_s=180)
+            pid = stack.pid_of("planner")
+            os.kill(pid, signal.SIGSTOP)
+            t_stop = time.monotonic()
+            assert node.spin(until=lambda: any(s.failed for s in statuses), timeout_s=30)
+            seen["named_after_s"] = time.monotonic() - t_stop
+            seen["failure"] = next(s for s in statuses if s.failed)
+            t_held = clock["t"]
+            node.spin(timeout_s=1.0)
+            seen["clock_moved_while_failed"] = clock["t"] - t_held
+            os.kill(pid, signal.SIGKILL)
+            wait_for(
+                lambda: stack.pid_of("planner") not in (0, pid) and "planner" in stack.alive(),
+                60,
+                "the planner to restart",
+            )
+            assert node.spin(
+                until=lambda: any("is back" in s.message for s in statuses), timeout_s=60
+            ), [s.message for s in statuses]
+            t_back = clock["t"]
+            assert node.spin(until=lambda: clock["t"] > t_back + 500_000_000, timeout_s=60)
+            seen["rejoined"] = statuses[-1]
+
+    report = run_mission(
+        "office",
+        None,
+        map_mode="static",
+        lockstep=True,
+        timeout_s=300,
+        run_dir=tmp_path,
+        convert_rrd=False,
+        during=hang_then_kill,
+        settings={"sim": ["lockstep_timeouts={planner = 2.0}"]},
+    )
+    failure = seen["failure"]
+    assert failure.failed == ("planner",), failure
+    assert "'planner'" in failure.message and "2.0 s timeout" in failure.message
+    assert 2.0 <= seen["named_after_s"] < 10.0  # within its timeout, give or take a step
+    assert seen["clock_moved_while_failed"] == 0  # the world waited for it
+    assert not report.success
+    assert report.reason.startswith("lockstep: lockstep participant 'planner'"), report.reason
+    assert report.contacts == 0
+    assert seen["rejoined"].failed == (), seen["rejoined"]

@@ -250,14 +250,19 @@ def _trajectory(mcap: str) -> list[tuple[int, float, float, float, float, float,
     return [poses[t] for t in sorted(poses)]
 
 
-def test_a_lockstep_mission_repeats_to_the_bit_on_a_loaded_machine(tmp_path: Path) -> None:
-    # The same static-map A* mission twice, the second with two CPU burners beside the
-    # stack: lockstep keeps wall-clock latency (planning, a slow process) out of simulated
-    # time, so the walked trajectory is the same to the last bit.
-    a = lockstep_mission("office", None, tmp_path / "a", planner="astar", map_mode="static")
+@pytest.mark.parametrize("map_mode", ["live", "static"])
+def test_a_lockstep_mission_repeats_to_the_bit_on_a_loaded_machine(
+    tmp_path: Path, map_mode: str
+) -> None:
+    # The same A* mission twice, the second with two CPU burners beside the stack: the
+    # lockstep barrier keeps wall-clock latency (mapping, planning, a slow process) out of
+    # simulated time, so the walked trajectory is the same to the last bit. With the live map
+    # the mapper and planner are participants too: every scan is integrated, every map
+    # published and every replan answered at the same step of both runs.
+    a = lockstep_mission("office", None, tmp_path / "a", planner="astar", map_mode=map_mode)
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
-        b = lockstep_mission("office", None, tmp_path / "b", planner="astar", map_mode="static")
+        b = lockstep_mission("office", None, tmp_path / "b", planner="astar", map_mode=map_mode)
     finally:
         for p in burners:
             p.kill()
