@@ -43,6 +43,12 @@ def text() -> str:
             f"{s['key']:<34} {s['request'] + '->' + s['reply']:<50} "
             f"served by {','.join(s['served_by'])}"
         )
+    steps = [
+        f"{n['name']} ({n['lockstep_timeout_s']:g} s)"
+        for n in d["nodes"]
+        if n["lockstep_timeout_s"]
+    ]
+    rows.append(f"lockstep participants (timeout): {', '.join(steps)}")
     return "\n".join(rows) + "\n"
 
 

@@ -19,7 +19,6 @@ import pytest
 
 from proto import keys
 from proto.messages import (
-    ControllerStatus,
     Diagnostics,
     GoalStatus,
     LockstepStatus,
@@ -105,8 +104,7 @@ def test_bad_samples_on_every_subscribed_key_leave_every_service_running(tmp_pat
 
 def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) -> None:
     # Live mapping: a restarted mapper takes up the last map from the router's store, and
-    # while it is down the controller holds the robot (`hold_without`), so the robot never
-    # walks on a map that has stopped following the world.
+    # while a participant is down the lockstep world waits for it.
     kills: list[tuple[str, int]] = []
     restarted: dict[str, int] = {}
 
@@ -162,25 +160,17 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
         if isinstance(m, Diagnostics)
     ]
     assert max(restored) > 1000, "the restarted mapper did not restore the map from the bus"
-    # While the mapper was down the controller said so and held the robot: it braked to a
-    # stop (walking at most 0.5 m/s, braking at 1 m/s²: 0.125 m) and stood until it was back.
-    waiting = [
-        pt
-        for f in files
-        for _, _, pt, m in iter_records(f, ["footpath/*/controller/status"])
-        if isinstance(m, ControllerStatus) and m.message.startswith("waiting for mapper")
-    ]
-    assert waiting, "the controller never held the robot for the mapper"
-    t0, t1 = min(waiting), max(waiting)
-    held = [msg for f in files for _, msg in poses_in(f) if t0 <= msg.header.stamp_ns <= t1]
-    held_m = float(np.hypot(held[-1].x - held[0].x, held[-1].y - held[0].y))
+    # While the mapper was down the world waited for it (a lockstep participant): simulated
+    # time stood still at the step it had not answered, so the robot never walked on a map
+    # that had stopped following the world (in real time `hold_without` stops the robot).
+    t_kill_map, t_back_map = dict(kills)["mapper"], restarted["mapper"]
+    down_map = [msg for lt, msg in poses_in(files[0]) if t_kill_map <= lt <= t_back_map]
+    span_s = (down_map[-1].header.stamp_ns - down_map[0].header.stamp_ns) / 1e9 if down_map else 0
     print(
-        f"\nmapper down: held {(t1 - t0) / 1e9:.2f} s (stack time), the robot moved "
-        f"{held_m:.3f} m and ended at {abs(held[-1].vx):.3f} m/s; restored "
-        f"{max(restored):.0f} cells"
+        f"\nmapper down {(t_back_map - t_kill_map) / 1e9:.1f} s wall: simulated time went on "
+        f"{span_s:.2f} s; restored {max(restored):.0f} cells"
     )
-    assert held_m < 0.25
-    assert min(abs(m.vx) for m in held) < 0.02
+    assert span_s <= 0.1  # the step under way when it was killed, at most
     first = poses_in(files[0])
     second = poses_in(files[1])
     t_kill_recorder = dict(kills)["recorder"]
