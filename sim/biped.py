@@ -56,6 +56,8 @@ from typing import Annotated, Literal, NamedTuple
 
 import msgspec
 
+from proto.robot import DIGIT, RobotSpec
+
 Side = Literal["left", "right"]
 Mode = Literal["standing", "starting", "walking"]
 Pos = Annotated[float, msgspec.Meta(gt=0.0)]
@@ -63,14 +65,14 @@ NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 
 
 class BipedConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Digit-like gait parameters (SI units)."""
+    """Digit-like gait parameters (SI units); the body's mass, soles and acceleration limits are
+    the robot's (`proto.robot.RobotSpec`, given to `Biped`)."""
 
-    mass_kg: Pos = 48.0
     com_height_m: Pos = 0.95  # pelvis / CoM height H, constant
     gravity_mps2: Pos = 9.81
     step_period_s: Pos = 0.4  # single-support duration T
     step_width_m: Pos = 0.28  # nominal lateral distance between the feet's centres
-    step_width_min_m: Pos = 0.14  # the feet never come closer (or cross): soles are 0.1 m wide
+    step_width_min_m: Pos = 0.14  # the feet never come closer (or cross): wider than a sole
     step_width_max_m: Pos = 0.5
     step_length_max_m: Pos = 0.45  # forward reach of a step from the stance foot
     step_length_back_m: Pos = 0.35  # backward reach
@@ -80,10 +82,6 @@ class BipedConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     turn_accel_max_mps2: Pos = 0.35
     side_speed_max_mps: Pos = 0.25  # side-stepping: the narrow step stays above the min width
     swing_apex_m: NonNeg = 0.1  # swing-foot height at mid-swing
-    sole_length_m: Pos = 0.2
-    sole_width_m: Pos = 0.1
-    accel_mps2: Pos = 1.0  # the gait's speed setpoint ramps at this rate (walking commands)
-    accel_yaw_radps2: Pos = 2.0
     stand_gain_per_s: Pos = 4.0  # capture-point regulator while standing
     stand_margin_m: NonNeg = 0.01  # captured only with the capture point this far inside
     capture_margin_m: NonNeg = 0.015  # a foot lands at least this far outside the capture point
@@ -128,9 +126,16 @@ class Biped:
     """The walker's state and its update; see the module docstring."""
 
     def __init__(
-        self, config: BipedConfig, dt_s: float, x: float = 0.0, y: float = 0.0, yaw: float = 0.0
+        self,
+        config: BipedConfig,
+        dt_s: float,
+        x: float = 0.0,
+        y: float = 0.0,
+        yaw: float = 0.0,
+        robot: RobotSpec = DIGIT,
     ) -> None:
         c = self.config = config
+        self.robot = robot
         self.dt = dt_s
         self.n_step = round(c.step_period_s / dt_s)
         if self.n_step < 2 or abs(self.n_step * dt_s - c.step_period_s) > 1e-9:
@@ -140,7 +145,7 @@ class Biped:
         self.T = self.n_step * dt_s
         self.H = c.com_height_m
         self.w = math.sqrt(c.gravity_mps2 / c.com_height_m)
-        self.mHw = c.mass_kg * c.com_height_m * self.w
+        self.mHw = robot.mass_kg * c.com_height_m * self.w
         w = self.w
         self._ch_dt, self._sh_dt = math.cosh(w * dt_s), math.sinh(w * dt_s)
         self._chT, self._shT = math.cosh(w * self.T), math.sinh(w * self.T)
@@ -286,15 +291,15 @@ class Biped:
     def support_box(self) -> tuple[float, float, float, float, float]:
         """The standing support region: centre x, y, heading, forward and lateral half sizes
         (m): a rectangle inside the convex hull of both soles."""
-        c = self.config
         lf, rf = self.feet["left"], self.feet["right"]
         mx, my = (lf.x + rf.x) / 2, (lf.y + rf.y) / 2
         h = math.atan2(math.sin(lf.yaw) + math.sin(rf.yaw), math.cos(lf.yaw) + math.cos(rf.yaw))
         co, s = math.cos(h), math.sin(h)
         dx, dy = lf.x - rf.x, lf.y - rf.y
         dfwd, dlat = co * dx + s * dy, -s * dx + co * dy
-        half_f = max(0.0, c.sole_length_m / 2 - abs(dfwd) / 2)
-        half_l = abs(dlat) / 2 + c.sole_width_m / 2
+        env = self.robot.envelope
+        half_f = max(0.0, env.sole_length_m / 2 - abs(dfwd) / 2)
+        half_l = abs(dlat) / 2 + env.sole_width_m / 2
         return mx, my, h, half_f, half_l
 
     def _in_support(self, x: float, y: float, margin: float) -> bool:
@@ -313,7 +318,8 @@ class Biped:
         if capture:
             self.sp = (0.0, 0.0, 0.0)
         else:
-            dv, dw = c.accel_mps2 * dt, c.accel_yaw_radps2 * dt
+            r = self.robot
+            dv, dw = r.max_accel_mps2 * dt, r.max_yaw_accel_radps2 * dt
             sx, sy, sw = self.sp
             speed = math.hypot(sx, sy)
             wz_cap = min(c.turn_per_step_max_rad / self.T, c.turn_accel_max_mps2 / max(speed, 1e-9))
@@ -394,12 +400,12 @@ class Biped:
 
     def _start(self) -> None:
         """Gait initiation: pick the first swing foot and put the centre of pressure on it."""
-        c = self.config
         vx, vy, wz = self.sp
         first: Side = "left" if (vy > 1e-6 or (abs(vy) <= 1e-6 and wz > 1e-6)) else "right"
         self.stance = "right" if first == "left" else "left"
         f = self.feet[first]
-        heel = -c.sole_length_m / 2 if vx > 1e-6 else c.sole_length_m / 2 if vx < -1e-6 else 0.0
+        half = self.robot.envelope.sole_length_m / 2
+        heel = -half if vx > 1e-6 else half if vx < -1e-6 else 0.0
         self.px = f.x + math.cos(f.yaw) * heel
         self.py = f.y + math.sin(f.yaw) * heel
         self.mode, self.k = "starting", 0

@@ -20,24 +20,25 @@
   once and the footstep controller brings it to rest in the steps it needs); `watchdog_stop`
   holds the prediction made then.
   `cylinder` is the default until footsteps are planned (see `walker`).
-- `cylinder` (the default): a 1.6 m, 48 kg collision cylinder of 0.25 m radius on
-  planar x/y slides and a yaw hinge driven by velocity servos behind a setpoint ramped at
-  bounded accelerations; the servos push with bounded force, so walls stop the body (contact
-  resolved by MuJoCo). A lateral sway (default 3 cm at 1.5 Hz) is added to the body-frame
-  lateral velocity while walking. Legs and footsteps are not modelled.
+- `cylinder` (the default): a collision cylinder of the robot's footprint radius, height and
+  mass (the `[robot]` table, `proto.robot.RobotSpec`) on planar x/y slides and a yaw hinge
+  driven by velocity servos behind a setpoint ramped at the robot's acceleration limits; the
+  servos push with bounded force, so walls stop the body (contact resolved by MuJoCo). A
+  lateral sway (default 3 cm at 1.5 Hz) is added to the body-frame lateral velocity while
+  walking. Legs and footsteps are not modelled.
 
 Both: commands are body-frame velocities (vx, vy, wz), like Digit's `action-move`, clamped to
-the configured limits; the pose is the pelvis's in `map`; a watchdog (default 0.5 s of
+the robot's limits; the pose is the pelvis's in `map`; a watchdog (default 0.5 s of
 simulated time) zeroes the command when none arrives.
 
-Sensors: the 2D lidar, the 3D lidar (16 channels over ±15°, hitting the floor too) and a
-depth camera looking forward and down at the ground ahead of the feet cast rays against the
-static world with `sim.rays.RayCaster`: the same hits as one full-range `mj_multiRay` call,
-bit for bit, at a fraction of the cost (a compiled kernel running MuJoCo's own ray-geom tests
-on the few obstacles along each beam). Gaussian noise (range noise for the lidars, depth
-noise growing with the square of depth for the camera) comes from a seeded generator, so runs
-repeat bit for bit. The robot's own parts are excluded from every cast, so they never appear
-in its sensors.
+Sensors, at the robot's mounts: the 2D lidar, the 3D lidar (16 channels over ±15°, hitting
+the floor too) and a depth camera looking forward and down at the ground ahead of the feet
+cast rays against the static world with `sim.rays.RayCaster`: the same hits as one full-range
+`mj_multiRay` call, bit for bit, at a fraction of the cost (a compiled kernel running MuJoCo's
+own ray-geom tests on the few obstacles along each beam). Gaussian noise (range noise for the
+lidars, depth noise growing with the square of depth for the camera) comes from a seeded
+generator, so runs repeat bit for bit. The robot's own parts are excluded from every cast, so
+they never appear in its sensors.
 
 Time (`time_ns`) is `start_time_s` plus an integer count of physics steps, so periods never
 drift.
@@ -54,6 +55,7 @@ import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from proto.robot import RobotSpec
 from sim.biped import Biped, BipedConfig, FootPose, Side, StopPrediction
 from sim.rays import RayCaster
 from sim.world import World
@@ -81,40 +83,23 @@ class SimConfigError(ValueError):
 
 
 class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Robot, sensor and integration settings of the core simulator (SI units)."""
+    """Sensor, walker and integration settings of the core simulator (SI units); the robot's
+    body, limits and sensor mounts are `robot` (the `[robot]` table)."""
 
     timestep_s: Pos = 0.01  # physics step (implicit velocity servos and contacts are stable here)
     control_period_s: Pos = 0.05  # one lockstep period (the controller runs at 20 Hz)
     seed: int = 0  # sensor noise generator
     start_time_s: NonNeg = 0.0  # simulated time at the start, a whole number of control periods
     # The robot: the planar cylinder (the default), or a biped on feet. The biped's soles and
-    # shins reach beyond the body's radius, and with the 0.35 m centre margin and velocity
-    # commands alone its legs have struck a door jamb (a mission with a restarted controller):
-    # it becomes the default once footsteps are planned and checked against the map.
+    # shins reach beyond the body's radius, and with the centre margin and velocity commands
+    # alone its legs have struck a door jamb (a mission with a restarted controller): it
+    # becomes the default once footsteps are planned and checked against the map.
     walker: WalkerKind = "cylinder"
     gait: BipedConfig = msgspec.field(default_factory=BipedConfig)  # the stepping walker
-    # Stepping robot's envelope: capsules within the 0.25 m footprint (pelvis and torso across
-    # the body, legs hip to knee to ankle), box soles from the gait's sole size
-    hip_width_m: Pos = 0.2  # between the hip joints
-    shoulder_half_m: Pos = 0.08  # torso capsule's half length across (0.25 m to its side)
-    thigh_length_m: Pos = 0.45
-    shin_length_m: Pos = 0.45
-    leg_radius_m: Pos = 0.06
-    ankle_height_m: Pos = 0.08  # ankle joint above the sole's bottom
-    sole_thickness_m: Pos = 0.04
-    # Body (Digit-sized)
-    mass_kg: Pos = 48.0
-    radius_m: Pos = 0.25  # collision cylinder
-    height_m: Pos = 1.6
+    # The robot: body (cylinder radius, height, mass; the stepping walker's envelope), command
+    # limits and the setpoint's acceleration limits, sensor mounts. Filled from `[robot]`.
+    robot: RobotSpec = msgspec.field(default_factory=RobotSpec)
     friction: NonNeg = 0.05  # sliding friction against obstacles (a walker slides along walls)
-    # Command limits, body frame
-    vx_min: float = -0.5  # m/s
-    vx_max: float = 1.0  # m/s
-    vy_max: NonNeg = 0.3  # m/s, either side
-    wz_max: NonNeg = 0.8  # rad/s, either way
-    # Cylinder: setpoint acceleration limits (how fast the walker changes gait speed)
-    accel_lin_mps2: Pos = 1.0
-    accel_yaw_radps2: Pos = 2.0
     # Velocity servos: tracking time constant and the largest acceleration their force allows
     servo_time_constant_s: Pos = 0.05
     servo_max_accel_mps2: Pos = 4.0
@@ -122,24 +107,20 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     sway_amplitude_m: NonNeg = 0.03
     sway_frequency_hz: Pos = 1.5
     watchdog_s: Pos = 0.5  # simulated seconds without a command -> stop
-    # 2D lidar
-    lidar_height_m: Pos = 0.5  # scan plane above the floor (sees desks and chairs)
+    # 2D lidar (level, at robot.mounts.lidar)
     lidar_beams: Annotated[int, msgspec.Meta(ge=1, le=100_000)] = 360
     lidar_range_min_m: NonNeg = 0.1
     lidar_range_max_m: Pos = 20.0
     lidar_noise_m: NonNeg = 0.01  # Gaussian range noise, standard deviation
-    # 3D lidar (a VLP-16 on Digit's head)
-    cloud_height_m: Pos = 1.45
+    # 3D lidar (a VLP-16 on Digit's head, level, at robot.mounts.cloud)
     cloud_channels: Annotated[int, msgspec.Meta(ge=1, le=256)] = 16
     cloud_fov_deg: NonNeg = 30.0  # vertical, centred on the horizon (±15°)
     cloud_azimuth_step_deg: Pos = 1.0
     cloud_range_max_m: Pos = 20.0
     cloud_noise_m: NonNeg = 0.01
     # Depth camera looking forward and down at the ground ahead of the feet (like the
-    # RealSense on Digit's pelvis): a pinhole camera, depth along its optical axis.
-    depth_height_m: Pos = 1.0  # optical centre above the floor
-    depth_forward_m: float = 0.15  # ahead of the body axis
-    depth_pitch_deg: Annotated[float, msgspec.Meta(ge=0.0, le=90.0)] = 45.0  # down from level
+    # RealSense on Digit's pelvis; robot.mounts.depth): a pinhole camera, depth along its
+    # optical axis.
     depth_hfov_deg: Annotated[float, msgspec.Meta(gt=0.0, lt=170.0)] = 87.0
     depth_vfov_deg: Annotated[float, msgspec.Meta(gt=0.0, lt=170.0)] = 58.0
     depth_width_px: Annotated[int, msgspec.Meta(ge=1, le=4096)] = 64
@@ -232,58 +213,62 @@ def _unique(names: list[str]) -> list[str]:
 
 
 def _sites_xml(c: SimConfig) -> str:
-    return f"""
-      <site name="lidar" pos="0 0 {c.lidar_height_m}"/>
-      <site name="cloud" pos="0 0 {c.cloud_height_m}"/>
-      <site name="depth" pos="{c.depth_forward_m} 0 {c.depth_height_m}"/>"""
+    m = c.robot.mounts
+    return "".join(
+        f"""
+      <site name="{name}" pos="{mount.x_m} {mount.y_m} {mount.z_m}"/>"""
+        for name, mount in (("lidar", m.lidar), ("cloud", m.cloud), ("depth", m.depth))
+    )
 
 
 def _robot_xml(c: SimConfig) -> str:
+    r = c.robot
     if c.walker == "cylinder":
-        half_h = c.height_m / 2
+        half_h = r.height_m / 2
         return f"""
     <body name="robot" pos="0 0 0">
       <joint name="x" type="slide" axis="1 0 0"/>
       <joint name="y" type="slide" axis="0 1 0"/>
       <joint name="yaw" type="hinge" axis="0 0 1"/>
-      <geom name="robot" type="cylinder" size="{c.radius_m} {half_h}" pos="0 0 {half_h}"
-            mass="{c.mass_kg}" group="{GROUP_ROBOT}" friction="{c.friction} 0.005 0.0001"/>
+      <geom name="robot" type="cylinder" size="{r.footprint_radius_m} {half_h}" pos="0 0 {half_h}"
+            mass="{r.mass_kg}" group="{GROUP_ROBOT}" friction="{c.friction} 0.005 0.0001"/>
       {_sites_xml(c)}
     </body>"""
     # Stepping: kinematic parts, each on a free joint posed from the biped model. They collide
     # with obstacles (contype 1 meets the obstacles' conaffinity 1) but not with each other
     # nor with the floor (conaffinity 0, and the floor has contype 0).
-    g = c.gait
-    H = g.com_height_m
-    top = c.height_m - 0.3  # shoulder line: the torso spans 0.17 m above and below it
+    e = r.envelope
+    H = c.gait.com_height_m
+    top = r.height_m - e.shoulder_below_top_m  # shoulder line: the torso capsule's axis
     robot = f'group="{GROUP_ROBOT}" contype="1" conaffinity="0" mass="1"'
     leg = ""
     for side in ("left", "right"):
-        for part, length in (("thigh", c.thigh_length_m), ("shin", c.shin_length_m)):
+        for part, length in (("thigh", e.thigh_length_m), ("shin", e.shin_length_m)):
             leg += f"""
     <body name="{side}_{part}"><freejoint/>
-      <geom name="{side}_{part}" type="capsule" size="{c.leg_radius_m} {length / 2}" {robot}/>
+      <geom name="{side}_{part}" type="capsule" size="{e.leg_radius_m} {length / 2}" {robot}/>
     </body>"""
         leg += f"""
     <body name="{side}_foot"><freejoint/>
       <geom name="{side}_foot" type="box" {robot}
-            size="{g.sole_length_m / 2} {g.sole_width_m / 2} {c.sole_thickness_m / 2}"/>
+            size="{e.sole_length_m / 2} {e.sole_width_m / 2} {e.sole_thickness_m / 2}"/>
     </body>"""
     return f"""
     <body name="robot" pos="0 0 0"><freejoint/>
-      <geom name="pelvis" type="capsule" size="0.12" {robot}
-            fromto="0 {-c.hip_width_m / 2} {H} 0 {c.hip_width_m / 2} {H}"/>
-      <geom name="torso" type="capsule" size="0.17" {robot}
-            fromto="0 {-c.shoulder_half_m} {top} 0 {c.shoulder_half_m} {top}"/>
+      <geom name="pelvis" type="capsule" size="{e.pelvis_radius_m}" {robot}
+            fromto="0 {-e.hip_width_m / 2} {H} 0 {e.hip_width_m / 2} {H}"/>
+      <geom name="torso" type="capsule" size="{e.torso_radius_m}" {robot}
+            fromto="0 {-e.shoulder_half_m} {top} 0 {e.shoulder_half_m} {top}"/>
       {_sites_xml(c)}
     </body>{leg}"""
 
 
 def _actuator_xml(c: SimConfig) -> str:
-    kv_lin = c.mass_kg / c.servo_time_constant_s
-    inertia_z = 0.5 * c.mass_kg * c.radius_m**2
+    r = c.robot
+    kv_lin = r.mass_kg / c.servo_time_constant_s
+    inertia_z = 0.5 * r.mass_kg * r.footprint_radius_m**2
     kv_yaw = inertia_z / (c.servo_time_constant_s / 2.5)  # stiffer: rubbing a wall must not spin it
-    f_lin = c.mass_kg * c.servo_max_accel_mps2
+    f_lin = r.mass_kg * c.servo_max_accel_mps2
     f_yaw = inertia_z * 16.0  # 16 rad/s² of authority; the setpoint ramp is the real limit
     return f"""<actuator>
     <velocity name="vx" joint="x" kv="{kv_lin}" forcelimited="true" forcerange="{-f_lin} {f_lin}"/>
@@ -369,8 +354,13 @@ class Simulator:
             raise SimConfigError(
                 f"start_time_s={c.start_time_s} must be a whole number of control periods"
             )
-        if c.vx_min > c.vx_max:
-            raise SimConfigError(f"vx_min={c.vx_min} is above vx_max={c.vx_max}")
+        mounts = c.robot.mounts
+        for name, mount in (("lidar", mounts.lidar), ("cloud", mounts.cloud)):
+            if mount.pitch_deg != 0.0:  # their beams are cast in the body's level plane
+                raise SimConfigError(
+                    f"robot.mounts.{name}.pitch_deg={mount.pitch_deg}: the simulated {name} "
+                    "is mounted level"
+                )
         self.spec = build_spec(world, c)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
@@ -385,7 +375,7 @@ class Simulator:
         self._quat = np.zeros(4)
         if self.stepping:
             try:
-                self.biped: Biped | None = Biped(c.gait, c.timestep_s, x0, y0, yaw0)
+                self.biped: Biped | None = Biped(c.gait, c.timestep_s, x0, y0, yaw0, c.robot)
             except ValueError as exc:
                 raise SimConfigError(str(exc)) from exc
             m = self.model
@@ -422,8 +412,8 @@ class Simulator:
         self._sway_scale = 0.0  # 0 standing .. 1 walking
         self._rng = np.random.default_rng(c.seed)
         self._watchdog_ns = round(c.watchdog_s * NS_PER_S)
-        self._dv_lin = c.accel_lin_mps2 * c.timestep_s  # largest setpoint change per step
-        self._dv_yaw = c.accel_yaw_radps2 * c.timestep_s
+        self._dv_lin = c.robot.max_accel_mps2 * c.timestep_s  # largest setpoint change per step
+        self._dv_yaw = c.robot.max_yaw_accel_radps2 * c.timestep_s
         self._sway_amp = c.sway_amplitude_m
         self._sway_omega = 2 * math.pi * c.sway_frequency_hz
         self._sway_fade = 2 * c.timestep_s
@@ -459,7 +449,7 @@ class Simulator:
         # scaled so its x component is 1: a hit at distance d along the unit ray has depth
         # d / |ray|, and the point is the ray times its depth.
         self._depth_rays_cam = depth_rays(c)
-        pitch = math.radians(c.depth_pitch_deg)
+        pitch = math.radians(c.robot.mounts.depth.pitch_deg)
         cp, sp = math.cos(pitch), math.sin(pitch)
         tilt = np.array([[cp, 0.0, sp], [0.0, 1.0, 0.0], [-sp, 0.0, cp]])  # Ry(pitch), nose down
         norms = np.linalg.norm(self._depth_rays_cam, axis=1)
@@ -486,11 +476,11 @@ class Simulator:
         return self.time_ns - self._cmd_ns > self._watchdog_ns
 
     def clamp(self, vx: float, vy: float, wz: float) -> tuple[float, float, float]:
-        c = self.config
+        r = self.config.robot
         return (
-            min(max(float(vx), c.vx_min), c.vx_max),
-            min(max(float(vy), -c.vy_max), c.vy_max),
-            min(max(float(wz), -c.wz_max), c.wz_max),
+            min(max(float(vx), -r.max_vx_reverse_mps), r.max_vx_mps),
+            min(max(float(vy), -r.max_vy_mps), r.max_vy_mps),
+            min(max(float(wz), -r.max_wz_radps), r.max_wz_radps),
         )
 
     def set_command(self, vx: float, vy: float, wz: float) -> tuple[float, float, float]:
@@ -599,7 +589,7 @@ class Simulator:
     def _near_obstacle(self) -> bool:
         """Whether some part of the robot could touch an obstacle now: the CoM's distance to
         the nearest obstacle (from the field, less its cell's half-diagonal) against the
-        farthest reach of a part (a sole's corner, or the 0.25 m body)."""
+        farthest reach of a part (a sole's corner, or the body's footprint)."""
         b = self.biped
         assert b is not None
         ox, oy = self._field_origin
@@ -608,9 +598,9 @@ class Simulator:
         f = self._field
         if not (0 <= i < len(f) and 0 <= j < len(f[0])):
             return True  # outside the field: check
-        g = self.config.gait
-        corner = math.hypot(g.sole_length_m, g.sole_width_m) / 2
-        reach = 0.25
+        r = self.config.robot
+        corner = math.hypot(r.envelope.sole_length_m, r.envelope.sole_width_m) / 2
+        reach = r.footprint_radius_m
         for foot in b.feet.values():
             reach = max(reach, math.hypot(foot.x - b.cx, foot.y - b.cy) + corner)
         t = b.target
@@ -650,11 +640,12 @@ class Simulator:
         yaw = b.yaw
         self._set_free("robot", b.cx, b.cy, 0.0, math.cos(yaw / 2), (0.0, 0.0, math.sin(yaw / 2)))
         cy_, sy_ = math.cos(yaw), math.sin(yaw)
-        hip_z = c.gait.com_height_m - 0.05
-        l1, l2 = c.thigh_length_m, c.shin_length_m
+        e = c.robot.envelope
+        hip_z = c.gait.com_height_m - e.hip_below_com_m
+        l1, l2 = e.thigh_length_m, e.shin_length_m
         for side, foot in b.foot_poses().items():
             sign = 1.0 if side == "left" else -1.0
-            fz = foot.z + c.sole_thickness_m / 2
+            fz = foot.z + e.sole_thickness_m / 2
             self._set_free(
                 f"{side}_foot",
                 foot.x,
@@ -663,9 +654,9 @@ class Simulator:
                 math.cos(foot.yaw / 2),
                 (0.0, 0.0, math.sin(foot.yaw / 2)),
             )
-            half = sign * c.hip_width_m / 2
+            half = sign * e.hip_width_m / 2
             hip = (b.cx - sy_ * half, b.cy + cy_ * half, hip_z)
-            ankle = (foot.x, foot.y, foot.z + c.ankle_height_m)
+            ankle = (foot.x, foot.y, foot.z + e.ankle_height_m)
             knee = _knee(hip, ankle, l1, l2, math.cos(foot.yaw), math.sin(foot.yaw))
             self._segment(f"{side}_thigh", hip, knee)
             self._segment(f"{side}_shin", knee, ankle)
@@ -725,7 +716,7 @@ class Simulator:
         p = self.pose()
         # The cylinder's setpoint ramps down at the acceleration limit: v^2 / 2a along v.
         speed = math.hypot(p.vx, p.vy)
-        dist = speed * speed / (2 * self.config.accel_lin_mps2)
+        dist = speed * speed / (2 * self.config.robot.max_accel_mps2)
         c, s = math.cos(p.yaw), math.sin(p.yaw)
         ux, uy = (
             ((c * p.vx - s * p.vy) / speed, (s * p.vx + c * p.vy) / speed)
@@ -745,8 +736,8 @@ class Simulator:
         +inf for the cylinder, which has no feet)."""
         if self.biped is None:
             return math.inf
-        g = self.config.gait
-        hl, hw = g.sole_length_m / 2, g.sole_width_m / 2
+        e = self.config.robot.envelope
+        hl, hw = e.sole_length_m / 2, e.sole_width_m / 2
         pts = []
         for f in self.biped.foot_poses().values():
             c, s = math.cos(f.yaw), math.sin(f.yaw)
@@ -806,7 +797,7 @@ class Simulator:
             float(p[1]),
             float(p[2]),
             0.0,
-            math.radians(self.config.depth_pitch_deg),
+            math.radians(self.config.robot.mounts.depth.pitch_deg),
             self.pose().yaw,
         )
 

@@ -317,7 +317,7 @@ class SimNode:
         """Stepping walker: count and log touchdowns and the watchdog's capture stop."""
         sim = self.sim
         steps = sim.footsteps
-        g = self.cfg.gait
+        sole = self.cfg.robot.envelope
         for f in steps[self._footsteps_seen :]:
             log.debug("footstep %s at (%.3f, %.3f, %.3f)", f.side, f.x, f.y, f.yaw)
             self.footstep_pub.put(
@@ -327,8 +327,8 @@ class SimNode:
                     x=f.x,
                     y=f.y,
                     yaw=f.yaw,
-                    length_m=g.sole_length_m,
-                    width_m=g.sole_width_m,
+                    length_m=sole.sole_length_m,
+                    width_m=sole.sole_width_m,
                 )
             )
         self._footsteps_seen = len(steps)

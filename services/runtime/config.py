@@ -5,6 +5,12 @@ reads the TOML file (optional), applies dotted overrides (values parsed as TOML 
 `--set planner.margin_m=0.4` is a float and `--set robot=r2` a string) and converts the result
 strictly, so a typo or a wrong type is a `ConfigError` naming the file and the field. The
 `[runtime]` table holds the settings every node shares (`RuntimeConfig`).
+
+The `[robot]` table is the robot's body and limits (`proto.robot.RobotSpec`), the one place
+they are given. `load_robot` reads it over Digit's defaults, a table at a time, so
+`[robot.mounts.depth] z_m = 1.1` moves the depth camera up and keeps its pitch. A service
+whose config has a `robot` field gets it from there (`load_config(..., robot=...)`); its own
+table may not spell it.
 """
 
 from __future__ import annotations
@@ -15,6 +21,8 @@ from pathlib import Path
 from typing import Any, Literal, TypeVar
 
 import msgspec
+
+from proto.robot import DIGIT, RobotSpec
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_ZENOH_CONFIG = REPO_ROOT / "deploy" / "zenoh" / "session.json5"
@@ -86,15 +94,49 @@ def convert(tp: type[C], tree: Mapping[str, Any], source: str = "config") -> C:
         raise ConfigError(f"{source}: {exc}") from None
 
 
+def _merged(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """`base` with `over` laid on top, table by table (an inner table merges, a value replaces)."""
+    out = dict(base)
+    for k, v in over.items():
+        b = out.get(k)
+        out[k] = _merged(b, v) if isinstance(b, dict) and isinstance(v, dict) else v
+    return out
+
+
+def robot_from_table(table: Any, source: str = "config") -> RobotSpec:
+    """The `RobotSpec` of a `[robot]` table (a dict), over Digit's defaults."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: [robot] must be a table")
+    return convert(RobotSpec, _merged(msgspec.to_builtins(DIGIT), table), f"{source} [robot]")
+
+
+def load_robot(path: str | Path | None = None, overrides: Sequence[str] = ()) -> RobotSpec:
+    """The robot of `path`'s `[robot]` table plus overrides relative to it (`height_m=1.7`)."""
+    tree = read_toml(path).get("robot", {})
+    if not isinstance(tree, dict):
+        raise ConfigError(f"{path}: [robot] must be a table")
+    tree = dict(tree)
+    for text in overrides:
+        keys, value = parse_override(text)
+        _apply(tree, keys, value)
+    return robot_from_table(tree, str(path) if path else "overrides")
+
+
+def _has_robot_field(tp: type) -> bool:
+    return "robot" in getattr(tp, "__struct_fields__", ())
+
+
 def load_config(
     tp: type[C],
     path: str | Path | None = None,
     overrides: Sequence[str] = (),
     table: str | None = None,
+    robot: RobotSpec | None = None,
 ) -> C:
     """Load `tp` from `path` (its `[table]` if given, else the top level) plus overrides.
 
-    Overrides are dotted paths relative to the same table.
+    Overrides are dotted paths relative to the same table. When `tp` has a `robot` field it is
+    `robot` (default: the file's `[robot]` table); the table itself may not set it.
     """
     tree = read_toml(path)
     if table is not None:
@@ -103,8 +145,16 @@ def load_config(
             raise ConfigError(f"{path}: [{table}] must be a table")
         tree = dict(sub)
     else:
-        tree = {k: v for k, v in tree.items() if k != "runtime"}
+        tree = {k: v for k, v in tree.items() if k not in ("runtime", "robot")}
     for text in overrides:
         keys, value = parse_override(text)
         _apply(tree, keys, value)
+    if _has_robot_field(tp):
+        if "robot" in tree:
+            where = f"[{table}]" if table else "the top level"
+            raise ConfigError(
+                f"{path or 'overrides'}: {where} sets 'robot', but the robot's figures live "
+                "in the [robot] table (override them with --set robot.KEY=VALUE)"
+            )
+        tree["robot"] = robot if robot is not None else load_robot(path)
     return convert(tp, tree, str(path) if path else "overrides")

@@ -4,7 +4,9 @@
                               [--robot R] [--connect EP ...] [--listen EP ...]
 
 The service's settings come from the `[<name>]` table of the config file, shared node settings
-from `[runtime]`; `--set` overrides the service table, `--set runtime.x=...` the runtime one.
+from `[runtime]`, the robot's body and limits from `[robot]` (for a service whose config has a
+`robot` field); `--set` overrides the service table, `--set runtime.x=...` the runtime one and
+`--set robot.x=...` the robot.
 A bad file or value prints one line and exits 2; SIGINT/SIGTERM end the loop and exit 0.
 """
 
@@ -16,7 +18,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import NoReturn, TypeVar
 
-from services.runtime.config import ConfigError, RuntimeConfig, load_config
+from services.runtime.config import ConfigError, RuntimeConfig, load_config, load_robot
 from services.runtime.node import Node
 
 C = TypeVar("C")
@@ -39,7 +41,8 @@ def standard_parser(name: str, description: str) -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a setting (repeatable); runtime.KEY for node settings",
+        help="override a setting (repeatable); runtime.KEY for node settings, robot.KEY for "
+        "the robot's body and limits",
     )
     p.add_argument("--robot", help="robot id (key chunk)")
     p.add_argument(
@@ -60,7 +63,8 @@ def standard_parser(name: str, description: str) -> argparse.ArgumentParser:
 def load_all(name: str, tp: type[C], args: argparse.Namespace) -> tuple[C, RuntimeConfig]:
     """The service config and the runtime config from parsed standard arguments."""
     runtime_over = [o.removeprefix("runtime.") for o in args.overrides if o.startswith("runtime.")]
-    own_over = [o for o in args.overrides if not o.startswith("runtime.")]
+    robot_over = [o.removeprefix("robot.") for o in args.overrides if o.startswith("robot.")]
+    own_over = [o for o in args.overrides if not o.startswith(("runtime.", "robot."))]
     if args.robot:
         runtime_over.append(f"robot={json.dumps(args.robot)}")
     if args.connect:
@@ -68,7 +72,8 @@ def load_all(name: str, tp: type[C], args: argparse.Namespace) -> tuple[C, Runti
     if args.listen:
         runtime_over.append(f"listen={json.dumps(args.listen)}")
     rt = load_config(RuntimeConfig, args.config, runtime_over, table="runtime")
-    cfg = load_config(tp, args.config, own_over, table=name)
+    robot = load_robot(args.config, robot_over)
+    cfg = load_config(tp, args.config, own_over, table=name, robot=robot)
     return cfg, rt
 
 

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from proto.robot import DIGIT
 from sim.biped import Biped, BipedConfig, Footstep
 
 DT = 0.01
@@ -58,7 +59,7 @@ def test_one_step_ahead_placement_reaches_the_desired_momentum_in_one_step() -> 
     cfg = BipedConfig()
     b = Biped(cfg, DT)
     walk(b, (0.5, 0.0, 0.0), 3.0)
-    mHw = cfg.mass_kg * cfg.com_height_m * b.w
+    mHw = DIGIT.mass_kg * cfg.com_height_m * b.w
     T = b.T
     for _ in range(4):
         fs = until_touchdown(b, (0.5, 0.0, 0.0))
@@ -182,7 +183,7 @@ def test_stopping_from_full_speed_ends_within_the_predicted_capture_distance() -
         # A walker cannot stop dead: it takes steps, and goes at least past its capture
         # point's offset less the reach of the centre of pressure within a sole.
         assert 1 <= len(s.footsteps) == pred.steps <= 4
-        assert far >= speed / b.w - cfg.sole_length_m / 2
+        assert far >= speed / b.w - DIGIT.envelope.sole_length_m / 2
         # Standing, the CoM rests between the soles.
         assert s._in_support(s.cx, s.cy, 0.0)
 

@@ -80,7 +80,7 @@ def test_straight_walk_reaches_the_expected_distance() -> None:
     run(sim, (v, 0.0, 0.0), T)
     p = sim.pose()
     # Body-frame forward at yaw 90° is +y. Ramp-up at the acceleration limit costs v²/2a.
-    expected = v * T - v**2 / (2 * cfg.accel_lin_mps2)
+    expected = v * T - v**2 / (2 * cfg.robot.max_accel_mps2)
     assert p.y == pytest.approx(expected, rel=0.03)
     assert abs(p.x) < 2 * cfg.sway_amplitude_m + 0.01  # sway is lateral and zero-mean
     assert p.vx == pytest.approx(v, abs=0.02)
@@ -96,9 +96,11 @@ def test_walk_into_a_wall_stops_at_the_wall_and_reports_contacts() -> None:
         touched |= {c.other for c in sim.contacts()}
     p = sim.pose()
     face = 3.9
-    assert p.x == pytest.approx(face - cfg.radius_m, abs=0.02)  # pressed against it, not through
+    assert p.x == pytest.approx(
+        face - cfg.robot.footprint_radius_m, abs=0.02
+    )  # pressed against it, not through
     assert "east" in touched
-    assert sim.clearance() > cfg.radius_m - 0.02
+    assert sim.clearance() > cfg.robot.footprint_radius_m - 0.02
     assert abs(p.vx) < 0.05
 
 
@@ -123,11 +125,19 @@ def test_watchdog_stops_the_robot_half_a_second_after_the_last_command() -> None
 def test_commands_are_clamped_and_speed_changes_are_rate_limited() -> None:
     cfg = SimConfig(walker="cylinder", sway_amplitude_m=0.0)
     sim = Simulator(open_field(), cfg)
-    assert sim.set_command(5.0, -2.0, 3.0) == (cfg.vx_max, -cfg.vy_max, cfg.wz_max)
-    assert sim.clamp(-3.0, 0.0, -9.0) == (cfg.vx_min, 0.0, -cfg.wz_max)
+    assert sim.set_command(5.0, -2.0, 3.0) == (
+        cfg.robot.max_vx_mps,
+        -cfg.robot.max_vy_mps,
+        cfg.robot.max_wz_radps,
+    )
+    assert sim.clamp(-3.0, 0.0, -9.0) == (
+        -cfg.robot.max_vx_reverse_mps,
+        0.0,
+        -cfg.robot.max_wz_radps,
+    )
     p = sim.step(1.0, 0.0, 0.8)  # one 50 ms period
-    assert p.vx <= cfg.accel_lin_mps2 * 0.05 + 1e-6  # cannot reach 1 m/s at once
-    assert p.wz <= cfg.accel_yaw_radps2 * 0.05 + 1e-6  # cannot turn instantly
+    assert p.vx <= cfg.robot.max_accel_mps2 * 0.05 + 1e-6  # cannot reach 1 m/s at once
+    assert p.wz <= cfg.robot.max_yaw_accel_radps2 * 0.05 + 1e-6  # cannot turn instantly
     run(sim, (1.0, 0.0, 0.8), 2.0)
     assert sim.pose().vx == pytest.approx(1.0, abs=0.02)
     assert sim.pose().wz == pytest.approx(0.8, abs=0.02)
@@ -273,7 +283,7 @@ def test_cloud_has_floor_returns_that_a_height_band_removes() -> None:
     pts = sim.cloud()
     assert pts.dtype == np.float32 and pts.shape[1] == 3
     x, y, z, yaw = sim.cloud_pose()
-    assert z == pytest.approx(cfg.cloud_height_m)
+    assert z == pytest.approx(cfg.robot.mounts.cloud.z_m)
     z_world = pts[:, 2] + z  # the sensor is level: only a height offset
     floor = np.abs(z_world) < 0.05
     assert floor.sum() > 200  # the downward channels hit the floor
@@ -434,7 +444,10 @@ def test_depth_camera_points_lie_on_the_true_surfaces(yaw: float) -> None:
 def test_depth_camera_never_sees_the_robot_and_matches_mujocos_own_cast(kind: WalkerKind) -> None:
     # The camera sits inside the body; its rays must pass through the body (and legs).
     cfg = SimConfig(walker=kind)
-    assert math.hypot(cfg.depth_forward_m, 0.0) < cfg.radius_m
+    assert (
+        math.hypot(cfg.robot.mounts.depth.x_m, cfg.robot.mounts.depth.y_m)
+        < cfg.robot.footprint_radius_m
+    )
     sim = Simulator(parse_world(LOW_BOX, "low.toml"), cfg, start=(0.2, -0.1, 0.4))
     origin = np.array(sim.data.site_xpos[sim.model.site("depth").id])
     dirs = sim._world_dirs(sim._depth_dirs_body)
@@ -479,10 +492,12 @@ def test_stepping_robot_bodies_follow_the_biped_model() -> None:
         assert pelvis[2] == pytest.approx(cfg.gait.com_height_m, abs=1e-12)
         for side, f in sim.feet().items():
             g = sim.data.geom_xpos[sim.model.geom(f"{side}_foot").id]
-            assert g == pytest.approx([f.x, f.y, f.z + cfg.sole_thickness_m / 2], abs=1e-12)
+            assert g == pytest.approx(
+                [f.x, f.y, f.z + cfg.robot.envelope.sole_thickness_m / 2], abs=1e-12
+            )
         stance = b.stance
         sole = sim.data.geom_xpos[sim.model.geom(f"{stance}_foot").id]
-        assert sole[2] - cfg.sole_thickness_m / 2 == pytest.approx(0.0, abs=1e-12)
+        assert sole[2] - cfg.robot.envelope.sole_thickness_m / 2 == pytest.approx(0.0, abs=1e-12)
         apex = max(apex, sim.feet()[b.swing].z)
         # The legs reach from the hips to the ankles.
         for side in ("left", "right"):
@@ -566,8 +581,8 @@ def test_watchdog_makes_a_capture_stop_within_the_predicted_distance() -> None:
     (it cannot stop dead) and comes to rest within the distance predicted at the trip."""
     cfg = STEPPING
     sim = Simulator(open_field(), cfg)
-    run(sim, (cfg.vx_max, 0.0, 0.0), 4.0)
-    assert sim.pose().vx > 0.8 * cfg.vx_max
+    run(sim, (cfg.robot.max_vx_mps, 0.0, 0.0), 4.0)
+    assert sim.pose().vx > 0.8 * cfg.robot.max_vx_mps
     n_before = len(sim.footsteps)
     far, trip = 0.0, None
     for _ in range(round(4.0 / cfg.timestep_s)):
