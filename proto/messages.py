@@ -240,7 +240,7 @@ class CircleSet(Message, frozen=True, kw_only=True):
     header: Header = msgspec.field(default_factory=Header)
     centers: Array  # m, map frame
     radii: Array  # m
-    margin_m: NonNegative = 0.35
+    margin_m: NonNegative  # the robot's safety margin the mapper built this for
     source_stamp_ns: Count = 0
     method: str = "cover"  # "thesis" (Algorithm 1) or "cover"
     bounds: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # xmin, ymin, xmax, ymax, m

@@ -60,9 +60,7 @@ class SensorMounts(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     cloud: Mount = msgspec.field(default_factory=lambda: Mount(z_m=1.45))
     # The depth camera on the pelvis, looking forward and down at the ground ahead of the
     # feet (like Digit's RealSense); the mount is its optical centre.
-    depth: Mount = msgspec.field(
-        default_factory=lambda: Mount(x_m=0.15, z_m=1.0, pitch_deg=45.0)
-    )
+    depth: Mount = msgspec.field(default_factory=lambda: Mount(x_m=0.15, z_m=1.0, pitch_deg=45.0))
 
 
 class Envelope(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -136,13 +134,6 @@ class RobotSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
             if m.z_m > self.height_m:
                 raise RobotSpecError(
                     f"robot.mounts.{name}.z_m={m.z_m} is above robot.height_m={self.height_m}"
-                )
-            # A sensor outside the body would see the robot's own parts, which the simulator
-            # and the mapper take for obstacles.
-            if math.hypot(m.x_m, m.y_m) >= self.footprint_radius_m:
-                raise RobotSpecError(
-                    f"robot.mounts.{name} at ({m.x_m}, {m.y_m}) m lies outside the footprint "
-                    f"(robot.footprint_radius_m={self.footprint_radius_m})"
                 )
 
 

@@ -2,7 +2,7 @@
 
     footpath worlds                      # every shipped world: obstacles, start, goal, bounds
     footpath worlds my_world.toml maze   # these only (a name, a world file or a map file)
-    footpath worlds --check --margin 0.35 --json
+    footpath worlds --check --json
 
 A world that does not load prints its error (`file:line: problem`); `--check` also verifies
 that the default goal can be reached keeping `--margin` from every obstacle. The exit code is
@@ -16,6 +16,7 @@ import json
 import sys
 from typing import Any
 
+from services.runtime.config import stack_robot
 from sim.world import InvalidWorld, available_worlds, load_world
 
 
@@ -46,7 +47,8 @@ def describe(name: str, check: bool, margin_m: float, resolution_m: float | None
 
 def run(args: argparse.Namespace) -> int:
     names = args.worlds or available_worlds()
-    rows = [describe(n, args.check, args.margin, args.resolution) for n in names]
+    margin = stack_robot().safety_margin_m if args.margin is None else args.margin
+    rows = [describe(n, args.check, margin, args.resolution) for n in names]
     if args.json:
         print(json.dumps(rows, indent=2))
     else:
@@ -68,7 +70,9 @@ def register(sub: Any) -> None:
     p = sub.add_parser("worlds", help="list the simulator's worlds, check world files")
     p.add_argument("worlds", nargs="*", help="world names, world files or map files")
     p.add_argument("--check", action="store_true", help="check the default goal is reachable")
-    p.add_argument("--margin", type=float, default=0.35, help="clearance for --check, m")
+    p.add_argument(
+        "--margin", type=float, help="clearance for --check, m (default: the [robot] table's)"
+    )
     p.add_argument("--resolution", type=float, help="cell size for image / .npy maps, m")
     p.add_argument("--json", action="store_true", help="print JSON")
     p.set_defaults(run=run)

@@ -98,7 +98,9 @@ def zero_grid(topic: keys.Topic, i: int) -> bytes:
     if topic is keys.CIRCLES:
         return codec.encode(
             CircleSet(
-                centers=Array.from_numpy(np.zeros((0, 3))), radii=Array.from_numpy(np.zeros(2))
+                centers=Array.from_numpy(np.zeros((0, 3))),
+                radii=Array.from_numpy(np.zeros(2)),
+                margin_m=0.35,
             )
         )
     # elsewhere: fields that break their constraints (a tolerance of 0, a negative range)

@@ -16,6 +16,7 @@ import msgspec
 import numpy as np
 import numpy.typing as npt
 
+from proto.robot import RobotSpec
 from services.controller.gate import CostLookup, GateConfig, gate, limit_accel
 from services.controller.geometry import ZERO, Polyline, Pose, Twist, wrap_angle
 from services.controller.goal import GoalChecker, GoalConfig, ProgressMonitor
@@ -34,6 +35,7 @@ class FollowerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     pursuit: PursuitConfig = msgspec.field(default_factory=PursuitConfig)
     goal: GoalConfig = msgspec.field(default_factory=GoalConfig)
     gate: GateConfig = msgspec.field(default_factory=GateConfig)
+    robot: RobotSpec = msgspec.field(default_factory=RobotSpec)  # footprint and limits
 
 
 class Decision(NamedTuple):
@@ -54,7 +56,9 @@ class Follower:
     def __init__(self, cfg: FollowerConfig) -> None:
         self.cfg = cfg
         self.tracker: HeadingPD | Pursuit = (
-            HeadingPD(cfg.heading_pd) if cfg.controller == "heading_pd" else Pursuit(cfg.pursuit)
+            HeadingPD(cfg.heading_pd)
+            if cfg.controller == "heading_pd"
+            else Pursuit(cfg.pursuit, cfg.robot)
         )
         self.goal_id = ""
         self.path: Polyline | None = None
@@ -145,7 +149,7 @@ class Follower:
 
     def _soft_stop(self, now_ns: int) -> Twist:
         """Come to rest within the acceleration limits (a normal stop, not an emergency)."""
-        return self._emit(limit_accel(ZERO, self._last, self._dt_s(now_ns), self.cfg.gate), now_ns)
+        return self._emit(limit_accel(ZERO, self._last, self._dt_s(now_ns), self.cfg.robot), now_ns)
 
     def step(self, pose: Pose | None, pose_stamp_ns: int, now_ns: int) -> Decision:
         """The gated command for tick time `now_ns` given the latest pose and its stamp."""
@@ -233,6 +237,7 @@ class Follower:
             pose,
             self.costs,
             self.cfg.gate,
+            self.cfg.robot,
             pose_age_s,
             path_age_s,
         )

@@ -2,14 +2,16 @@
 
 In order:
 1. Staleness: a pose or path older than its limit (stack time) gives an immediate zero.
-2. Speed limits per axis. The translation is scaled as a whole so that every axis is within
-   its limit, which keeps the direction of travel (clipping one axis would bend the path).
-3. Acceleration limits per axis against the previous command, dt from the stack clock; the
-   change is again scaled as a whole.
+2. Speed limits per axis: the robot's (`proto.robot.RobotSpec`), and forward and backward the
+   gate's own, lower caps (the controller walks slower than the robot could). The translation
+   is scaled as a whole so that every axis is within its limit, which keeps the direction of
+   travel (clipping one axis would bend the path).
+3. The robot's acceleration limits per axis against the previous command, dt from the stack
+   clock; the change is again scaled as a whole.
 4. Collision look-ahead: the command is held for `horizon_s` from the current pose (the exact
    arc of a constant body twist) and sampled against the cost grid. A sample is blocked when
-   its cost is at least `stop_cost` (lethal, 254, by default) or when the body, a disc of
-   `footprint_radius_m` around the centre, would overlap a lethal cell. Scaling a twist keeps
+   its cost is at least `stop_cost` (lethal, 254, by default) or when the body, a disc of the
+   robot's footprint radius around the centre, would overlap a lethal cell. Scaling a twist keeps
    its arc and only slows the walk along it, so if the arc is blocked after t_hit seconds the
    whole twist is scaled by (t_hit - margin) / horizon: the robot slows as it nears the
    obstacle and stops before touching it. When the robot already stands in a blocked place,
@@ -34,6 +36,7 @@ import numpy as np
 import numpy.typing as npt
 
 from proto.messages import LETHAL_OBSTACLE, NO_INFORMATION
+from proto.robot import RobotSpec
 from services.controller.geometry import ZERO, Pose, Twist, integrate_twist
 
 
@@ -42,20 +45,17 @@ class GridError(ValueError):
 
 
 class GateConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Limits of the safety gate."""
+    """Limits of the safety gate; the body's footprint and the robot's velocity and acceleration
+    limits come with the `RobotSpec` each check is given."""
 
     pose_timeout_s: float = 0.5  # a pose older than this (stack time) stops the robot
     path_timeout_s: float = 0.0  # a path older than this stops the robot; 0 = paths never expire
-    max_vx_mps: float = 0.8  # forward
-    max_vx_reverse_mps: float = 0.3  # backward
-    max_vy_mps: float = 0.3  # sideways, either way (Digit-like side-stepping)
-    max_wz_radps: float = 0.8
-    max_ax_mps2: float = 1.0
-    max_ay_mps2: float = 1.0
-    max_aw_radps2: float = 2.0
+    # Forward and backward caps below the robot's limits (the lower of the two applies): the
+    # trackers cruise well under them, and a command beyond is walked no faster than this.
+    max_vx_mps: float = 0.8
+    max_vx_reverse_mps: float = 0.3
     horizon_s: float = 1.0  # forward simulation of each command
     stop_cost: int = LETHAL_OBSTACLE  # costs from here to 254 are never entered
-    footprint_radius_m: float = 0.25  # the body never overlaps a lethal cell (0 = point robot)
     unknown_is_obstacle: bool = False  # treat 255 (and off-grid) like stop cost
     stop_margin_m: float = 0.05  # stop this far before the first stop-cost sample
     min_scale: float = 0.05  # a look-ahead scale below this is a full stop
@@ -65,16 +65,11 @@ class GateConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
             "pose_timeout_s",
             "max_vx_mps",
             "max_vx_reverse_mps",
-            "max_vy_mps",
-            "max_wz_radps",
-            "max_ax_mps2",
-            "max_ay_mps2",
-            "max_aw_radps2",
             "horizon_s",
         ):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"gate.{name} must be positive, got {getattr(self, name)}")
-        for name in ("path_timeout_s", "stop_margin_m", "footprint_radius_m"):
+        for name in ("path_timeout_s", "stop_margin_m"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"gate.{name} must not be negative, got {getattr(self, name)}")
         if not 1 <= self.stop_cost <= 254:
@@ -163,34 +158,40 @@ class GateResult(NamedTuple):
     reason: str  # "" when untouched
 
 
-def limit_speed(t: Twist, cfg: GateConfig) -> Twist:
+def limit_speed(t: Twist, cfg: GateConfig, robot: RobotSpec) -> Twist:
     """Per-axis speed limits; translation scaled as a whole to keep its direction."""
     k = 1.0
-    vx_cap = cfg.max_vx_mps if t.vx >= 0.0 else cfg.max_vx_reverse_mps
+    if t.vx >= 0.0:
+        vx_cap = min(cfg.max_vx_mps, robot.max_vx_mps)
+    else:
+        vx_cap = min(cfg.max_vx_reverse_mps, robot.max_vx_reverse_mps)
     if abs(t.vx) > vx_cap:
         k = min(k, vx_cap / abs(t.vx))
-    if abs(t.vy) > cfg.max_vy_mps:
-        k = min(k, cfg.max_vy_mps / abs(t.vy))
-    wz = max(-cfg.max_wz_radps, min(cfg.max_wz_radps, t.wz))
+    if abs(t.vy) > robot.max_vy_mps:
+        k = min(k, robot.max_vy_mps / abs(t.vy))
+    wz = max(-robot.max_wz_radps, min(robot.max_wz_radps, t.wz))
     return Twist(t.vx * k, t.vy * k, wz)
 
 
-def limit_accel(t: Twist, last: Twist, dt_s: float, cfg: GateConfig) -> Twist:
+def limit_accel(t: Twist, last: Twist, dt_s: float, robot: RobotSpec) -> Twist:
     """Per-axis acceleration limits against `last`; the translational change keeps direction."""
     if dt_s <= 0.0:
         return last
     dvx, dvy = t.vx - last.vx, t.vy - last.vy
     k = 1.0
-    if abs(dvx) > cfg.max_ax_mps2 * dt_s:
-        k = min(k, cfg.max_ax_mps2 * dt_s / abs(dvx))
-    if abs(dvy) > cfg.max_ay_mps2 * dt_s:
-        k = min(k, cfg.max_ay_mps2 * dt_s / abs(dvy))
-    dw_max = cfg.max_aw_radps2 * dt_s
+    dv_max = robot.max_accel_mps2 * dt_s
+    if abs(dvx) > dv_max:
+        k = min(k, dv_max / abs(dvx))
+    if abs(dvy) > dv_max:
+        k = min(k, dv_max / abs(dvy))
+    dw_max = robot.max_yaw_accel_radps2 * dt_s
     dw = max(-dw_max, min(dw_max, t.wz - last.wz))
     return Twist(last.vx + k * dvx, last.vy + k * dvy, last.wz + dw)
 
 
-def lookahead_scale(pose: Pose, t: Twist, costs: CostLookup, cfg: GateConfig) -> float:
+def lookahead_scale(
+    pose: Pose, t: Twist, costs: CostLookup, cfg: GateConfig, robot: RobotSpec
+) -> float:
     """Largest factor in [0, 1] for `t` whose `horizon_s` arc stops short of blocked places."""
     speed = math.hypot(t.vx, t.vy)
     if speed < 1e-9:
@@ -204,8 +205,7 @@ def lookahead_scale(pose: Pose, t: Twist, costs: CostLookup, cfg: GateConfig) ->
     if cfg.unknown_is_obstacle:
         blocked |= c == NO_INFORMATION
     clear = costs.clearance_at(arc[:, 0], arc[:, 1])
-    if cfg.footprint_radius_m > 0.0:
-        blocked |= clear < cfg.footprint_radius_m
+    blocked |= clear < robot.footprint_radius_m
     if not blocked.any():
         return 1.0
     if blocked[0]:
@@ -236,6 +236,7 @@ def gate(
     pose: Pose,
     costs: CostLookup | None,
     cfg: GateConfig,
+    robot: RobotSpec,
     pose_age_s: float,
     path_age_s: float = 0.0,
 ) -> GateResult:
@@ -244,10 +245,10 @@ def gate(
         return GateResult(ZERO, True, 0.0, f"pose is {pose_age_s:.2f} s old")
     if cfg.path_timeout_s > 0.0 and path_age_s > cfg.path_timeout_s:
         return GateResult(ZERO, True, 0.0, f"path is {path_age_s:.1f} s old")
-    out = limit_accel(limit_speed(t, cfg), last, dt_s, cfg)
+    out = limit_accel(limit_speed(t, cfg, robot), last, dt_s, robot)
     if costs is None:
         return GateResult(out, False, 1.0, "")
-    k = lookahead_scale(pose, out, costs, cfg)
+    k = lookahead_scale(pose, out, costs, cfg, robot)
     if k >= 1.0:
         return GateResult(out, False, 1.0, "")
     if k < cfg.min_scale:

@@ -49,6 +49,7 @@ from proto.messages import (
     PositionGoal,
     VelocityCommand,
 )
+from proto.robot import RobotSpec
 from services.controller.follower import ControllerName, Decision, Follower, FollowerConfig
 from services.controller.gate import CostLookup, GateConfig
 from services.controller.geometry import PathError, Pose
@@ -75,6 +76,7 @@ class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
     pursuit: PursuitConfig = msgspec.field(default_factory=PursuitConfig)
     goal: GoalConfig = msgspec.field(default_factory=GoalConfig)
     gate: GateConfig = msgspec.field(default_factory=GateConfig)
+    robot: RobotSpec = msgspec.field(default_factory=RobotSpec)  # the `[robot]` table
     # Services whose liveliness token must be up for the robot to move (e.g. the live mapper:
     # without it the map stops following the world). While one is down the robot stops and
     # keeps its path; it walks on when the token is back.
@@ -96,6 +98,7 @@ class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown
             pursuit=self.pursuit,
             goal=self.goal,
             gate=self.gate,
+            robot=self.robot,
         )
 
 

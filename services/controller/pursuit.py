@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from proto.messages import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE
+from proto.robot import DIGIT, RobotSpec
 from services.controller.geometry import (
     FloatArray,
     Polyline,
@@ -55,7 +56,6 @@ class PursuitConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     max_lateral_mps: float = 0.25  # cap on the lateral correction speed, m/s
     k_yaw: float = 2.0  # heading gain, 1/s
     yaw_lead_m: float = 0.3  # the body faces the path direction this far ahead, m
-    max_wz_radps: float = 0.8  # cap on the requested yaw rate, rad/s
     face_path: bool = True  # turn the body to face the walking direction
     approach_m: float = 0.15  # final approach: steer straight at the last waypoint inside this
     k_goal: float = 1.5  # final approach speed per metre of distance, 1/s
@@ -129,8 +129,9 @@ class Pursuit:
 
     name = "pursuit"
 
-    def __init__(self, cfg: PursuitConfig) -> None:
+    def __init__(self, cfg: PursuitConfig, robot: RobotSpec = DIGIT) -> None:
         self.cfg = cfg
+        self.max_wz_radps = robot.max_wz_radps  # the yaw rate asked for stays within the robot's
         self._path: Polyline | None = None
         self._profile: SpeedProfile | None = None
         self._goal_yaw: float | None = None
@@ -175,7 +176,7 @@ class Pursuit:
             if self._goal_yaw is None:
                 return TrackerOutput(Twist(), original_index, heading_error, True)
             e = wrap_angle(self._goal_yaw - pose.yaw)
-            wz = float(np.clip(cfg.k_yaw * e, -cfg.max_wz_radps, cfg.max_wz_radps))
+            wz = float(np.clip(cfg.k_yaw * e, -self.max_wz_radps, self.max_wz_radps))
             return TrackerOutput(Twist(0.0, 0.0, wz), original_index, e, True)
         scale = obstacle_scale(cost_here, cfg)
         if prof is None or path.length_m - proj.s_m <= cfg.approach_m:
@@ -207,6 +208,6 @@ class Pursuit:
                 wz = cfg.k_yaw * wrap_angle(face - pose.yaw) + v_t * prof.curvature_at(proj.s_m)
             else:
                 wz = 0.0
-        wz = float(np.clip(wz, -cfg.max_wz_radps, cfg.max_wz_radps))
+        wz = float(np.clip(wz, -self.max_wz_radps, self.max_wz_radps))
         vx, vy = map_to_body(vx_map, vy_map, pose.yaw)
         return TrackerOutput(Twist(vx, vy, wz), original_index, heading_error, False)

@@ -33,6 +33,7 @@ from proto import codec, keys
 from proto.messages import Message
 from services.export.foxglove import SCHEMAS, FoxgloveMapper
 from services.recorder.reader import RecordingError, Scan, TruncatedRecording, iter_raw
+from services.runtime.config import stack_robot
 
 LIBRARY = "footpath export"
 
@@ -151,7 +152,8 @@ def export_foxglove(
                 robot = keys.parse(raw.topic).robot
                 mapper = mappers.get(robot)
                 if mapper is None:
-                    mapper = mappers[robot] = FoxgloveMapper(robot)
+                    # The recording does not carry the robot's body: draw the stack's.
+                    mapper = mappers[robot] = FoxgloveMapper(robot, body=stack_robot())
                 if not mapper.handles(raw.topic):
                     continue
                 try:

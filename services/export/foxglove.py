@@ -59,6 +59,7 @@ from proto.messages import (
     Pose3D,
     PositionGoal,
 )
+from proto.robot import DIGIT, RobotSpec
 from services.viz import events
 
 JsonDict = dict[str, Any]
@@ -83,7 +84,6 @@ ROBOT_BLUE: Final = (0.12, 0.43, 0.9, 0.6)
 GOAL_ORANGE: Final = (1.0, 0.55, 0.0, 0.9)
 
 OBSTACLE_HEIGHT_M: Final = 1.0  # circles are drawn as cylinders this tall
-FOOTPRINT_HEIGHT_M: Final = 1.6  # the footprint cylinder, about Digit's height
 
 
 @dataclass(frozen=True)
@@ -383,15 +383,13 @@ def goal_entity(msg: PositionGoal) -> JsonDict:
     )
 
 
-def footprint_entity(stamp_ns: int, radius_m: float) -> JsonDict:
+def footprint_entity(stamp_ns: int, radius_m: float, height_m: float) -> JsonDict:
     """The body's collision cylinder, locked to `base` so it follows the robot."""
     return scene_entity(
         stamp_ns,
         "footprint",
         BASE_FRAME,
-        cylinders=[
-            cylinder(0.0, 0.0, FOOTPRINT_HEIGHT_M / 2, 2 * radius_m, FOOTPRINT_HEIGHT_M, ROBOT_BLUE)
-        ],
+        cylinders=[cylinder(0.0, 0.0, height_m / 2, 2 * radius_m, height_m, ROBOT_BLUE)],
     )
 
 
@@ -408,7 +406,7 @@ class FoxgloveMapper:
     """Turns one robot's footpath messages into Foxglove records (see the module docstring)."""
 
     robot: str = keys.DEFAULT_ROBOT
-    footprint_radius_m: float = 0.25
+    body: RobotSpec = DIGIT  # the footprint drawn: the robot's radius and height
     trajectory_step_m: float = 0.05
     trajectory_period_s: float = 1.0  # stack seconds between trajectory messages
     _pose: Odometry | None = None
@@ -480,7 +478,8 @@ class FoxgloveMapper:
         ]
         if not self._footprint_sent:
             self._footprint_sent = True
-            out.append(self._scene(footprint_entity(t, self.footprint_radius_m)))
+            b = self.body
+            out.append(self._scene(footprint_entity(t, b.footprint_radius_m, b.height_m)))
         last = self._trail[-1] if self._trail else None
         if last is None or math.hypot(msg.x - last[0], msg.y - last[1]) >= self.trajectory_step_m:
             self._trail.append((msg.x, msg.y, msg.yaw))

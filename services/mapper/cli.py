@@ -30,6 +30,7 @@ from services.mapper.carmen import build_map
 from services.mapper.circles import circle_metrics, warm_up
 from services.mapper.maps import GridMap, load_map
 from services.mapper.products import SafetySettings, build_circles, build_costs
+from services.runtime.config import stack_robot
 
 METHODS = ("thesis", "cover")
 _COLOURS = {"cover": (220, 90, 20), "thesis": (40, 160, 40)}  # BGR
@@ -140,8 +141,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         grid = load_map(args.file, args.resolution)
     load_ms = (time.perf_counter() - t0) * 1e3
+    robot = stack_robot()
     settings = SafetySettings(
-        margin_m=args.margin,
+        margin_m=robot.safety_margin_m if args.margin is None else args.margin,
+        inscribed_radius_m=robot.footprint_radius_m,
         cost_method=args.costs,
         occupied_threshold=args.threshold,
     )
@@ -186,7 +189,9 @@ def register(sub: Any) -> None:
         "file", help="map file: .yaml (ROS), .map (Moving AI), image, .npy, or a CARMEN .log(.gz)"
     )
     p.add_argument("--resolution", type=float, default=None, help="cell size, m")
-    p.add_argument("--margin", type=float, default=0.35, help="strict safety margin, m")
+    p.add_argument(
+        "--margin", type=float, help="strict safety margin, m (default: the [robot] table's)"
+    )
     p.add_argument("--costs", choices=("inflation", "layers"), default="inflation")
     p.add_argument("--threshold", type=int, default=50, help="occupancy >= this is occupied")
     p.add_argument("--json", action="store_true", help="print one JSON object")

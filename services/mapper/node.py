@@ -48,6 +48,7 @@ from proto.messages import (
     PointCloud,
     Pose2D,
 )
+from proto.robot import RobotSpec
 from services.mapper import voxels
 from services.mapper.maps import GridMap, InvalidMap, from_message, load_map, to_message
 from services.mapper.occupancy import LogOddsParams
@@ -72,10 +73,10 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     map_file: str = ""  # static mode when set (.yaml, .map, image, .npy)
     map_resolution_m: float = 0.0  # cell size for images/.npy, or to override (0 = file's)
     occupied_threshold: int = 50
-    # Safety layers
-    margin_m: float = 0.35
+    # Safety layers: the strict margin and the inscribed radius are the robot's safety margin
+    # and footprint (the `[robot]` table)
+    robot: RobotSpec = msgspec.field(default_factory=RobotSpec)
     margin_to_cell_edge: bool = True
-    inscribed_radius_m: float = 0.25
     inflation_radius_m: float = 0.8
     cost_scaling_factor: float = 5.0
     cost_method: Literal["inflation", "layers"] = "inflation"
@@ -127,9 +128,9 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     def safety(self, live: bool) -> SafetySettings:
         return SafetySettings(
             occupied_threshold=self.occupied_threshold,
-            margin_m=self.margin_m,
+            margin_m=self.robot.safety_margin_m,
             margin_to_cell_edge=self.margin_to_cell_edge,
-            inscribed_radius_m=self.inscribed_radius_m,
+            inscribed_radius_m=self.robot.footprint_radius_m,
             inflation_radius_m=self.inflation_radius_m,
             cost_scaling_factor=self.cost_scaling_factor,
             cost_method=self.cost_method,
@@ -167,8 +168,8 @@ class Mapper:
 
     def publish(self, grid: GridMap, heights: np.ndarray, stamp_ns: int = 0) -> None:
         """Publish grid, height grid, cost grid and circles computed from `grid` (and its
-        heights, m; sent as centimetres), stamped `stamp_ns` (default: the newest sensor data in a live grid,
-        else now)."""
+        heights, m; sent as centimetres), stamped `stamp_ns` (default: the newest sensor data in
+        a live grid, else now)."""
         t0 = time.perf_counter()
         stamp = stamp_ns or self.data_stamp_ns or self.node.clock.now_ns()
         grid_msg = self.grid_pub.put(to_message(grid, Header(stamp_ns=stamp)))

@@ -30,6 +30,7 @@ from proto.messages import (
     Header,
     Pose2D,
 )
+from proto.robot import DIGIT
 from services.mapper.circles import cover_circles, thesis_circles
 from services.mapper.costs import inflation_costs, layer_costs
 from services.mapper.maps import GridMap
@@ -43,9 +44,11 @@ class SafetySettings:
     """Safety-layer and circle settings (metres, Nav2 cost values)."""
 
     occupied_threshold: int = 50  # occupancy >= this is an obstacle
-    margin_m: float = 0.35  # strict safety margin (DESIGN: Table 4.1's 0.35 m)
+    # The robot's strict safety margin and body radius (the `[robot]` table's; the mapper node
+    # passes its own robot's); the 253 zone is the larger of the two.
+    margin_m: float = DIGIT.safety_margin_m
     margin_to_cell_edge: bool = True  # measure the margin to obstacle squares, not centres
-    inscribed_radius_m: float = 0.25  # robot body radius; the 253 zone is max(this, margin)
+    inscribed_radius_m: float = DIGIT.footprint_radius_m
     inflation_radius_m: float = 0.8  # graded costs out to here
     cost_scaling_factor: float = 5.0  # Nav2 k in 252·exp(-k·(d - r_inscribed)), 1/m
     cost_method: CostMethod = "inflation"

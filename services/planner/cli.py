@@ -1,7 +1,7 @@
 """`footpath plan`: plan offline on a map file, or check A* against Moving AI scenarios.
 
     footpath plan --map maze.map --start 1.5,1.5 --goal 30.5,20.5 --planner astar --json
-    footpath plan --map map.yaml --start 2,3 --goal 9,4 --planner rrtstar --margin 0.35 \\
+    footpath plan --map map.yaml --start 2,3 --goal 9,4 --planner rrtstar --margin 0.4 \\
         --seed 7 --time-limit 1 --png path.png
     footpath plan --scen ../shared/data/movingai/arena.map.scen --json
 
@@ -44,6 +44,7 @@ from services.planner.astar import AStarGrid, AStarOptions, occupancy_to_costs
 from services.planner.errors import InvalidRequest, PlanningError
 from services.planner.plan import GRID_PLANNERS, GridFrame, PlanOutcome, plan_astar, plan_circles
 from services.planner.sampling import SAMPLING_PLANNERS, CircleIndex, SamplingOptions
+from services.runtime.config import stack_robot
 
 PLANNERS: tuple[str, ...] = PlannerName.__args__  # type: ignore[attr-defined]
 
@@ -70,7 +71,7 @@ def register(sub: Any) -> None:
     p.add_argument("--start", type=_point, help="X,Y in metres, map frame")
     p.add_argument("--goal", type=_point, help="X,Y in metres, map frame")
     p.add_argument("--planner", choices=PLANNERS, default="astar")
-    p.add_argument("--margin", type=float, default=0.35, help="safety margin, m (0.35)")
+    p.add_argument("--margin", type=float, help="safety margin, m (default: the [robot] table's)")
     p.add_argument("--weight", type=float, default=3.0, help="A* graded-cost weight (3)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--time-limit", type=float, default=1.0, help="sampling budget, s (1)")
@@ -155,7 +156,10 @@ def plan_on_map(
     grid: GridMap, args: argparse.Namespace
 ) -> tuple[PlanOutcome, tuple[npt.NDArray[np.float64], Any]]:
     """Plan one query on a loaded map; returns the outcome and what to draw (path, circles)."""
-    settings = SafetySettings(margin_m=args.margin)
+    robot = stack_robot()
+    if args.margin is None:
+        args.margin = robot.safety_margin_m
+    settings = SafetySettings(margin_m=args.margin, inscribed_radius_m=robot.footprint_radius_m)
     frame = grid_frame(grid)
     if args.planner in GRID_PLANNERS:
         costs = build_costs(grid, settings)

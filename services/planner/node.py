@@ -69,10 +69,11 @@ class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
 
     weight: float = 3.0  # A*: graded-cost weight (step cost = length × (1 + weight·c/252))
     unknown_cost: int = -1  # A*: cost given to unknown cells, -1 = impassable
-    margin_m: float = -1.0  # sampling margin, m; -1 = the CircleSet's own margin_m
-    # Sampling paths are shortest paths, so they run along the margin's edge; this much more
-    # clearance leaves room for the walker's tracking error and sway (A* gets the same from
-    # the graded inflation costs). Plan requests from clients use their margin as given.
+    # Sampling plans keep the circle set's margin: the robot's safety margin (the `[robot]`
+    # table) the mapper built it for. Sampling paths are shortest paths, so they run along the
+    # margin's edge; this much more clearance leaves room for the walker's tracking error and
+    # sway (A* gets the same from the graded inflation costs). Plan requests from clients use
+    # their margin as given.
     tracking_buffer_m: float = 0.05
     time_limit_s: float = 0.5  # sampling time budget per plan
     max_iterations: int = 0  # sampling iteration budget (0 = time only)
@@ -125,8 +126,6 @@ class _Maps:
     def margin(self, requested: float | None) -> float:
         if requested is not None:
             return requested
-        if self.cfg.margin_m >= 0:
-            return self.cfg.margin_m + self.cfg.tracking_buffer_m
         return self._need_circles().margin_m + self.cfg.tracking_buffer_m
 
     def _need_circles(self) -> CircleSet:

@@ -31,6 +31,7 @@ from typing import Any, Final
 import numpy as np
 import numpy.typing as npt
 
+from proto.robot import DIGIT
 from services.planner import compiled
 from services.planner.errors import (
     GoalInCollision,
@@ -115,7 +116,7 @@ class SamplingOptions:
     """Budgets and tuning of one sampling query."""
 
     planner: str = "rrtstar"
-    margin_m: float = 0.35
+    margin_m: float = DIGIT.safety_margin_m  # the robot's, unless a query asks for another
     seed: int = 0
     time_limit_s: float = 1.0
     max_iterations: int = 0  # 0 = time budget only; >0 makes the result seed-determined

@@ -2,7 +2,7 @@
 
 Every service describes its settings as a frozen `msgspec.Struct` with defaults. `load_config`
 reads the TOML file (optional), applies dotted overrides (values parsed as TOML literals, so
-`--set planner.margin_m=0.4` is a float and `--set robot=r2` a string) and converts the result
+`--set planner.weight=4` is an integer and `--set robot=r2` a string) and converts the result
 strictly, so a typo or a wrong type is a `ConfigError` naming the file and the field. The
 `[runtime]` table holds the settings every node shares (`RuntimeConfig`).
 
@@ -26,6 +26,7 @@ from proto.robot import DIGIT, RobotSpec
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_ZENOH_CONFIG = REPO_ROOT / "deploy" / "zenoh" / "session.json5"
+DEFAULT_STACK = REPO_ROOT / "deploy" / "stack.toml"
 
 C = TypeVar("C")
 
@@ -122,8 +123,17 @@ def load_robot(path: str | Path | None = None, overrides: Sequence[str] = ()) ->
     return robot_from_table(tree, str(path) if path else "overrides")
 
 
+def stack_robot(path: str | Path = DEFAULT_STACK) -> RobotSpec:
+    """The robot of the stack file, for the offline tools (`footpath map`, `plan`, `worlds`):
+    they plan for the robot the stack runs. Digit's defaults when there is no such file."""
+    return load_robot(path) if Path(path).exists() else DIGIT
+
+
 def _has_robot_field(tp: type) -> bool:
-    return "robot" in getattr(tp, "__struct_fields__", ())
+    """Whether `tp` takes the robot's body (`[runtime] robot` is the robot's id, a string)."""
+    if not (isinstance(tp, type) and issubclass(tp, msgspec.Struct)):
+        return False
+    return any(f.name == "robot" and f.type is RobotSpec for f in msgspec.structs.fields(tp))
 
 
 def load_config(
@@ -156,5 +166,5 @@ def load_config(
                 f"{path or 'overrides'}: {where} sets 'robot', but the robot's figures live "
                 "in the [robot] table (override them with --set robot.KEY=VALUE)"
             )
-        tree["robot"] = robot if robot is not None else load_robot(path)
+        tree["robot"] = msgspec.to_builtins(robot if robot is not None else load_robot(path))
     return convert(tp, tree, str(path) if path else "overrides")

@@ -14,9 +14,16 @@ from typing import Any
 
 import msgspec
 
-from services.runtime.config import REPO_ROOT, ConfigError, convert, read_toml
+from services.runtime.config import (
+    DEFAULT_STACK,
+    REPO_ROOT,
+    ConfigError,
+    convert,
+    read_toml,
+    robot_from_table,
+)
 
-DEFAULT_STACK = REPO_ROOT / "deploy" / "stack.toml"
+__all__ = ["DEFAULT_STACK", "ProcessSpec", "StackFile", "StackSettings", "load_stack"]
 
 
 class ProcessSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -66,6 +73,7 @@ def load_stack(path: str | Path = DEFAULT_STACK) -> StackFile:
     """Read and check a stack file; a problem is a `ConfigError` naming the file."""
     tree = read_toml(path)
     stack = convert(StackSettings, tree.get("stack", {}), f"{path} [stack]")
+    robot_from_table(tree.get("robot", {}), str(path))  # a bad [robot] stops the launch here
     raw = tree.get("process", [])
     if not isinstance(raw, list) or not raw:
         raise ConfigError(f"{path}: needs at least one [[process]] entry")

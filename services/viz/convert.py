@@ -29,6 +29,7 @@ from tqdm import tqdm
 
 from proto import codec, keys
 from proto.messages import Message
+from services.runtime.config import stack_robot
 from services.viz.mapping import RerunMapper, blueprint
 
 APPLICATION_ID = "footpath"
@@ -128,13 +129,17 @@ def mcap_to_rrd(
         rec.set_log_time_enabled(False)
         rec.set_log_tick_enabled(False)
         mappers: dict[str, RerunMapper] = {}
+        footprint_m = stack_robot().footprint_radius_m
 
         def mapper_for(r: str) -> RerunMapper | None:
             if robot is not None and r != robot:
                 return None
             m = mappers.get(r)
             if m is None:
-                m = mappers[r] = RerunMapper(rec, r, batch_rows=BATCH_ROWS)
+                # The recording does not carry the robot's body: draw the stack's footprint.
+                m = mappers[r] = RerunMapper(
+                    rec, r, footprint_radius_m=footprint_m, batch_rows=BATCH_ROWS
+                )
                 if not robots:  # robots found while reading (no summary): lay out the first
                     robots.append(r)
                     rec.send_blueprint(blueprint(r))

@@ -78,6 +78,7 @@ from proto.messages import (
     PositionGoal,
     VelocityCommand,
 )
+from proto.robot import DIGIT
 from services.viz import events
 
 F64 = npt.NDArray[np.float64]
@@ -505,7 +506,7 @@ class RerunMapper:
         rec: rr.RecordingStream,
         robot: str = keys.DEFAULT_ROBOT,
         *,
-        footprint_radius_m: float = 0.25,
+        footprint_radius_m: float = DIGIT.footprint_radius_m,  # the body drawn around the pose
         trajectory_step_m: float = 0.05,
         lidar_point_radius_m: float = 0.03,
         batch_rows: int = 0,

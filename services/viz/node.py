@@ -33,6 +33,7 @@ import rerun as rr
 from proto import keys
 from proto.keys import Topic
 from proto.messages import Message
+from proto.robot import RobotSpec
 from services.runtime.config import REPO_ROOT, ConfigError
 from services.runtime.node import Node
 from services.runtime.service import load_all, standard_parser
@@ -77,7 +78,7 @@ class VizConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     state_depth: int = 1  # ring depth of state streams (grids, pose, scan, ...)
     series_depth: int = 32  # ring depth of commands and controller status
     pose_depth: int = 16  # ring of the 100 Hz pose (feeds the measured series): 160 ms of stall
-    footprint_radius_m: float = 0.25  # body collision radius drawn around the pose
+    robot: RobotSpec = msgspec.field(default_factory=RobotSpec)  # its footprint is drawn
     trajectory_step_m: float = 0.05  # travelled distance between trajectory segments
     flush_period_s: float = 1.0  # wall seconds between explicit flushes of the sinks
 
@@ -142,7 +143,7 @@ class Bridge:
         self.mapper = RerunMapper(
             self.rec,
             node.robot,
-            footprint_radius_m=cfg.footprint_radius_m,
+            footprint_radius_m=cfg.robot.footprint_radius_m,
             trajectory_step_m=cfg.trajectory_step_m,
         )
         self.subscriptions = []

@@ -42,6 +42,7 @@ from proto.messages import (
     VelocityCommand,
 )
 from proto.messages import Path as PathMsg
+from proto.robot import DIGIT
 
 NS = 1_000_000_000
 QUARANTINE_TOPIC = f"{keys.ROOT}/_quarantine"
@@ -214,7 +215,7 @@ def write_mission(out: str | Path, spec: MissionSpec | None = None) -> Mission:
                 header=header(t + 2_000_000, i),
                 centers=Array.from_numpy(centers, dtype="<f8"),
                 radii=Array.from_numpy(radii, dtype="<f8"),
-                margin_m=0.35,
+                margin_m=DIGIT.safety_margin_m,
             ),
         )
     mission.distinct_circle_sets = 1 if spec.circles_hz * spec.duration_s >= 1 else 0

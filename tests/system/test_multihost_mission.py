@@ -121,7 +121,8 @@ def test_mission_over_three_hosts_stops_on_a_cut_cable_and_resumes(tmp_path: Pat
     print(
         f"\nmultihost mission: cut at {v0:.2f} m/s; braking after {braking - t_cut:.2f} s, at rest "
         f"after {at_rest - t_cut:.2f} s (watchdog {WATCHDOG_S} s + braking at "
-        f"{SimConfig().robot.max_accel_mps2} m/s²); moving again {moving_again - t_restore:.2f} s after "
+        f"{SimConfig().robot.max_accel_mps2} m/s²); moving again "
+        f"{moving_again - t_restore:.2f} s after "
         f"the restore; goal reached {(_reached_t(watcher) or 0) - t_goal:.1f} s after it was sent; "
         f"{len(contacts)} contacts; recording {info.messages} messages, poses missing "
         f"{missing_total} (all in the {CUT_S:.0f} s outage: {missing_outside == 0})"
@@ -133,7 +134,9 @@ def test_mission_over_three_hosts_stops_on_a_cut_cable_and_resumes(tmp_path: Pat
     # cannot stop dead: the cylinder brakes at its acceleration limit, the stepping walker
     # finishes its step and takes the steps its capture point needs (up to two more).
     cfg = SimConfig()
-    braking_s = v0 / cfg.robot.max_accel_mps2 if cfg.walker == "cylinder" else 3 * cfg.gait.step_period_s
+    braking_s = (
+        v0 / cfg.robot.max_accel_mps2 if cfg.walker == "cylinder" else 3 * cfg.gait.step_period_s
+    )
     assert braking - t_cut <= WATCHDOG_S + 0.2
     assert at_rest - t_cut <= WATCHDOG_S + braking_s + 0.3
     assert still and all(abs(p["vx"]) < 0.05 for p in still), "the robot moved while cut off"

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from proto.messages import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE
+from proto.robot import DIGIT, RobotSpec
 from services.controller.follower import Follower, FollowerConfig
 from services.controller.gate import (
     CostLookup,
@@ -47,42 +48,54 @@ def test_command_into_lethal_cost_is_stopped() -> None:
     cfg = GateConfig()
     costs = wall_grid()
     r = gate(
-        Twist(0.5, 0.0, 0.0), Twist(0.5, 0.0, 0.0), 0.05, Pose(2.95, 2.5, 0.0), costs, cfg, 0.0
+        Twist(0.5, 0.0, 0.0),
+        Twist(0.5, 0.0, 0.0),
+        0.05,
+        Pose(2.95, 2.5, 0.0),
+        costs,
+        cfg,
+        DIGIT,
+        0.0,
     )
     assert r.stopped
     assert (r.twist.vx, r.twist.vy) == (0.0, 0.0)
 
 
 def test_command_towards_lethal_cost_is_slowed_in_proportion() -> None:
-    cfg = GateConfig(footprint_radius_m=0.0)  # a point robot: only the cells themselves
+    cfg = GateConfig()
+    # A body far narrower than a cell: only the cells themselves block.
+    thin = RobotSpec(footprint_radius_m=0.001)
     costs = wall_grid()
     # 0.5 m/s from x = 2.6: the arc reaches the wall at x = 3.0 after 0.8 s.
-    k = lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(0.5, 0.0, 0.0), costs, cfg)
+    k = lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(0.5, 0.0, 0.0), costs, cfg, thin)
     expected = 0.8 - (cfg.stop_margin_m + 0.5 * RES) / 0.5
     assert k == pytest.approx(expected, abs=0.03)
     # Walking along the wall, or away from it, is untouched.
-    assert lookahead_scale(Pose(2.6, 2.5, math.pi / 2), Twist(0.5, 0.0, 0.0), costs, cfg) == 1.0
-    assert lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(-0.3, 0.2, 0.0), costs, cfg) == 1.0
+    assert (
+        lookahead_scale(Pose(2.6, 2.5, math.pi / 2), Twist(0.5, 0.0, 0.0), costs, cfg, thin) == 1.0
+    )
+    assert lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(-0.3, 0.2, 0.0), costs, cfg, thin) == 1.0
 
 
 def test_body_footprint_keeps_its_radius_from_lethal_cells() -> None:
-    cfg = GateConfig(footprint_radius_m=0.25)
+    cfg = GateConfig()
+    assert DIGIT.footprint_radius_m == 0.25
     costs = wall_grid()
     # The body's edge meets the wall when its centre reaches x = 2.75: after 0.3 s from 2.6.
-    k = lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(0.5, 0.0, 0.0), costs, cfg)
+    k = lookahead_scale(Pose(2.6, 2.5, 0.0), Twist(0.5, 0.0, 0.0), costs, cfg, DIGIT)
     assert k == pytest.approx(0.3 - (cfg.stop_margin_m + 0.5 * RES) / 0.5, abs=0.03)
     assert costs.clearance_at([2.72], [2.5])[0] == pytest.approx(0.275, abs=1e-6)  # cell centre
     assert costs.clearance_at([3.01], [2.5])[0] == 0.0
     # Side-stepping along the wall at 0.3 m clearance is fine.
-    assert lookahead_scale(Pose(2.7, 2.5, 0.0), Twist(0.0, 0.3, 0.0), costs, cfg) == 1.0
+    assert lookahead_scale(Pose(2.7, 2.5, 0.0), Twist(0.0, 0.3, 0.0), costs, cfg, DIGIT) == 1.0
 
 
 def test_curving_arc_into_the_wall_is_caught() -> None:
     # Facing north beside the wall while turning right: the arc bends into the wall.
     costs = wall_grid()
     start = Pose(2.5, 1.0, math.pi / 2)
-    assert lookahead_scale(start, Twist(0.6, 0.0, -1.5), costs, GateConfig()) < 1.0
-    assert lookahead_scale(start, Twist(0.6, 0.0, 1.5), costs, GateConfig()) == 1.0
+    assert lookahead_scale(start, Twist(0.6, 0.0, -1.5), costs, GateConfig(), DIGIT) < 1.0
+    assert lookahead_scale(start, Twist(0.6, 0.0, 1.5), costs, GateConfig(), DIGIT) == 1.0
 
 
 def test_closed_loop_driving_at_a_wall_stops_before_the_body_touches() -> None:
@@ -90,19 +103,22 @@ def test_closed_loop_driving_at_a_wall_stops_before_the_body_touches() -> None:
     costs = wall_grid()
     pose, last = Pose(1.0, 2.5, 0.0), ZERO
     for _ in range(400):  # 20 s of asking for full speed straight at the wall
-        r = gate(Twist(0.8, 0.0, 0.0), last, 0.05, pose, costs, cfg, 0.0)
+        r = gate(Twist(0.8, 0.0, 0.0), last, 0.05, pose, costs, cfg, DIGIT, 0.0)
         last = r.twist
         pose = Pose(*integrate_twist(pose, r.twist, 0.05)[0])
-        assert 3.0 - pose.x >= cfg.footprint_radius_m  # the body never reaches the wall
-    assert 3.0 - pose.x < cfg.footprint_radius_m + 0.15  # it walked up close before stopping
+        assert 3.0 - pose.x >= DIGIT.footprint_radius_m  # the body never reaches the wall
+    assert 3.0 - pose.x < DIGIT.footprint_radius_m + 0.15  # it walked up close before stopping
     assert last.vx < 0.02
 
 
 def test_lethal_by_default_and_inscribed_on_request() -> None:
     costs = wall_grid(cost=INSCRIBED_INFLATED_OBSTACLE)
     pose, t = Pose(2.9, 2.5, 0.0), Twist(0.5, 0.0, 0.0)
-    assert lookahead_scale(pose, t, costs, GateConfig()) == 1.0  # no lethal cell anywhere
-    assert lookahead_scale(pose, t, costs, GateConfig(stop_cost=INSCRIBED_INFLATED_OBSTACLE)) < 0.05
+    assert lookahead_scale(pose, t, costs, GateConfig(), DIGIT) == 1.0  # no lethal cell anywhere
+    assert (
+        lookahead_scale(pose, t, costs, GateConfig(stop_cost=INSCRIBED_INFLATED_OBSTACLE), DIGIT)
+        < 0.05
+    )
 
 
 def test_robot_inside_stop_cost_may_walk_out_but_not_deeper() -> None:
@@ -111,21 +127,21 @@ def test_robot_inside_stop_cost_may_walk_out_but_not_deeper() -> None:
     data[:, 66:] = LETHAL_OBSTACLE
     costs = CostLookup(data, RES)
     inside = Pose(3.1, 2.5, 0.0)
-    assert lookahead_scale(inside, Twist(-0.4, 0.0, 0.0), costs, GateConfig()) == 1.0
-    assert lookahead_scale(inside, Twist(0.4, 0.0, 0.0), costs, GateConfig()) == 0.0
+    assert lookahead_scale(inside, Twist(-0.4, 0.0, 0.0), costs, GateConfig(), DIGIT) == 1.0
+    assert lookahead_scale(inside, Twist(0.4, 0.0, 0.0), costs, GateConfig(), DIGIT) == 0.0
     # Along the wall inside the inscribed band never leaves it within the horizon: stop.
     along = Pose(3.1, 2.5, math.pi / 2)
-    assert lookahead_scale(along, Twist(0.4, 0.0, 0.0), costs, GateConfig()) == 0.0
+    assert lookahead_scale(along, Twist(0.4, 0.0, 0.0), costs, GateConfig(), DIGIT) == 0.0
 
 
 def test_stale_pose_and_stale_path_give_zero() -> None:
     cfg = GateConfig(pose_timeout_s=0.3, path_timeout_s=5.0)
     t = Twist(0.4, 0.1, 0.2)
-    stale = gate(t, t, 0.05, Pose(0, 0, 0), None, cfg, pose_age_s=0.31)
+    stale = gate(t, t, 0.05, Pose(0, 0, 0), None, cfg, DIGIT, pose_age_s=0.31)
     assert stale.stopped and stale.twist == ZERO and "pose" in stale.reason
-    old_path = gate(t, t, 0.05, Pose(0, 0, 0), None, cfg, pose_age_s=0.0, path_age_s=6.0)
+    old_path = gate(t, t, 0.05, Pose(0, 0, 0), None, cfg, DIGIT, pose_age_s=0.0, path_age_s=6.0)
     assert old_path.stopped and old_path.twist == ZERO and "path" in old_path.reason
-    fresh = gate(t, t, 0.05, Pose(0, 0, 0), None, cfg, pose_age_s=0.1, path_age_s=1.0)
+    fresh = gate(t, t, 0.05, Pose(0, 0, 0), None, cfg, DIGIT, pose_age_s=0.1, path_age_s=1.0)
     assert fresh.twist == t and not fresh.stopped
 
 
@@ -142,23 +158,28 @@ def test_follower_gives_zero_at_once_on_a_stale_pose() -> None:
 
 
 def test_speed_limits_keep_the_direction_of_travel() -> None:
-    cfg = GateConfig(max_vx_mps=0.8, max_vy_mps=0.2, max_wz_radps=0.5)
-    out = limit_speed(Twist(0.4, 0.4, 2.0), cfg)
+    cfg = GateConfig(max_vx_mps=0.8)
+    robot = RobotSpec(max_vy_mps=0.2, max_wz_radps=0.5)
+    out = limit_speed(Twist(0.4, 0.4, 2.0), cfg, robot)
     assert out.vy == pytest.approx(0.2)
     assert out.vx == pytest.approx(0.2)  # scaled with vy, not clipped alone
     assert out.wz == pytest.approx(0.5)
-    back = limit_speed(Twist(-1.0, 0.0, -3.0), cfg)
+    back = limit_speed(Twist(-1.0, 0.0, -3.0), cfg, robot)
     assert back.vx == pytest.approx(-cfg.max_vx_reverse_mps)
     assert back.wz == pytest.approx(-0.5)
+    # The lower of the gate's cap and the robot's limit applies.
+    slow = RobotSpec(max_vx_mps=0.6)
+    assert limit_speed(Twist(1.0, 0.0, 0.0), cfg, slow).vx == pytest.approx(0.6)
 
 
 def test_acceleration_limits_per_axis() -> None:
-    cfg = GateConfig(max_ax_mps2=1.0, max_ay_mps2=0.5, max_aw_radps2=2.0)
-    out = limit_accel(Twist(0.8, 0.0, 1.0), ZERO, 0.1, cfg)
+    robot = RobotSpec(max_accel_mps2=1.0, max_yaw_accel_radps2=2.0)
+    out = limit_accel(Twist(0.8, 0.0, 1.0), ZERO, 0.1, robot)
     assert out.vx == pytest.approx(0.1) and out.wz == pytest.approx(0.2)
-    side = limit_accel(Twist(0.0, 0.5, 0.0), ZERO, 0.1, cfg)
+    side = limit_accel(Twist(0.0, 0.5, 0.0), ZERO, 0.1, RobotSpec(max_accel_mps2=0.5))
     assert side.vy == pytest.approx(0.05)
-    assert limit_accel(Twist(1.0, 1.0, 1.0), Twist(0.2, 0.0, 0.0), 0.0, cfg) == Twist(0.2, 0.0, 0.0)
+    still = limit_accel(Twist(1.0, 1.0, 1.0), Twist(0.2, 0.0, 0.0), 0.0, robot)
+    assert still == Twist(0.2, 0.0, 0.0)
 
 
 def test_follower_holds_while_a_service_is_down_and_walks_on_after() -> None:
@@ -180,7 +201,7 @@ def test_follower_holds_while_a_service_is_down_and_walks_on_after() -> None:
     assert d.state == "stopped_by_gate" and "mapper" in d.message
     assert speeds[-1] == 0.0
     decel = max(a - b for a, b in itertools.pairwise(speeds))
-    assert decel <= cfg.gate.max_ax_mps2 * 0.05 + 1e-9  # a normal stop, not a jolt
+    assert decel <= cfg.robot.max_accel_mps2 * 0.05 + 1e-9  # a normal stop, not a jolt
     assert f.path is not None and f.goal_id == "g"
     f.hold("")
     for k in range(240, 280):

@@ -185,6 +185,7 @@ def test_known_input_writes_expected_entities_archetypes_and_rows(
         header=Header(stamp_ns=2),
         centers=Array.from_numpy(np.array([[1.0, 1.0], [2.0, 3.0]])),
         radii=Array.from_numpy(np.array([0.2, 0.3])),
+        margin_m=0.35,
     )
     m.log(keys.CIRCLES.key(r), circles)
     m.log(keys.CIRCLES.key(r), circles)  # unchanged: skipped
