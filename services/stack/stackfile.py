@@ -2,7 +2,8 @@
 
 The `[stack]` table says where the router listens and where runs are written; each
 `[[process]]` entry names a service and the module that runs it; every service reads its own
-`[<name>]` table and the shared `[runtime]` table from the same file (`--config`). A launch can
+`[<name>]` table and the shared `[runtime]` and `[robot]` tables from the same file
+(`--config`); a bad `[robot]` table stops `load_stack`, before any process starts. A launch can
 override any of it (`StackOverrides`), which is how `footpath mission` picks a world or lockstep
 without editing the file.
 """

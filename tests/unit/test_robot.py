@@ -132,8 +132,12 @@ def test_another_footprint_is_one_table_edit(tmp_path: Path) -> None:
     digit = configs(DEFAULT_STACK)["controller"]
     assert isinstance(digit, ControllerConfig) and not gate_sees_wall(digit, 0.28)
     # Everything else in the table stays Digit's.
+    d = DIGIT
     assert (
-        msgspec.structs.replace(sim.robot, footprint_radius_m=0.25, safety_margin_m=0.35) == DIGIT
+        msgspec.structs.replace(
+            sim.robot, footprint_radius_m=d.footprint_radius_m, safety_margin_m=d.safety_margin_m
+        )
+        == d
     )
 
 
