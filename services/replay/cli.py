@@ -3,12 +3,18 @@
     footpath replay RUN.mcap [--speed 1|2.5|max] [--loop] [--start S] [--end S]
                              [--include KEYEXPR ...] [--exclude KEYEXPR ...] [--robot NAME]
                              [--connect ENDPOINT] [--rrd OUT.rrd]
+    footpath replay --verify SERVICE RUN.mcap [--launch FILE] [--timeout S] [--steps N]
     footpath info RUN.mcap [--json]
 
 `replay` republishes the recording with its original spacing (or converts it to a Rerun `.rrd`
 with `--rrd`, publishing nothing) and exits 0 at the end, or on Ctrl-C. A file cut off by a
 crash is replayed up to its last complete chunk, with a note that it was truncated. `info`
 prints channels, types, counts, rates, duration and quarantined samples.
+
+`replay --verify SERVICE` runs SERVICE afresh on the inputs a lockstep recording holds, step by
+step, and compares each output with the recorded one (`services.replay.verify`): it exits 0
+when all match, 1 naming the first that differs (key, stamp, step, field), 2 when it cannot
+verify (no `launch.json` beside the file, not a lockstep run, the service did not answer).
 """
 
 from __future__ import annotations
@@ -26,8 +32,10 @@ from typing import Any
 
 from tqdm import tqdm
 
+from proto import graph, keys
 from services.recorder.reader import RecordingInfo, TruncatedRecording, read_info
 from services.replay.player import Player, ReplayOptions
+from services.replay.verify import VerifyError, VerifyOptions, summarize_notes, verify
 from services.runtime.config import RuntimeConfig
 from services.runtime.node import open_session
 
@@ -51,7 +59,50 @@ def _check_file(path: str) -> Path:
     return p
 
 
+def run_verify(args: argparse.Namespace) -> int:
+    path = _check_file(args.file)
+    if args.rrd:
+        raise ValueError("--verify and --rrd do not go together")
+    opts = VerifyOptions(timeout_s=args.timeout, max_steps=args.steps)
+    bar = tqdm(
+        unit="step",
+        desc=f"verify {args.verify}",
+        disable=True if args.no_progress else None,  # None: only on a terminal
+        file=sys.stderr,
+    )
+    try:
+        result = verify(
+            args.verify,
+            path,
+            Path(args.launch) if args.launch else None,
+            opts,
+            on_step=lambda step: bar.update(),
+        )
+    except VerifyError as exc:
+        bar.close()
+        print(f"footpath replay --verify: error: {exc}", file=sys.stderr)
+        return 2
+    bar.close()
+    for note in summarize_notes(result.notes):
+        print(f"replay --verify {args.verify}: note: {note}", file=sys.stderr)
+    if result.difference is not None:
+        print(f"replay --verify {args.verify}: FAILED at {result.difference}")
+        print(
+            f"replay --verify {args.verify}: {result.outputs} outputs matched before it "
+            f"({result.steps} steps); the service's log: {result.log_path}"
+        )
+        return 1
+    per_key = ", ".join(f"{keys.parse(k).name} {n}" for k, n in sorted(result.per_key.items()))
+    print(
+        f"replay --verify {args.verify}: {result.steps} steps, {result.outputs} outputs "
+        f"bit-exact ({per_key}) in {result.wall_s:.1f} s"
+    )
+    return 0
+
+
 def run_replay(args: argparse.Namespace) -> int:
+    if args.verify:
+        return run_verify(args)
     path = _check_file(args.file)
     if args.rrd:
         from services.viz.convert import mcap_to_rrd  # noqa: PLC0415 (viz loads only when asked)
@@ -165,6 +216,22 @@ def register(sub: Any) -> None:
     )  # fmt: skip
     p.add_argument("--rrd", metavar="OUT.rrd", help="convert to a Rerun recording instead")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    v = p.add_argument_group("verification (a lockstep recording)")
+    v.add_argument(
+        "--verify", metavar="SERVICE", choices=graph.lockstep_participants(),
+        help="run SERVICE afresh on its recorded inputs and compare its outputs to the bit",
+    )  # fmt: skip
+    v.add_argument(
+        "--launch", metavar="FILE",
+        help="the run's launch record (default: launch.json beside the recording)",
+    )  # fmt: skip
+    v.add_argument(
+        "--timeout", type=float, default=30.0, metavar="S",
+        help="wall seconds the service may take to answer one step (default 30)",
+    )  # fmt: skip
+    v.add_argument(
+        "--steps", type=int, default=None, metavar="N", help="verify only the first N steps"
+    )
     p.set_defaults(run=run_replay)
 
     q = sub.add_parser("info", help="channels, counts, rates and quarantine of a recording")

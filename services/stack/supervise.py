@@ -4,10 +4,15 @@ supervisord restarts any process that exits while the stack is up (`autorestart`
 log per process in the run directory, and on SIGTERM/SIGINT stops every child with SIGTERM
 (each footpath service exits 0 within 2 s). `Stack` is a context manager around one
 supervisord process; `footpath mission`, `make up` and the system tests all use it.
+
+Beside `supervisord.conf`, `launch.json` records how each process was launched (its module
+and arguments, the router endpoint written as `{endpoint}`), so a tool can start one of them
+again with the same settings on another bus (`footpath replay --verify`).
 """
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -25,6 +30,10 @@ from proto import keys
 from services.runtime.config import REPO_ROOT, RuntimeConfig
 from services.runtime.node import open_session
 from services.stack.stackfile import ProcessSpec, StackFile
+
+LAUNCH_NAME = "launch.json"  # the launch record, in the run directory
+LAUNCH_VERSION = 1
+ENDPOINT_MARK = "{endpoint}"  # stands for the router endpoint in a launch record's arguments
 
 
 class StackError(RuntimeError):
@@ -102,6 +111,32 @@ def render_supervisord(
     return "\n".join(lines)
 
 
+def launch_record(
+    stack: StackFile,
+    overrides: Mapping[str, Sequence[str]],
+    skip: frozenset[str] = frozenset(),
+) -> dict[str, Any]:
+    """How every process of `stack` is launched: per process its module and its arguments
+    after `python -m <module>`, with the router endpoint written as `ENDPOINT_MARK`."""
+    procs = []
+    for proc in (p for p in stack.processes if p.enabled and p.name not in skip):
+        args = command_for(stack, proc, overrides.get(proc.name, ()))[3:]
+        procs.append(
+            {
+                "name": proc.name,
+                "module": proc.module,
+                "service": proc.service,
+                "args": [ENDPOINT_MARK if a == stack.endpoint else a for a in args],
+            }
+        )
+    return {
+        "version": LAUNCH_VERSION,
+        "endpoint": stack.endpoint,
+        "cwd": str(REPO_ROOT),
+        "processes": procs,
+    }
+
+
 class Stack:
     """One supervised stack; `with Stack(stack, run_dir) as s:` starts it and stops it."""
 
@@ -117,6 +152,7 @@ class Stack:
         self.overrides = dict(overrides or {})
         self.skip = frozenset(skip)
         self.conf_path = run_dir / "supervisord.conf"
+        self.launch_path = run_dir / LAUNCH_NAME
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -133,6 +169,8 @@ class Stack:
         self.conf_path.write_text(
             render_supervisord(self.stack, self.run_dir, self.overrides, self.skip)
         )
+        record = launch_record(self.stack, self.overrides, self.skip)
+        self.launch_path.write_text(json.dumps(record, indent=1) + "\n")
         log = (self.run_dir / "supervisord.out").open("wb")
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "supervisor.supervisord", "-c", str(self.conf_path)],
