@@ -104,7 +104,7 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     keep_before_hit_m: float = 0.1
     # Height band of the voxel grid (m above the floor): floor + epsilon up to the robot's top.
     band_min_m: float = 0.05
-    band_max_m: float = 1.65
+    band_max_m: float = 0.0  # 0: the robot's height and one voxel more, in whole voxels
     voxel_m: float = 0.05  # voxel height
     graze_tol_m: float = 0.03  # rays this far over a top voxel's recorded surface spare it
     min_observed_voxels: int = 1  # fewer observed voxels (and no obstacle): column unknown
@@ -124,6 +124,14 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     # goes on from where the one before it stopped instead of from an empty map.
     restore_from_bus: bool = True
     restore_timeout_s: float = 1.0
+
+    def band_top_m(self) -> float:
+        """Top of the voxel band (m): `band_max_m`, or, when 0, the robot's height and one voxel
+        more (anything its body could touch), rounded up to whole voxels above `band_min_m`."""
+        if self.band_max_m > 0.0:
+            return self.band_max_m
+        n = math.ceil((self.robot.height_m + self.voxel_m - self.band_min_m) / self.voxel_m - 1e-9)
+        return round(self.band_min_m + n * self.voxel_m, 9)
 
     def safety(self, live: bool) -> SafetySettings:
         return SafetySettings(
@@ -182,7 +190,7 @@ class Mapper:
                 origin=Pose2D(x=grid.origin_x, y=grid.origin_y, yaw=grid.origin_yaw),
                 data=HeightGrid.encode_heights(heights),
                 band_min_m=c.band_min_m,
-                band_max_m=c.band_max_m,
+                band_max_m=c.band_top_m(),
                 voxel_m=c.voxel_m,
                 source_stamp_ns=src,
             )
@@ -389,7 +397,7 @@ def setup(node: Node, cfg: MapperConfig) -> None:
             grid.resolution_m,
         )
         occupied = grid.occupied(cfg.occupied_threshold)
-        mapper.publish(grid, np.where(occupied, cfg.band_max_m, 0.0).astype(np.float32))
+        mapper.publish(grid, np.where(occupied, cfg.band_top_m(), 0.0).astype(np.float32))
         return
     try:
         mapper.live = VoxelGrid(
@@ -399,7 +407,7 @@ def setup(node: Node, cfg: MapperConfig) -> None:
             cfg.origin_x,
             cfg.origin_y,
             band_min_m=cfg.band_min_m,
-            band_max_m=cfg.band_max_m,
+            band_max_m=cfg.band_top_m(),
             voxel_m=cfg.voxel_m,
             params=LogOddsParams(
                 p_hit=cfg.p_hit, p_miss=cfg.p_miss, p_min=cfg.p_min, p_max=cfg.p_max

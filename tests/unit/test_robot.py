@@ -111,6 +111,14 @@ def test_every_service_uses_the_table_defaults() -> None:
     assert controller.follower().robot == DIGIT
     viz = cfgs["viz"]
     assert isinstance(viz, VizConfig) and viz.robot == DIGIT
+    assert mapper.band_top_m() == 1.65  # the voxel band reaches one voxel over the head
+
+
+def test_a_taller_robot_maps_a_taller_band(tmp_path: Path) -> None:
+    mapper = configs(variant(tmp_path, height_m=1.72))["mapper"]
+    assert isinstance(mapper, MapperConfig)
+    # 1.72 m and one 5 cm voxel more, in whole voxels above the band's 5 cm floor.
+    assert mapper.band_top_m() == pytest.approx(1.80)
 
 
 def test_another_footprint_is_one_table_edit(tmp_path: Path) -> None:
