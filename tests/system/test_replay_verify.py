@@ -246,4 +246,6 @@ def test_services_verify_and_an_altered_output_is_named(recording: Path, tmp_pat
         line = next(ln for ln in done.stdout.splitlines() if "FAILED at" in ln)
         assert f"FAILED at {key} @ " in line and f"(step {step}): {field} differs" in line, line
         print(line)
+        log = done.stdout.rsplit("the service's log: ", 1)[1].strip()
+        Path(log).unlink()  # kept for a failure that was not expected
     print(f"verification wall time {time.monotonic() - t0:.1f} s")
