@@ -17,9 +17,11 @@ In lockstep the simulator advances period k+1 only when every declared participa
 3. The simulator's `Barrier` advances when every participant has acknowledged step k; its
    command for [T_k, T_k+1) is the controller's last command released by that acknowledgement.
 
-Start-up is step -1, the join: nothing is released; each participant answers once it is up
-and subscribed, and the simulator publishes nothing of period 0 before every one has (so no
-participant misses a sample of the run). A participant that does not answer a step within
+Start-up is step -1, the join: its table holds only the simulator's keys (nothing published
+yet); each participant answers once it is up and subscribed, and the simulator publishes
+nothing of period 0 before every one has (so no participant misses a sample of the run).
+What participants published before they joined is released at step 0 (of a latched key, the
+latest is waited for). A participant that does not answer a step within
 its declared timeout is named in `LockstepStatus.failed` (a mission fails with it); the world
 waits for it. A participant that restarts takes the step being waited for as its first one:
 it takes in what it has (it cannot have what was published before it started) and answers,
@@ -31,7 +33,7 @@ for it. Samples on keys no participant publishes (a user's goal) are taken in at
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterable, Mapping
+from collections.abc import Container, Iterable, Mapping
 from dataclasses import dataclass, field
 
 from proto import keys
@@ -183,6 +185,7 @@ class Gate:
     ack_ready: bool = True  # False: hold the answer back (`Node.lockstep_hold`)
     leave: bool = False  # the next answer leaves the barrier
     _arrived: dict[str, set[int]] = field(default_factory=dict)  # key -> seqs not yet taken
+    _seen: dict[str, int] = field(default_factory=dict)  # key -> highest seq ever received
     _previous: dict[str, int] = field(default_factory=dict)  # the last step's release table
 
     def on_step(self, msg: LockstepStep, now_s: float) -> LockstepAck | None:
@@ -197,23 +200,33 @@ class Gate:
             self.pending, self.pending_s = msg, now_s
         return None
 
+    def seen(self, key: str, seq: int) -> None:
+        """Any sample arrived, held or not (a participant or not yet)."""
+        if seq > self._seen.get(key, NONE_YET):
+            self._seen[key] = seq
+
     def note(self, key: str, seq: int) -> None:
         """A sample arrived (it is held until a step releases it)."""
         self._arrived.setdefault(key, set()).add(seq)
 
-    def missing(self, subscribed: Iterable[str]) -> list[str]:
+    def missing(self, subscribed: Iterable[str], latched: Container[str] = ()) -> list[str]:
         """Released keys this node subscribes to with a released sample not yet arrived.
 
         Every sample numbered after the last step's table and up to this one's must have come
-        (samples of one key may arrive out of order). A key new in the table is not waited
-        for: what a participant published before the run began (before the join), or before
-        this node started, is taken if it has come."""
+        (samples of one key may arrive out of order). A key new in the table holds what a
+        participant published before the run began (before the join), or before this node
+        started: only the latest of a `latched` key is waited for (the bus keeps it for late
+        joiners), anything else is taken if it has come."""
         p = self.pending
         if p is None:
             return []
         out = []
         for key in subscribed:
             want, prev = p.released.get(key), self._previous.get(key)
+            if want is not None and prev is None and key in latched and self.done is not None:
+                if self._seen.get(key, NONE_YET) < want:
+                    out.append(key)
+                continue
             if want is None or prev is None or want <= prev:
                 continue  # not released, new in the table, nothing new, or numbered anew
             have = self._arrived.get(key, set())
@@ -221,11 +234,11 @@ class Gate:
                 out.append(key)
         return sorted(out)
 
-    def ready(self, subscribed: Iterable[str], now_s: float) -> bool:
+    def ready(self, subscribed: Iterable[str], now_s: float, latched: Container[str] = ()) -> bool:
         """Whether the pending step can be taken now."""
         if self.pending is None or not self.ack_ready:
             return False
-        missing = self.missing(subscribed)
+        missing = self.missing(subscribed, latched)
         if not missing:
             return True
         if now_s - self.pending_s < self.input_timeout_s:

@@ -120,6 +120,7 @@ class Subscription(Generic[M]):
         self._buf: deque[tuple[str, bytes]] = deque()
         self._held: list[tuple[str, int, Any]] = []  # lockstep: (key, seq, message) not yet due
         self.clocked = True  # False: handled on arrival even in lockstep (the steps themselves)
+        self.latched = False  # its topic is latched (the bus keeps the last sample)
         self._overflow = 0  # written by the Zenoh thread in queue mode
         self._arrived = 0  # written by the Zenoh thread
         self._processed = 0
@@ -164,6 +165,9 @@ class Subscription(Generic[M]):
                 node._decode_failed(key, exc.reason)
                 continue
             gate = node._gate
+            if gate is not None and self.clocked:
+                header = getattr(msg, "header", None)
+                gate.seen(key, int(header.seq) if header is not None else 0)
             if gate is not None and gate.participant and self.clocked:
                 header = getattr(msg, "header", None)
                 seq = int(header.seq) if header is not None else 0
@@ -488,6 +492,7 @@ class Node:
         sub: Subscription[Any] = Subscription(
             self, key, topic.type, handler, mode, depth or (1 if mode == "latest" else 10_000)
         )
+        sub.latched = topic.latched
         sub._zsub = self.session.declare_subscriber(key, sub._on_sample)
         self._subs.append(sub)
         if fetch_latest:
@@ -645,6 +650,12 @@ class Node:
         return self._holding
 
     @property
+    def lockstep_pending(self) -> int | None:
+        """The lockstep step this participant has received and not yet taken, if any."""
+        g = self._gate
+        return g.pending.step if g is not None and g.pending is not None else None
+
+    @property
     def lockstep_step(self) -> int | None:
         """The last lockstep step this node took (None: none yet, or not a participant)."""
         return self._gate.done if self._gate is not None else None
@@ -670,7 +681,8 @@ class Node:
             self._dispatch([(s, item) for s in self._subs for item in s._take_held(None)])
             return
         subscribed = [s.key_expr for s in self._subs if s.clocked]
-        if not gate.ready(subscribed, time.monotonic()):
+        latched = {s.key_expr for s in self._subs if s.clocked and s.latched}
+        if not gate.ready(subscribed, time.monotonic(), latched):
             return
         step = gate.pending
         assert step is not None

@@ -240,13 +240,15 @@ def run_mission(
 
 
 def _send_goal_in_lockstep(node: Node, goal: PositionGoal, timeout_s: float) -> None:
-    """Join the barrier, send the goal during period 0, leave with the answer to it: every
-    participant has joined (so is subscribed) before the goal goes out, and the planner takes
-    it in at period 1 in every run (`services.runtime.lockstep`)."""
+    """Join the barrier, send the goal once period 0 has begun (every participant has joined,
+    so is subscribed and holding what it receives), and leave with the answer to period 0:
+    the goal is released at period 1, and the planner takes it in then in every run
+    (`services.runtime.lockstep`)."""
     pub = node.publisher(keys.GOAL)  # declared before the join: its key is in the table
     node.lockstep_hold(False)
     node.spin(until=lambda: node.lockstep_step is not None, timeout_s=timeout_s)
-    node.lockstep_hold(True)
+    node.lockstep_hold(True)  # our answer to step 0 waits for the goal
+    node.spin(until=lambda: node.lockstep_pending == 0, timeout_s=timeout_s)
     pub.put(goal)
     node.lockstep_leave()
     node.lockstep_hold(False)

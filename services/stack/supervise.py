@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -24,6 +25,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import msgspec
 from supervisor.xmlrpc import SupervisorTransport
 
 from proto import keys
@@ -32,6 +34,7 @@ from services.runtime.node import open_session
 from services.stack.stackfile import ProcessSpec, StackFile
 
 LAUNCH_NAME = "launch.json"  # the launch record, in the run directory
+STACK_COPY_NAME = "stack.toml"  # the stack file as this run read it, in the run directory
 LAUNCH_VERSION = 1
 ENDPOINT_MARK = "{endpoint}"  # stands for the router endpoint in a launch record's arguments
 
@@ -166,6 +169,12 @@ class Stack:
 
     def start(self) -> None:
         (self.run_dir / "logs").mkdir(parents=True, exist_ok=True)
+        # Every process reads a copy of the stack file kept with the run, so the launch record
+        # (`replay --verify`) still describes this run after deploy/stack.toml is edited.
+        snapshot = self.run_dir / STACK_COPY_NAME
+        if Path(self.stack.path).resolve() != snapshot.resolve():
+            shutil.copyfile(self.stack.path, snapshot)
+            self.stack = msgspec.structs.replace(self.stack, path=str(snapshot))
         self.conf_path.write_text(
             render_supervisord(self.stack, self.run_dir, self.overrides, self.skip)
         )

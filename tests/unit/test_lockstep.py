@@ -137,6 +137,19 @@ def test_a_gate_waits_for_every_released_sample_and_releases_no_later_one() -> N
     assert (a.step, a.participant, a.outputs) == (1, "planner", {PATH: 0})
 
 
+def test_a_latched_sample_from_before_the_run_is_waited_for() -> None:
+    # The mapper's first map was published before the join (the planner fetches it from the
+    # router's store): step 0 releases it, and the planner waits for it, whatever came first.
+    g = Gate("planner")
+    g.seen(MAP, 0)  # a sample from before the planner was a participant: handled at once
+    g.on_step(step_msg(JOIN_STEP, ("planner",), {POSE: -1}), 0.0)
+    g.finish({})
+    g.on_step(step_msg(0, ("planner",), {POSE: -1, MAP: 1, PATH: 3}), 0.0)
+    assert g.missing([POSE, MAP, PATH], latched={MAP}) == [MAP]  # map 1 has not come
+    g.seen(MAP, 1)
+    assert g.missing([POSE, MAP, PATH], latched={MAP}) == []  # path 3 is not latched
+
+
 def test_a_gate_takes_a_step_without_a_lost_sample_after_its_input_timeout() -> None:
     g = Gate("controller", input_timeout_s=2.0)
     g.on_step(step_msg(JOIN_STEP, ("controller",), {POSE: -1}), 0.0)
