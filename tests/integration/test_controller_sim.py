@@ -36,9 +36,11 @@ ROUTE = [(2.0, 2.0), (3.2, 3.2), (3.2, 6.6), (3.6, 7.0), (8.0, 7.0)]
 
 @pytest.fixture(scope="module")
 def stack(router_endpoint: str) -> Iterator[None]:
+    # The barrier waits for the controller alone: no mapper or planner runs here.
     sim = python_process(
-        ["-m", "sim", "--connect", router_endpoint, "--mode", "lockstep", "--world", "office"]
-    )
+        ["-m", "sim", "--connect", router_endpoint, "--mode", "lockstep", "--world", "office",
+         "--set", 'lockstep_participants=["controller"]']
+    )  # fmt: skip
     ctl = python_process(["-m", "services.controller", "--connect", router_endpoint])
     try:
         yield
