@@ -18,15 +18,40 @@ from typing import Any
 
 from services.runtime.config import RuntimeConfig
 
+# The tests find ports and stop their processes as the stack does.
+from services.stack.supervise import free_port, stop_process
+from sim.world import World, parse_world
+
+__all__ = [
+    "ROOT",
+    "SHARED_DATA",
+    "JsonLines",
+    "free_port",
+    "open_field",
+    "pid_stopped",
+    "python_process",
+    "router",
+    "runtime_for",
+    "stop_process",
+    "wait_for",
+]
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"
 
+# A world with nothing near the robot (one far cylinder: a world needs an obstacle).
+OPEN_FIELD = """
+[robot]
+x = 0.0
+y = 0.0
+[[cylinder]]
+center = [100.0, 100.0]
+radius = 0.1
+"""
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
+
+def open_field() -> World:
+    return parse_world(OPEN_FIELD, "open.toml")
 
 
 def wait_for(pred: Callable[[], bool], timeout_s: float, what: str, poll_s: float = 0.02) -> None:
@@ -50,18 +75,6 @@ def python_process(args: Sequence[str], **kw: object) -> subprocess.Popen[bytes]
         stderr=subprocess.STDOUT,
         **kw,
     )  # type: ignore[call-overload]
-
-
-def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> int:
-    """SIGTERM, then SIGKILL if it does not exit in time; returns the exit code."""
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-    return proc.returncode
 
 
 @contextmanager

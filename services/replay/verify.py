@@ -34,7 +34,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import signal
 import socket
 import struct
 import subprocess
@@ -58,7 +57,7 @@ from services.recorder.reader import iter_records
 from services.runtime.config import REPO_ROOT, RuntimeConfig
 from services.runtime.lockstep import JOIN_STEP, NONE_YET
 from services.runtime.node import open_session
-from services.stack.supervise import ENDPOINT_MARK, LAUNCH_NAME
+from services.stack.supervise import ENDPOINT_MARK, LAUNCH_NAME, free_port, stop_process
 
 RESEND_S: Final = 0.25  # a step is sent again until it is answered, as the simulator does
 # Fields that measure wall time (how long a plan took), not what the service computed.
@@ -436,22 +435,6 @@ class VerifyResult:
         return self.difference is None
 
 
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def _stop(proc: subprocess.Popen[bytes], timeout_s: float = 5.0) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-
-
 def _log_tail(path: Path, lines: int = 15) -> str:
     try:
         text = path.read_text(errors="replace").splitlines()
@@ -529,7 +512,7 @@ class Verifier:
     def run(self) -> VerifyResult:
         t0 = time.monotonic()
         result = VerifyResult(self.rec.service, notes=list(self.rec.notes), log_path=self.log_path)
-        endpoint = _free_endpoint()
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
         env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO_ROOT))
         with self.log_path.open("wb") as log:
             self._router = subprocess.Popen(
@@ -553,10 +536,10 @@ class Verifier:
                 self._replay(result)
             finally:
                 if self._proc is not None:
-                    _stop(self._proc)
+                    stop_process(self._proc)
                 if self._session is not None:
                     self._session.close()
-                _stop(self._router)
+                stop_process(self._router)
         result.wall_s = time.monotonic() - t0
         return result
 

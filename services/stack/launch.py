@@ -8,7 +8,6 @@ of the processes and their defaults.
 from __future__ import annotations
 
 import json
-import socket
 import time
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from proto.messages import PositionGoal
 from services.mapper.maps import save_ros_map
 from services.runtime.node import Node
 from services.stack.stackfile import StackFile, StackSettings
+from services.stack.supervise import free_port
 from services.viz.convert import mcap_to_rrd
 from sim import world as sim_world
 
@@ -54,9 +54,7 @@ def mcap_path(run_dir: Path) -> Path:
 
 def on_free_port(stack: StackFile) -> StackFile:
     """The same stack with its router on a free loopback port."""
-    with socket.socket() as s:
-        s.bind((stack.stack.host, 0))
-        port = s.getsockname()[1]
+    port = free_port(stack.stack.host)
     settings: StackSettings = msgspec.structs.replace(stack.stack, port=port)
     return msgspec.structs.replace(stack, stack=settings)
 

@@ -20,16 +20,7 @@ from services.stack.stackfile import load_stack
 from services.viz.node import VizConfig
 from sim.core import SimConfig, Simulator
 from sim.node import SimNodeConfig
-from sim.world import parse_world
-
-OPEN = """
-[robot]
-x = 0.0
-y = 0.0
-[[cylinder]]
-center = [100.0, 100.0]
-radius = 0.1
-"""
+from tests.support import open_field
 
 
 def configs(stack: Path | None, *overrides: str) -> dict[str, object]:
@@ -52,7 +43,7 @@ def configs(stack: Path | None, *overrides: str) -> dict[str, object]:
 
 def robot_geom_size(cfg: SimConfig) -> tuple[float, float]:
     """The built MuJoCo model's cylinder: radius and full height."""
-    sim = Simulator(parse_world(OPEN, "open.toml"), cfg)
+    sim = Simulator(open_field(), cfg)
     size = sim.model.geom("robot").size
     return float(size[0]), float(2 * size[1])
 
@@ -92,7 +83,7 @@ def test_every_service_uses_the_table_defaults() -> None:
     sim = cfgs["sim"]
     assert isinstance(sim, SimNodeConfig) and sim.robot == DIGIT
     assert robot_geom_size(sim) == pytest.approx((DIGIT.footprint_radius_m, DIGIT.height_m))
-    built = Simulator(parse_world(OPEN, "open.toml"), sim)
+    built = Simulator(open_field(), sim)
     assert built.model.body("robot").mass[0] == pytest.approx(DIGIT.mass_kg)
     assert built.clamp(9.0, 9.0, 9.0) == (DIGIT.max_vx_mps, DIGIT.max_vy_mps, DIGIT.max_wz_radps)
     assert built.model.site("depth").pos.tolist() == pytest.approx(

@@ -17,6 +17,7 @@ from sim import rays
 from sim.core import Contact, SimConfig, SimConfigError, Simulator, WalkerKind
 from sim.walker import GotoTarget, GotoWalker
 from sim.world import World, load_world, parse_world
+from tests.support import open_field
 
 ROOM = """
 [robot]
@@ -45,22 +46,9 @@ thickness = 0.2
 """
 # Inner faces of the room: x = -1.9 .. 3.9, y = -2.9 .. 2.9.
 
-OPEN = """
-[robot]
-x = 0.0
-y = 0.0
-[[cylinder]]
-center = [100.0, 100.0]
-radius = 0.1
-"""
-
 
 def room() -> World:
     return parse_world(ROOM, "room.toml")
-
-
-def open_field() -> World:
-    return parse_world(OPEN, "open.toml")
 
 
 def run(sim: Simulator, cmd: tuple[float, float, float], seconds: float) -> None:
