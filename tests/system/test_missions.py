@@ -252,14 +252,18 @@ def _trajectory(mcap: str) -> list[tuple[int, float, float, float, float, float,
 
 @pytest.mark.parametrize("map_mode", ["live", "static"])
 def test_a_lockstep_mission_repeats_to_the_bit_on_a_loaded_machine(
-    tmp_path: Path, map_mode: str
+    tmp_path: Path, map_mode: str, request: pytest.FixtureRequest
 ) -> None:
     # The same A* mission twice, the second with two CPU burners beside the stack: the
     # lockstep barrier keeps wall-clock latency (mapping, planning, a slow process) out of
     # simulated time, so the walked trajectory is the same to the last bit. With the live map
     # the mapper and planner are participants too: every scan is integrated, every map
     # published and every replan answered at the same step of both runs.
-    a = lockstep_mission("office", None, tmp_path / "a", planner="astar", map_mode=map_mode)
+    a: MissionReport = (
+        request.getfixturevalue("office_live_mission")  # the idle run, shared with replay
+        if map_mode == "live"
+        else lockstep_mission("office", None, tmp_path / "a", planner="astar", map_mode=map_mode)
+    )
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
         b = lockstep_mission("office", None, tmp_path / "b", planner="astar", map_mode=map_mode)

@@ -14,7 +14,6 @@ import math
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import msgspec
@@ -43,7 +42,7 @@ from services.replay.verify import (
     plan_steps,
     read_service_recording,
 )
-from services.stack.mission import run_mission
+from services.stack.mission import MissionReport
 from services.stack.supervise import LAUNCH_NAME
 from tests.support import ROOT
 
@@ -208,15 +207,12 @@ def _copy_altering(src: Path, dst: Path, alter: set[tuple[str, int]]) -> None:
     assert done == alter
 
 
-@pytest.fixture(scope="module")
-def recording(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
-    run_dir = tmp_path_factory.mktemp("verify") / "run"
-    report = run_mission(
-        "office", None, lockstep=True, map_mode="live", run_dir=run_dir, convert_rrd=False
-    )
-    assert report.success, report.reason
-    assert (run_dir / LAUNCH_NAME).is_file()
-    yield Path(report.mcap)
+@pytest.fixture
+def recording(office_live_mission: MissionReport) -> Path:
+    """A fresh live-map A* lockstep office mission (shared with the bit-exact test)."""
+    assert office_live_mission.success, office_live_mission.reason
+    assert (Path(office_live_mission.run_dir) / LAUNCH_NAME).is_file()
+    return Path(office_live_mission.mcap)
 
 
 @pytest.mark.slow
