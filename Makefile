@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test test-slow lint bench clean view certs up down
+.PHONY: setup test check test-slow lint bench clean view certs up down
 
 setup: $(STAMP)
 
@@ -21,8 +21,13 @@ $(STAMP): pyproject.toml
 	$(PY) -m services.warmup  # compile the JIT kernels into numba's cache once
 	touch $(STAMP)
 
+# The whole suite, as CI runs it; the slowest tests are listed at the end.
 test: $(STAMP)
-	$(PY) -m pytest -q -p no:cacheprovider
+	$(PY) -m pytest -q -p no:cacheprovider --durations=25
+
+# The edit-test loop: lint, then every test not marked slow (no whole-stack system tests).
+check: lint
+	$(PY) -m pytest -q -p no:cacheprovider -m "not slow" -x
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -368,7 +368,9 @@ def test_a_participant_gone_past_its_timeout_fails_the_mission_and_rejoins(
     failure = seen["failure"]
     assert failure.failed == ("planner",), failure
     assert "'planner'" in failure.message and "2.0 s timeout" in failure.message
-    assert 2.0 <= seen["named_after_s"] < 10.0  # within its timeout, give or take a step
+    # Counted from the step the planner left unanswered, which may have begun just before the
+    # stop; so at least its timeout less a step's wall time, and no hang.
+    assert 2.0 - 0.5 <= seen["named_after_s"] < 10.0
     assert seen["clock_moved_while_failed"] == 0  # the world waited for it
     assert not report.success
     assert report.reason.startswith("lockstep: lockstep participant 'planner'"), report.reason
