@@ -46,6 +46,11 @@ class NodeSpec:
     # A lockstep participant: the simulator's barrier waits for its acknowledgement of every
     # step, up to this many wall seconds before it names it in the run's failure (0 = not one).
     lockstep_timeout_s: float = 0.0
+    # A pipelined participant answers step k before it takes in what k releases, with the
+    # outputs it had published by then: its work on period k's samples runs beside the
+    # simulator's next period, and what it publishes from them is released at step k+2
+    # instead of k+1. Still the same samples at the same steps in every run.
+    lockstep_pipelined: bool = False
 
     def security_role(self) -> str:
         return self.role or self.name
@@ -79,6 +84,9 @@ NODES: Final[tuple[NodeSpec, ...]] = (
         # mapper's restart (start-up, the map restored from the bus) must fit: then the run
         # goes on as if nothing happened.
         lockstep_timeout_s=20.0,
+        # Its ray tracing is the heaviest work of a step; its maps are published every 0.5 s
+        # of simulated time, so one period (50 ms) later costs the planner nothing.
+        lockstep_pipelined=True,
     ),
     NodeSpec(
         "planner",
@@ -163,6 +171,12 @@ def lockstep_timeout_s(name: str) -> float:
     """A participant's declared timeout (s of wall time); 0 for a node that is not one."""
     spec = BY_NAME.get(name)
     return spec.lockstep_timeout_s if spec is not None else 0.0
+
+
+def lockstep_pipelined(name: str) -> bool:
+    """Whether participant `name` answers a step before taking in what it releases."""
+    spec = BY_NAME.get(name)
+    return spec is not None and spec.lockstep_pipelined
 
 
 def node(name: str) -> NodeSpec | None:
@@ -262,6 +276,7 @@ def describe() -> dict[str, Any]:
                 "serves": [f"{keys.ROOT}/*/{s.producer}/{s.name}" for s in n.serves],
                 "security_role": n.security_role(),
                 "lockstep_timeout_s": n.lockstep_timeout_s,
+                "lockstep_pipelined": n.lockstep_pipelined,
             }
             for n in NODES
         ],

@@ -164,6 +164,7 @@ class SimNode:
         self.barrier: Barrier | None = None
         self._cmds: dict[int, VelocityCommand] = {}  # lockstep: recent commands by seq
         self._cmd_key = keys.CMD_VEL.key(node.robot)
+        self._prerun_cmd = NONE_YET  # lockstep: the last command released by the join
         self._foreign_cmd_logged = False
         if cfg.mode == "lockstep":
             self.barrier = Barrier(_participants(cfg), cfg.lockstep_join_timeout_s)
@@ -461,16 +462,24 @@ class SimNode:
             log.info("lockstep: %s joined", ", ".join(b.participants))
             self.lockstep_pub.put(b.status(self.sim.time_ns, "running"))
         node.values["lockstep_failed"] = float(len(b.failed()))
-        self._take_command(b.released.get(self._cmd_key))
+        self._take_command(step, b.released.get(self._cmd_key))
         node.values["lockstep_wait_ms"] = (time.monotonic() - t0) * 1e3
 
-    def _take_command(self, want: int | None) -> None:
+    def _take_command(self, step: int, want: int | None) -> None:
         """Apply the controller's last command that the step's answers release (seq `want`)."""
         node, t = self.node, self.sim.time_ns
         if want is None:  # no participant publishes commands: the last one that came
             if self.last_cmd is not None:
                 self._use_command(self.last_cmd)
             return
+        if step == JOIN_STEP:
+            # What the controller sent before it joined (idle commands on its own clock) went
+            # out before this subscription, perhaps, and is not of the run: not waited for.
+            self._prerun_cmd = want
+            return
+        if want == self._prerun_cmd:
+            return  # nothing sent since the join
+        self._prerun_cmd = NONE_YET  # a command of the run (or one numbered anew, a restart)
         if want == NONE_YET:
             return
         deadline = time.monotonic() + 2.0

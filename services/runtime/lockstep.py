@@ -13,7 +13,10 @@ In lockstep the simulator advances period k+1 only when every declared participa
    answers with a `LockstepAck`: the sequence number of its last sample on every key it
    publishes. A sample a participant publishes at step k is taken in by the others at step
    k+1, whatever the order in which the network delivers it, so every run takes in the same
-   samples at the same steps: a run repeats to the bit on any load.
+   samples at the same steps: a run repeats to the bit on any load. A pipelined participant
+   (declared so in `proto.graph`) answers first, with what it had published before the step,
+   and then takes the samples in: its work overlaps the simulator's next period, and what it
+   makes of step k's samples is released at step k+2, in every run alike.
 3. The simulator's `Barrier` advances when every participant has acknowledged step k; its
    command for [T_k, T_k+1) is the controller's last command released by that acknowledgement.
 

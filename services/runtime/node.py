@@ -18,7 +18,8 @@ stalls the session (an undrained Zenoh FIFO channel would freeze it, see ecosyst
 - A lockstep participant (declared in `proto.graph`) takes the simulator's steps by the rules
   of `services.runtime.lockstep`: while the simulator names it, every sample is held and
   handed to its handler only when a step releases it; the step then sets the clock, runs the
-  timers and is acknowledged on the node's `ack` topic. Services need not know of it.
+  timers and is acknowledged on the node's `ack` topic (a pipelined participant answers before
+  it takes the samples in). Services need not know of it.
 - SIGINT/SIGTERM stop the loop; leaving the `with` block undeclares everything and closes the
   session, so the process exits 0 within a fraction of a second.
 """
@@ -380,6 +381,7 @@ class Node:
         self._last_diag = (time.monotonic(), dict[str, int](), dict[str, int]())
         timeout = graph.lockstep_timeout_s(self.service)
         self._gate: Gate | None = Gate(self.service) if timeout > 0.0 else None
+        self._pipelined = graph.lockstep_pipelined(self.service)
         self._ack_pub: Publisher[Any] | None = None
 
     # ---------------------------------------------------------------- lifecycle
@@ -687,10 +689,17 @@ class Node:
         step = gate.pending
         assert step is not None
         self.clock.update(step.header.stamp_ns)
-        self._dispatch([(s, item) for s in self._subs for item in s._take_held(gate)])
+        released = [(s, item) for s in self._subs for item in s._take_held(gate)]
+        if self._pipelined:  # answer first, work beside the simulator (`proto.graph`)
+            self._acknowledge(gate)
+        self._dispatch(released)
         for t in self._timers:
             if t.due(self.clock):
                 self._call_timer(t, self.clock)
+        if not self._pipelined:
+            self._acknowledge(gate)
+
+    def _acknowledge(self, gate: Gate) -> None:
         ack = gate.finish(self.outputs())
         if self._ack_pub is not None:
             self._ack_pub.put(ack)

@@ -2,8 +2,11 @@
 
 supervisord restarts any process that exits while the stack is up (`autorestart`), keeps one
 log per process in the run directory, and on SIGTERM/SIGINT stops every child with SIGTERM
-(each footpath service exits 0 within 2 s). `Stack` is a context manager around one
-supervisord process; `footpath mission`, `make up` and the system tests all use it.
+(each footpath service exits 0 within 2 s). supervisord starts and stops processes by
+group (`group_of`): the router first, then whatever records everything, then all services
+together; they stop in the reverse order, so the recorder takes in the services' last
+samples and the router goes last. `Stack` is a context manager
+around one supervisord process; `footpath mission`, `make up` and the system tests all use it.
 
 Beside `supervisord.conf`, `launch.json` records how each process was launched (its module
 and arguments, the router endpoint written as `{endpoint}`), so a tool can start one of them
@@ -29,7 +32,7 @@ from typing import Any
 import msgspec
 from supervisor.xmlrpc import SupervisorTransport
 
-from proto import keys
+from proto import graph, keys
 from services.runtime.config import REPO_ROOT, RuntimeConfig
 from services.runtime.node import open_session
 from services.stack.stackfile import ProcessSpec, StackFile
@@ -81,6 +84,18 @@ def command_for(stack: StackFile, proc: ProcessSpec, overrides: Sequence[str]) -
     return cmd + list(proc.args)
 
 
+def group_of(proc: ProcessSpec) -> tuple[str, int]:
+    """supervisord's group of a process and the group's priority (lower starts earlier and
+    stops later). supervisord stops one group at a time, each at least a second (its poll),
+    so there are only three: the bus, what records it, and every service."""
+    if not proc.service:
+        return "bus", 1  # the router
+    spec = graph.node(proc.name)
+    if spec is not None and spec.reads_everything:
+        return "recording", 5  # the recorder: up before, and down after, what it records
+    return "services", 10  # started together, stopped together
+
+
 def render_supervisord(
     stack: StackFile,
     run_dir: Path,
@@ -110,13 +125,18 @@ def render_supervisord(
         "",
     ]
     env = f'PYTHONUNBUFFERED="1",PYTHONPATH="{REPO_ROOT}"'
-    for prio, proc in enumerate(p for p in stack.processes if p.enabled and p.name not in skip):
+    procs = [p for p in stack.processes if p.enabled and p.name not in skip]
+    groups: dict[tuple[str, int], list[str]] = {}
+    for proc in procs:
+        groups.setdefault(group_of(proc), []).append(proc.name)
+    for (group, priority), names in groups.items():
+        lines += [f"[group:{group}]", f"programs={','.join(names)}", f"priority={priority}", ""]
+    for proc in procs:
         cmd = " ".join(_quote(a) for a in command_for(stack, proc, overrides.get(proc.name, ())))
         lines += [
             f"[program:{proc.name}]",
             f"command={cmd}",
             f"directory={REPO_ROOT}",
-            f"priority={1 if not proc.service else 10 + prio}",
             "autostart=true",
             "autorestart=true",
             f"startsecs={proc.startsecs}",
@@ -215,7 +235,8 @@ class Stack:
         return xmlrpc.client.ServerProxy("http://127.0.0.1", transport=transport)
 
     def pid_of(self, name: str) -> int:
-        info: dict[str, Any] = self.rpc().supervisor.getProcessInfo(name)
+        proc = next(p for p in self.stack.processes if p.name == name)
+        info: dict[str, Any] = self.rpc().supervisor.getProcessInfo(f"{group_of(proc)[0]}:{name}")
         return int(info["pid"])
 
     def states(self) -> dict[str, str]:

@@ -162,10 +162,10 @@ def test_office_rrtstar_mission(tmp_path: Path) -> None:
     assert_safe_success(report)
 
 
-def test_office_astar_mission_records_every_key_and_converts_to_rrd(tmp_path: Path) -> None:
-    report = lockstep_mission(
-        "office", None, tmp_path, planner="astar", map_mode="live", convert_rrd=True
-    )
+def test_office_astar_mission_records_every_key_and_converts_to_rrd(
+    office_live_mission: MissionReport,
+) -> None:
+    report = office_live_mission  # lockstep, live map, A*, converted to .rrd
     assert_safe_success(report)
     with open(report.mcap, "rb") as f:
         summary = make_reader(f).get_summary()
@@ -190,6 +190,10 @@ def test_office_astar_mission_records_every_key_and_converts_to_rrd(tmp_path: Pa
     counts = summary.statistics.channel_message_counts
     assert all(counts[cid] > 0 for cid in summary.channels)
     assert report.rrd and Path(report.rrd).stat().st_size > 0
+    # The controller's idle commands from before the join are not of the run: the simulator
+    # does not wait for them (each wait would be 2 s of a lost command).
+    sim_log = (Path(report.run_dir) / "logs" / "sim.log").read_text()
+    assert "released but never came" not in sim_log
 
 
 SEALED = """
