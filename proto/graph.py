@@ -148,6 +148,7 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.GOAL_STATUS,
             keys.CONTROLLER_STATUS,
             keys.CONTACT,
+            keys.FOOTSTEP,
             keys.LOCKSTEP,
         ),
         role="cli",

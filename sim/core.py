@@ -58,7 +58,7 @@ import numpy.typing as npt
 from proto.robot import RobotSpec
 from sim.biped import Biped, BipedConfig, FootPose, Side, StopPrediction
 from sim.rays import RayCaster
-from sim.world import World
+from sim.world import World, sole_outline
 
 NS_PER_S = 1_000_000_000
 FloatArray = npt.NDArray[np.float64]
@@ -737,22 +737,11 @@ class Simulator:
         if self.biped is None:
             return math.inf
         e = self.config.robot.envelope
-        hl, hw = e.sole_length_m / 2, e.sole_width_m / 2
-        pts = []
-        for f in self.biped.foot_poses().values():
-            c, s = math.cos(f.yaw), math.sin(f.yaw)
-            for u, v in (
-                (hl, hw),
-                (hl, 0),
-                (hl, -hw),
-                (0, -hw),
-                (-hl, -hw),
-                (-hl, 0),
-                (-hl, hw),
-                (0, hw),
-            ):
-                pts.append((f.x + c * u - s * v, f.y + s * u + c * v))
-        return float(self.world.distance_to_obstacles(np.array(pts)).min())
+        pts = [
+            sole_outline(f.x, f.y, f.yaw, e.sole_length_m, e.sole_width_m)
+            for f in self.biped.foot_poses().values()
+        ]
+        return float(self.world.distance_to_obstacles(np.concatenate(pts)).min())
 
     # ------------------------------------------------------------------ state and sensors
     def _yaw(self) -> float:

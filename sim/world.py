@@ -747,3 +747,14 @@ def world_from_map(grid: GridMap, start: Sequence[float] | None = None, name: st
         source=grid.source,
         declared_bounds=grid.bounds(),
     )
+
+
+def sole_outline(x: float, y: float, yaw: float, length_m: float, width_m: float) -> FloatArray:
+    """Eight points (8, 2), m, on a sole's rectangle (corners and edge midpoints) centred at
+    (x, y) with its length along `yaw`: what a sole's clearance to obstacles is measured on."""
+    hl, hw = length_m / 2, width_m / 2
+    uv = np.array(
+        [(hl, hw), (hl, 0), (hl, -hw), (0, -hw), (-hl, -hw), (-hl, 0), (-hl, hw), (0, hw)]
+    )
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.column_stack((x + c * uv[:, 0] - s * uv[:, 1], y + s * uv[:, 0] + c * uv[:, 1]))

@@ -2,12 +2,13 @@
 
 The stack runs under supervisord on a free loopback port (so a mission never collides with a
 stack started by `make up`), records everything to MCAP, and this process watches the bus as
-one more client: the walked trajectory (pose), contacts, the planner's path and the
+one more client: the walked trajectory (pose), contacts, footsteps, the planner's path and the
 controller's status. It ends when the controller reports `reached` for the goal, when the
 planner reports a failure (goal in collision, no path...), or at the timeout. The report gives
 success, reason, times, path length, the least clearance of the walked trajectory to any
-obstacle surface, contacts, cross-track error, planning time, and the MCAP and .rrd paths; the
-exit code is 0 only on success.
+obstacle surface (and of the soles at touchdown, on the stepping walker), contacts,
+cross-track error, planning time, and the MCAP and .rrd paths; the exit code is 0 only on
+success.
 
 A contact is a collision, and a mission with a collision failed, whatever else happened: its
 report says `success: false`, reason `collision`, and lists the contacts (obstacle geom,
@@ -34,6 +35,7 @@ from proto import keys
 from proto.messages import (
     ContactEvent,
     ControllerStatus,
+    Footstep,
     GoalStatus,
     LockstepStatus,
     Odometry,
@@ -45,6 +47,7 @@ from services.stack import launch
 from services.stack.goal import PLANNERS, finite
 from services.stack.stackfile import DEFAULT_STACK, load_stack
 from services.stack.supervise import Stack
+from sim.world import sole_outline
 
 MAX_LISTED_COLLISIONS = 50  # contact events listed in the report (all are counted)
 
@@ -66,6 +69,12 @@ class MissionReport:
     min_clearance_m: float = math.inf
     min_clearance_at: tuple[float, float] | None = None  # m, map frame
     min_clearance_to: str = ""  # the nearest obstacle's name there
+    # Stepping walker: least distance (m) from a sole's outline at touchdown to the true
+    # obstacle surfaces, and the obstacle; +inf (null in JSON) for the cylinder, which has no
+    # feet.
+    min_feet_clearance_m: float = math.inf
+    min_feet_clearance_to: str = ""
+    footsteps: int = 0  # touchdowns during the mission
     contacts: int = 0  # contact events (at most one per control period)
     collisions: list[dict[str, Any]] = field(default_factory=list)  # the first MAX_LISTED
     cross_track_mean_m: float = 0.0
@@ -92,6 +101,7 @@ class _Watch:
     stop_on_collision: bool = False
     poses: list[tuple[int, float, float]] = field(default_factory=list)
     contacts: list[ContactEvent] = field(default_factory=list)
+    footsteps: list[Footstep] = field(default_factory=list)
     paths: list[PathMsg] = field(default_factory=list)
     cross_track: list[float] = field(default_factory=list)
     outcome: tuple[bool, str] | None = None
@@ -109,6 +119,9 @@ class _Watch:
         if self.stop_on_collision and self.outcome is None:
             self.outcome = (False, "collision")
             self.t_end_ns = m.header.stamp_ns
+
+    def on_footstep(self, m: Footstep, key: str) -> None:
+        self.footsteps.append(m)
 
     def on_path(self, m: PathMsg, key: str) -> None:
         if m.goal_id != self.goal_id:
@@ -206,6 +219,7 @@ def run_mission(
             node.subscribe(keys.LOCKSTEP, watch.on_lockstep, mode="queue")
             node.subscribe(keys.POSE, watch.on_pose, mode="queue")
             node.subscribe(keys.CONTACT, watch.on_contact, mode="queue")
+            node.subscribe(keys.FOOTSTEP, watch.on_footstep, mode="queue")
             node.subscribe(keys.PATH, watch.on_path, mode="queue")
             node.subscribe(keys.GOAL_STATUS, watch.on_goal_status, mode="queue")
             node.subscribe(keys.CONTROLLER_STATUS, watch.on_status, mode="queue")
@@ -301,6 +315,13 @@ def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
         report.final_distance_m = float(
             math.hypot(xy[-1, 0] - report.goal[0], xy[-1, 1] - report.goal[1])
         )
+    report.footsteps = len(watch.footsteps)
+    if watch.footsteps:
+        soles = [sole_outline(f.x, f.y, f.yaw, f.length_m, f.width_m) for f in watch.footsteps]
+        d = world.distance_to_obstacles(np.concatenate(soles)).reshape(len(soles), -1).min(axis=1)
+        i = int(np.argmin(d))
+        report.min_feet_clearance_m = float(d[i])
+        report.min_feet_clearance_to = world.nearest_obstacle(soles[i].mean(axis=0))
 
 
 def _pair(text: str) -> tuple[float, float]:

@@ -1,0 +1,56 @@
+"""The mission report's figures from what the watcher saw, against the world's true geometry."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from proto.messages import FootSide, Footstep, Header
+from services.stack.mission import MissionReport, _fill, _Watch
+from sim.world import parse_world
+
+# One box: x in [2, 3], y in [-1, 1], 0.5 m high; the robot's start and goal are beside it.
+WORLD = """
+name = "one_box"
+bounds = [-2.0, -3.0, 6.0, 3.0]
+[robot]
+x = 0.0
+y = 0.0
+yaw_deg = 0.0
+[goal]
+x = 4.5
+y = 2.5
+[[box]]
+name = "crate"
+center = [2.5, 0.0]
+size = [1.0, 2.0]
+height = 0.5
+"""
+
+
+def _step(side: FootSide, x: float, y: float, yaw: float) -> Footstep:
+    return Footstep(header=Header(stamp_ns=1), side=side, x=x, y=y, yaw=yaw)
+
+
+def test_feet_clearance_is_the_least_sole_outline_distance_at_touchdown() -> None:
+    world = parse_world(WORLD)
+    watch = _Watch(goal_id="g", outcome=(True, "reached"))
+    # A sole along x ends 0.1 m ahead of its centre: 2.0 - (1.0 + 0.1) = 0.9 m from the box.
+    watch.footsteps.append(_step("left", 1.0, 0.0, 0.0))
+    # Turned 90°, its half-width (0.05 m) faces the box: 2.0 - (1.6 + 0.05) = 0.35 m.
+    watch.footsteps.append(_step("right", 1.6, 0.5, math.pi / 2))
+    report = MissionReport(True, "reached", "one_box", "astar", "default", (4.5, 2.5))
+    _fill(report, watch, world)
+    assert report.footsteps == 2
+    assert report.min_feet_clearance_m == pytest.approx(0.35, abs=1e-9)
+    assert report.min_feet_clearance_to == "crate"
+
+
+def test_a_walker_without_feet_reports_no_feet_clearance() -> None:
+    world = parse_world(WORLD)
+    report = MissionReport(True, "reached", "one_box", "astar", "default", (4.5, 2.5))
+    _fill(report, _Watch(goal_id="g", outcome=(True, "reached")), world)
+    assert report.footsteps == 0
+    assert math.isinf(report.min_feet_clearance_m)
+    assert '"min_feet_clearance_m": null' in report.json()
