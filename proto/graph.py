@@ -122,6 +122,8 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.CONTROLLER_STATUS,
             keys.GOTO_STATUS,
             keys.CONTACT,
+            keys.FOOTSTEP,
+            keys.WALKER,
         ),
     ),
     NodeSpec(

@@ -19,6 +19,9 @@ Entity paths (robot `digit`):
     /digit/robot/footprint          Ellipses2D (body collision radius)
     /digit/robot/trajectory         LineStrips2D, one short segment per `trajectory_step_m`
                                     travelled; the blueprint shows every segment up to the cursor
+    /digit/robot/footsteps          LineStrips2D: each sole's outline at touchdown (stepping
+                                    walker; left blue, right orange), every one up to the cursor
+    /digit/robot/capture            Points2D: the capture point and where a stop would end
     /digit/lidar/points             Points2D of the latest scan's hits, map frame
     /digit/metrics/{vx,vy,wz}/{commanded,measured}   Scalars (the thesis's Figure 4.6)
     /digit/metrics/cross_track_m, heading_error_rad   Scalars (one panel)
@@ -69,6 +72,7 @@ from proto.messages import (
     ContactEvent,
     ControllerStatus,
     CostGrid,
+    Footstep,
     LaserScan,
     Message,
     OccupancyGrid,
@@ -77,9 +81,11 @@ from proto.messages import (
     Pose2D,
     PositionGoal,
     VelocityCommand,
+    WalkerState,
 )
 from proto.robot import DIGIT
 from services.viz import events
+from sim.world import sole_outline
 
 F64 = npt.NDArray[np.float64]
 _TEXT_LEVEL = {
@@ -187,6 +193,14 @@ class EntityPaths:
         return f"{self.root}/robot/contacts"
 
     @property
+    def footsteps(self) -> str:
+        return f"{self.root}/robot/footsteps"
+
+    @property
+    def capture(self) -> str:
+        return f"{self.root}/robot/capture"
+
+    @property
     def lidar(self) -> str:
         return f"{self.root}/lidar/points"
 
@@ -207,6 +221,7 @@ class EntityPaths:
 
 
 VELOCITY_AXES: tuple[str, ...] = ("vx", "vy", "wz")
+SOLE_COLORS: dict[str, tuple[int, int, int]] = {"left": (60, 120, 230), "right": (240, 140, 40)}
 TRACKING_SERIES: tuple[str, ...] = ("cross_track_m", "heading_error_rad")
 ERROR_SERIES: tuple[str, ...] = (*TRACKING_SERIES, "distance_to_goal_m")
 _VELOCITY_UNITS = {"vx": "m/s", "vy": "m/s", "wz": "rad/s"}
@@ -392,6 +407,7 @@ def blueprint(robot: str = keys.DEFAULT_ROBOT) -> rrb.Blueprint:
         overrides={
             p.trajectory: rrb.VisibleTimeRanges(history),
             p.contacts: rrb.VisibleTimeRanges(history),
+            p.footsteps: rrb.VisibleTimeRanges(history),
         },
     )
     series = [
@@ -552,6 +568,8 @@ class RerunMapper:
             (keys.CONTROLLER_STATUS.producer, keys.CONTROLLER_STATUS.name): self._status,
             (keys.GOTO_STATUS.producer, keys.GOTO_STATUS.name): self._status,
             (keys.CONTACT.producer, keys.CONTACT.name): self._contact,
+            (keys.FOOTSTEP.producer, keys.FOOTSTEP.name): self._footstep,
+            (keys.WALKER.producer, keys.WALKER.name): self._walker,
         }
         self._log_static()
 
@@ -849,6 +867,26 @@ class RerunMapper:
         if self._controller_state.get(who) != msg.state:
             self._controller_state[who] = msg.state
             self._event(events.status_event(msg))
+        return True
+
+    def _footstep(self, msg: Footstep) -> bool:
+        corners = sole_outline(msg.x, msg.y, msg.yaw, msg.length_m, msg.width_m)[::2]
+        closed = to_view(np.vstack((corners, corners[:1])))
+        self._log(
+            self.paths.footsteps,
+            rr.LineStrips2D([closed], colors=[SOLE_COLORS[msg.side]], radii=[0.01]),
+        )
+        return True
+
+    def _walker(self, msg: WalkerState) -> bool:
+        self._log(
+            self.paths.capture,
+            rr.Points2D(
+                to_view([[msg.capture_x, msg.capture_y], [msg.rest_x, msg.rest_y]]),
+                labels=["capture point", "stop"],
+                radii=[0.04, 0.03],
+            ),
+        )
         return True
 
     def _contact(self, msg: ContactEvent) -> bool:

@@ -53,14 +53,16 @@ STATE_TOPICS: tuple[Topic, ...] = (
     keys.POSE,
     keys.SCAN,
     keys.GOTO,
+    keys.WALKER,
 )
 # Series and events: commands, the followers' statuses (controller or the simulator's goto
-# walker), contacts.
+# walker), contacts, footsteps (every touchdown is drawn).
 SERIES_TOPICS: tuple[Topic, ...] = (
     keys.CMD_VEL,
     keys.CONTROLLER_STATUS,
     keys.GOTO_STATUS,
     keys.CONTACT,
+    keys.FOOTSTEP,
 )
 
 

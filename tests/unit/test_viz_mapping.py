@@ -297,7 +297,7 @@ def test_blueprint_has_a_map_view_beside_time_series(tmp_path: Path) -> None:
                 classes.update(v[0] for v in batch.column(name).to_pylist() if v)
     assert {"2D", "TimeSeries", "TextLog", "TextDocument"} <= classes
     # the travelled trajectory (and contacts) stay visible from the start up to the cursor
-    assert ranged == {"/digit/robot/trajectory", "/digit/robot/contacts"}
+    assert ranged == {"/digit/robot/trajectory", "/digit/robot/contacts", "/digit/robot/footsteps"}
     # it opens on simulated time (not `step`, where the trail once went missing)
     assert timelines == [mapping.SIM_TIME]
     # velocities and tracking errors at fixed scales (a robot at rest is a flat line, not
@@ -337,6 +337,42 @@ def test_contacts_are_marked_and_logged_as_errors(tmp_path: Path) -> None:
     np.testing.assert_allclose(pos, [[2.0, -3.0]])
     assert chunk_column(out, "/digit/robot/contacts", "Points2D:labels") == [["wall_3"]]
     assert chunk_column(out, "/digit/events", "TextLog:level") == [["ERROR"]]
+
+
+def test_footsteps_are_sole_outlines_and_the_walker_shows_its_capture_point(
+    tmp_path: Path,
+) -> None:
+    from proto.messages import Footstep, WalkerState
+
+    out = tmp_path / "feet.rrd"
+    rec = new_stream(out)
+    m = RerunMapper(rec, "digit")
+    # A 0.2 x 0.1 m sole at (1, 2) turned 90°: its length runs along y.
+    step = Footstep(header=Header(stamp_ns=5), side="left", x=1.0, y=2.0, yaw=math.pi / 2)
+    state = WalkerState(
+        header=Header(stamp_ns=6),
+        walker="stepping",
+        mode="walking",
+        stance="left",
+        capture_x=1.5,
+        capture_y=2.5,
+        stop_distance_m=0.3,
+        rest_x=1.2,
+        rest_y=2.2,
+    )
+    assert m.log(keys.FOOTSTEP.key(), step)
+    assert m.log(keys.WALKER.key(), state)
+    rec.flush()
+    rec.disconnect()
+    (strips,) = chunk_column(out, "/digit/robot/footsteps", "LineStrips2D:strips")
+    outline = np.asarray(strips[0])
+    assert outline.shape == (5, 2)
+    np.testing.assert_allclose(outline[0], outline[-1])  # closed
+    # view frame (x, -y): corners at x = 1 ± 0.05, y = 2 ± 0.1
+    np.testing.assert_allclose(sorted(set(np.round(outline[:, 0], 9))), [0.95, 1.05])
+    np.testing.assert_allclose(sorted(set(np.round(outline[:, 1], 9))), [-2.1, -1.9])
+    (pos,) = chunk_column(out, "/digit/robot/capture", "Points2D:positions")
+    np.testing.assert_allclose(pos, [[1.5, -2.5], [1.2, -2.2]])
 
 
 @pytest.mark.parametrize("batch_rows", [0, 4])
