@@ -100,7 +100,7 @@ NODES: Final[tuple[NodeSpec, ...]] = (
         "controller",
         "path following behind a safety gate",
         publishes=(keys.CMD_VEL, keys.CONTROLLER_STATUS),
-        reads=(keys.POSE, keys.PATH, keys.GOAL_STATUS, keys.COSTMAP, keys.GOAL),
+        reads=(keys.POSE, keys.PATH, keys.GOAL_STATUS, keys.COSTMAP, keys.GOAL, keys.WALKER),
         lockstep_timeout_s=10.0,  # a restart fits
     ),
     NodeSpec("recorder", "every sample under footpath/** -> MCAP", reads_everything=True),

@@ -65,6 +65,7 @@ class Follower:
         self.path_stamp_ns = 0
         self.goal_yaw: float | None = None
         self.costs: CostLookup | None = None
+        self.stop_distance_m = 0.0  # the walker's, from its last WalkerState (0 before one)
         self._goal = GoalChecker(
             cfg.goal.position_tolerance_m, cfg.goal.yaw_tolerance_rad, cfg.goal
         )
@@ -137,6 +138,10 @@ class Follower:
 
     def set_costs(self, costs: CostLookup | None) -> None:
         self.costs = costs
+
+    def set_stop_distance(self, stop_distance_m: float) -> None:
+        """The walker's latest stopping distance (m), kept free by the gate's look-ahead."""
+        self.stop_distance_m = stop_distance_m
 
     def _dt_s(self, now_ns: int) -> float:
         if self._last_ns is None:
@@ -240,6 +245,7 @@ class Follower:
             self.cfg.robot,
             pose_age_s,
             path_age_s,
+            self.stop_distance_m,
         )
         self._emit(g.twist, now_ns)
         state: State = "stopped_by_gate" if g.stopped else "following"

@@ -14,9 +14,13 @@ In order:
    robot's footprint radius around the centre, would overlap a lethal cell. Scaling a twist keeps
    its arc and only slows the walk along it, so if the arc is blocked after t_hit seconds the
    whole twist is scaled by (t_hit - margin) / horizon: the robot slows as it nears the
-   obstacle and stops before touching it. When the robot already stands in a blocked place,
-   only a command whose arc leaves it within the horizon, without going deeper first (higher
-   cost, or closer to a lethal cell), may move: the robot can walk out, never further in.
+   obstacle and stops before touching it. A walker cannot stop dead (it finishes its step and
+   takes the steps its capture point needs), so the arc is followed on for the distance the
+   walker reports it needs to stop (`WalkerState.stop_distance_m`), and that distance is kept
+   free before the blocked place as well. When the robot already stands in
+   a blocked place, only a command whose arc leaves it within the horizon, without going
+   deeper first (higher cost, or closer to a lethal cell), may move: the robot can walk out,
+   never further in.
    Safety wins over smoothness: this step may brake harder than the acceleration limit.
 
 Costs are Nav2 uint8 values on a grid with row 0 at the bottom and `origin` the map pose of
@@ -190,15 +194,23 @@ def limit_accel(t: Twist, last: Twist, dt_s: float, robot: RobotSpec) -> Twist:
 
 
 def lookahead_scale(
-    pose: Pose, t: Twist, costs: CostLookup, cfg: GateConfig, robot: RobotSpec
+    pose: Pose,
+    t: Twist,
+    costs: CostLookup,
+    cfg: GateConfig,
+    robot: RobotSpec,
+    stop_distance_m: float = 0.0,
 ) -> float:
-    """Largest factor in [0, 1] for `t` whose `horizon_s` arc stops short of blocked places."""
+    """Largest factor in [0, 1] for `t` whose `horizon_s` arc stops short of blocked places,
+    `stop_distance_m` (what the walker needs to come to rest) and the stop margin before them."""
     speed = math.hypot(t.vx, t.vy)
     if speed < 1e-9:
         return 1.0  # turning in place: the disc footprint covers the same cells
-    travel_m = speed * cfg.horizon_s
+    # The arc is followed on past the horizon for as long as stopping would take.
+    t_end = cfg.horizon_s + stop_distance_m / speed
+    travel_m = speed * t_end
     n = max(2, math.ceil(travel_m / (0.5 * costs.resolution_m)) + 1)
-    times = np.linspace(0.0, cfg.horizon_s, n)
+    times = np.linspace(0.0, t_end, n)
     arc = integrate_twist(pose, t, times)
     c = costs.cost_at(arc[:, 0], arc[:, 1]).astype(np.int16)
     blocked = (c >= cfg.stop_cost) & (c <= LETHAL_OBSTACLE)
@@ -224,8 +236,9 @@ def lookahead_scale(
         t_hit = float(times[free[0] + int(np.argmax(rest))])
     else:
         t_hit = float(times[int(np.argmax(blocked))])
-    # Stop `stop_margin_m` before the first blocked sample (its cell may start a sample early).
-    t_ok = t_hit - (cfg.stop_margin_m + 0.5 * costs.resolution_m) / speed
+    # Stop `stop_margin_m` before the first blocked sample (its cell may start a sample early),
+    # and the walker's stopping distance before that.
+    t_ok = t_hit - (cfg.stop_margin_m + 0.5 * costs.resolution_m + stop_distance_m) / speed
     return max(0.0, min(1.0, t_ok / cfg.horizon_s))
 
 
@@ -239,8 +252,10 @@ def gate(
     robot: RobotSpec,
     pose_age_s: float,
     path_age_s: float = 0.0,
+    stop_distance_m: float = 0.0,
 ) -> GateResult:
-    """The full gate for one command; `last` is the previous gated command."""
+    """The full gate for one command; `last` is the previous gated command, `stop_distance_m`
+    the walker's reported stopping distance."""
     if pose_age_s > cfg.pose_timeout_s:
         return GateResult(ZERO, True, 0.0, f"pose is {pose_age_s:.2f} s old")
     if cfg.path_timeout_s > 0.0 and path_age_s > cfg.path_timeout_s:
@@ -248,7 +263,7 @@ def gate(
     out = limit_accel(limit_speed(t, cfg, robot), last, dt_s, robot)
     if costs is None:
         return GateResult(out, False, 1.0, "")
-    k = lookahead_scale(pose, out, costs, cfg, robot)
+    k = lookahead_scale(pose, out, costs, cfg, robot, stop_distance_m)
     if k >= 1.0:
         return GateResult(out, False, 1.0, "")
     if k < cfg.min_scale:

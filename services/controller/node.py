@@ -4,7 +4,8 @@
 
 Subscribes the planner's path (only status "ok" paths are followed; a new path replaces the
 old, any other status stops the robot), the simulator's pose, the mapper's cost grid and the
-navigation goals (for the final heading and tolerances of the goal a path belongs to).
+navigation goals (for the final heading and tolerances of the goal a path belongs to), and
+the walker's state (its stopping distance, which the gate keeps free ahead).
 Publishes a body-frame `VelocityCommand` on every tick of `rate_hz` on the stack clock, even
 when idle (zero), stamped with the stack clock, and a `ControllerStatus` with it.
 
@@ -109,6 +110,11 @@ class ControllerNode:
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.GOAL, self.on_goal, mode="queue", depth=16)
         node.subscribe(keys.GOAL_STATUS, self.on_goal_status, mode="queue", depth=16)
+        node.subscribe(
+            keys.WALKER,
+            lambda m, k: self.follower.set_stop_distance(m.stop_distance_m),
+            mode="latest",
+        )
         self._map_stamp_ns = 0  # stamp of the latest cost grid
         self._last_state = "idle"
         self._refused_costmap = False

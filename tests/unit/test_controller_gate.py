@@ -111,6 +111,30 @@ def test_closed_loop_driving_at_a_wall_stops_before_the_body_touches() -> None:
     assert last.vx < 0.02
 
 
+def test_a_walkers_stopping_distance_is_kept_free_ahead() -> None:
+    cfg = GateConfig()
+    thin = RobotSpec(footprint_radius_m=0.001)
+    costs = wall_grid()
+    # 0.5 m/s from x = 2.0 meets the wall after 2 m; with a 1 s horizon it is untouched, unless
+    # stopping takes longer than the arc leaves: then the arc ends 0.6 m (+ margins) short.
+    pose, t = Pose(2.0, 2.5, 0.0), Twist(0.5, 0.0, 0.0)
+    assert lookahead_scale(pose, t, costs, cfg, thin) == 1.0
+    k = lookahead_scale(pose, t, costs, cfg, thin, stop_distance_m=0.6)
+    expected = (1.0 - 0.6 - cfg.stop_margin_m - 0.5 * RES) / 0.5  # (wall - stops) / speed / 1 s
+    assert k == pytest.approx(expected, abs=0.03)
+    # Closed loop: a walker that coasts its reported stopping distance after every command
+    # (at worst) still never brings its body to the wall.
+    pose, last = Pose(1.0, 2.5, 0.0), ZERO
+    for _ in range(400):
+        stop_m = last.vx**2 / (2 * 1.0) + 0.1  # a capture stop: braking plus a step
+        r = gate(Twist(0.8, 0.0, 0.0), last, 0.05, pose, costs, cfg, DIGIT, 0.0, 0.0, stop_m)
+        last = r.twist
+        pose = Pose(*integrate_twist(pose, r.twist, 0.05)[0])
+        coast_x = pose.x + (stop_m if last.vx > 0.0 else 0.0)
+        assert 3.0 - coast_x >= DIGIT.footprint_radius_m  # stopping now would still be clear
+    assert last.vx < 0.02
+
+
 def test_lethal_by_default_and_inscribed_on_request() -> None:
     costs = wall_grid(cost=INSCRIBED_INFLATED_OBSTACLE)
     pose, t = Pose(2.9, 2.5, 0.0), Twist(0.5, 0.0, 0.0)
