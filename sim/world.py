@@ -750,8 +750,9 @@ def world_from_map(grid: GridMap, start: Sequence[float] | None = None, name: st
 
 
 def sole_outline(x: float, y: float, yaw: float, length_m: float, width_m: float) -> FloatArray:
-    """Eight points (8, 2), m, on a sole's rectangle (corners and edge midpoints) centred at
-    (x, y) with its length along `yaw`: what a sole's clearance to obstacles is measured on."""
+    """Eight points (8, 2), m, round a sole's rectangle centred at (x, y) with its length along
+    `yaw`: corners at the even indices, edge midpoints between them. A sole's clearance to
+    obstacles is measured on them; the corners alone (`[::2]`) draw its outline."""
     hl, hw = length_m / 2, width_m / 2
     uv = np.array(
         [(hl, hw), (hl, 0), (hl, -hw), (0, -hw), (-hl, -hw), (-hl, 0), (-hl, hw), (0, hw)]

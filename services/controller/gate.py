@@ -17,10 +17,9 @@ In order:
    obstacle and stops before touching it. A walker cannot stop dead (it finishes its step and
    takes the steps its capture point needs), so the arc is followed on for the distance the
    walker reports it needs to stop (`WalkerState.stop_distance_m`), and that distance is kept
-   free before the blocked place as well. When the robot already stands in
-   a blocked place, only a command whose arc leaves it within the horizon, without going
-   deeper first (higher cost, or closer to a lethal cell), may move: the robot can walk out,
-   never further in.
+   free before the blocked place as well. When the robot already stands in a blocked place,
+   only a command whose arc leaves it within the horizon, without going deeper first (higher
+   cost, or closer to a lethal cell), may move: the robot can walk out, never further in.
    Safety wins over smoothness: this step may brake harder than the acceleration limit.
 
 Costs are Nav2 uint8 values on a grid with row 0 at the bottom and `origin` the map pose of

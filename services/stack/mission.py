@@ -317,11 +317,13 @@ def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
         )
     report.footsteps = len(watch.footsteps)
     if watch.footsteps:
-        soles = [sole_outline(f.x, f.y, f.yaw, f.length_m, f.width_m) for f in watch.footsteps]
-        d = world.distance_to_obstacles(np.concatenate(soles)).reshape(len(soles), -1).min(axis=1)
+        pts = np.concatenate(
+            [sole_outline(f.x, f.y, f.yaw, f.length_m, f.width_m) for f in watch.footsteps]
+        )
+        d = world.distance_to_obstacles(pts)
         i = int(np.argmin(d))
         report.min_feet_clearance_m = float(d[i])
-        report.min_feet_clearance_to = world.nearest_obstacle(soles[i].mean(axis=0))
+        report.min_feet_clearance_to = world.nearest_obstacle(pts[i])
 
 
 def _pair(text: str) -> tuple[float, float]:

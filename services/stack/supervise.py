@@ -5,8 +5,8 @@ log per process in the run directory, and on SIGTERM/SIGINT stops every child wi
 (each footpath service exits 0 within 2 s). supervisord starts and stops processes by
 group (`group_of`): the router first, then whatever records everything, then all services
 together; they stop in the reverse order, so the recorder takes in the services' last
-samples and the router goes last. `Stack` is a context manager
-around one supervisord process; `footpath mission`, `make up` and the system tests all use it.
+samples and the router goes last. `Stack` is a context manager around one supervisord
+process; `footpath mission`, `make up` and the system tests all use it.
 
 Beside `supervisord.conf`, `launch.json` records how each process was launched (its module
 and arguments, the router endpoint written as `{endpoint}`), so a tool can start one of them
