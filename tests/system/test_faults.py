@@ -107,6 +107,10 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
     # while a participant is down the lockstep world waits for it.
     kills: list[tuple[str, int]] = []
     restarted: dict[str, int] = {}
+    # Wall time this watcher last received a pose, when the recorder was killed: in lockstep the
+    # world may stand still (waiting for a restarted participant) just before, and a pose that
+    # was never published is not one the recorder lost.
+    last_pose_ns = {"now": 0, "at_recorder_kill": 0}
 
     def kill_each(stack: Stack) -> None:
         # Each kill hits a robot under way: on a fresh clone the first plan waits for the
@@ -116,6 +120,9 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
             node.subscribe(
                 keys.CONTROLLER_STATUS, lambda m, k: state.update(s=m.state), mode="latest"
             )
+            node.subscribe(
+                keys.POSE, lambda m, k: last_pose_ns.update(now=time.time_ns()), mode="latest"
+            )
             for name in ("controller", "mapper", "planner", "recorder"):
                 assert node.spin(until=lambda: state["s"] == "following", timeout_s=180), (
                     f"the robot was not under way before killing {name}: {state['s']!r}"
@@ -123,6 +130,8 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
                 # 0.3 s wall of walking (a few metres in lockstep): all four kills fit in
                 # the office route
                 node.spin(timeout_s=0.3)
+                if name == "recorder":
+                    last_pose_ns["at_recorder_kill"] = last_pose_ns["now"]
                 kill_one(stack, name)
                 node.spin(timeout_s=0.3)  # drain statuses sent before the kill
                 state["s"] = ""
@@ -174,11 +183,12 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
     first = poses_in(files[0])
     second = poses_in(files[1])
     t_kill_recorder = dict(kills)["recorder"]
-    lost_tail_s = (t_kill_recorder - first[-1][0]) / 1e9
+    lost_tail_s = (last_pose_ns["at_recorder_kill"] - first[-1][0]) / 1e9
     gap_s = (second[0][0] - first[-1][0]) / 1e9
     print(
-        f"\nkilled recorder: the first file ends {lost_tail_s:.2f} s before the kill; "
-        f"the new file starts {gap_s:.2f} s after it ends"
+        f"\nkilled recorder: the first file ends {lost_tail_s:.2f} s before the last pose "
+        f"published before the kill ({(t_kill_recorder - first[-1][0]) / 1e9:.2f} s before the "
+        f"kill); the new file starts {gap_s:.2f} s after it ends"
     )
     assert lost_tail_s <= 1.0
     assert len(second) > 0
