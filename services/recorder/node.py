@@ -9,15 +9,13 @@ appended to the MCAP file (`RunWriter.append`) by a file thread, so chunk compre
 writes overlap with decoding (`file_thread = false` appends on the loop instead). Chunks are
 closed at least every `flush_period_s`; SIGINT/SIGTERM keep receiving for `linger_s`, stop the
 intake, write what is still queued, finish the file with its summary and index, print what was
-written and exit 0. The recorder runs at a nice value below the services' (`nice`), so on a
-loaded machine it keeps up with them rather than falling behind.
+written and exit 0.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import os
 import sys
 import threading
 import time
@@ -70,10 +68,6 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     file_thread: bool = True
     exclude: tuple[str, ...] = ()  # key expressions not to record (default: record everything)
     linger_s: NonNegF = 0.3  # keep receiving this long after SIGINT/SIGTERM (samples in flight)
-    # Nice value taken at start, below the services' 0: on a loaded machine the recorder is
-    # scheduled first and keeps up, so a kill loses no more than its flush period. Lowering it
-    # needs root (or CAP_SYS_NICE); refused, the recorder says so and runs at its own.
-    nice: Annotated[int, msgspec.Meta(ge=-20, le=19)] = -5
 
 
 class Intake:
@@ -333,21 +327,10 @@ def setup(node: Node, cfg: RecorderConfig) -> Recorder:
     return Recorder(node, cfg)
 
 
-def take_nice(value: int) -> int:
-    """Set this process's nice value before any thread starts (threads inherit it); returns
-    the value in force."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, 0, value)
-    except PermissionError:
-        print(f"recorder: note: cannot set nice {value} (not permitted); running at its own")
-    return os.getpriority(os.PRIO_PROCESS, 0)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     args = standard_parser("recorder", __doc__ or "").parse_args(argv)
     try:
         cfg, rt = load_all("recorder", RecorderConfig, args)
-        take_nice(cfg.nice)
         with Node("recorder", rt) as node:
             rec = setup(node, cfg)
             try:
