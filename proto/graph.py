@@ -151,6 +151,7 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.CONTROLLER_STATUS,
             keys.CONTACT,
             keys.FOOTSTEP,
+            keys.WALKER,
             keys.LOCKSTEP,
         ),
         role="cli",

@@ -410,11 +410,14 @@ class Footstep(Message, frozen=True, kw_only=True):
     width_m: Positive = 0.1
 
 
+WalkerKind = Literal["stepping", "cylinder"]  # the simulator's robot models (`sim.core`)
+
+
 class WalkerState(Message, frozen=True, kw_only=True):
     """The gait now and what stopping would take (map frame, SI units)."""
 
     header: Header = msgspec.field(default_factory=Header)
-    walker: Literal["stepping", "cylinder"]
+    walker: WalkerKind
     mode: str  # stepping: standing | starting | walking; cylinder: standing | walking
     stance: Literal["left", "right", "double", "none"]
     capture_x: float  # m, instantaneous capture point CoM + v / omega
@@ -423,6 +426,11 @@ class WalkerState(Message, frozen=True, kw_only=True):
     rest_x: float  # m, where it would come to rest
     rest_y: float  # m
     step_phase: NonNegative = 0.0  # 0..1 through the current step
+    # The swing sole now (stance left or right; zeros otherwise): centre, height, yaw
+    swing_x: float = 0.0  # m
+    swing_y: float = 0.0  # m
+    swing_z_m: NonNegative = 0.0  # sole's underside above the floor
+    swing_yaw: float = 0.0  # rad
 
 
 DiagnosticLevel = Literal["ok", "warn", "error"]

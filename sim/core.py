@@ -18,9 +18,8 @@
   `footsteps`; the gait state, capture point and stopping distance are in `walker_state()`.
   When the watchdog trips, the walker makes a capture stop (the setpoint drops to zero at
   once and the footstep controller brings it to rest in the steps it needs); `watchdog_stop`
-  holds the prediction made then.
-  `cylinder` is the default until footsteps are planned (see `walker`).
-- `cylinder` (the default): a collision cylinder of the robot's footprint radius, height and
+  holds the prediction made then. This is the default.
+- `cylinder`, kept for comparison: a collision cylinder of the robot's footprint radius, height and
   mass (the `[robot]` table, `proto.robot.RobotSpec`) on planar x/y slides and a yaw hinge
   driven by velocity servos behind a setpoint ramped at the robot's acceleration limits; the
   servos push with bounded force, so walls stop the body (contact resolved by MuJoCo). A
@@ -48,13 +47,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated, Literal, NamedTuple
+from typing import Annotated, NamedTuple
 
 import msgspec
 import mujoco
 import numpy as np
 import numpy.typing as npt
 
+from proto.messages import WalkerKind
 from proto.robot import RobotSpec
 from sim.biped import Biped, BipedConfig, FootPose, Side, StopPrediction
 from sim.rays import RayCaster
@@ -68,7 +68,6 @@ NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 GROUP_OBSTACLE = 0  # static obstacles
 GROUP_FLOOR = 1
 GROUP_ROBOT = 2
-WalkerKind = Literal["stepping", "cylinder"]
 # The stepping robot's parts: MuJoCo body = geom name = the part a contact names.
 LEG_PARTS = ("thigh", "shin")
 PARTS = (
@@ -90,11 +89,8 @@ class SimConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     control_period_s: Pos = 0.05  # one lockstep period (the controller runs at 20 Hz)
     seed: int = 0  # sensor noise generator
     start_time_s: NonNeg = 0.0  # simulated time at the start, a whole number of control periods
-    # The robot: the planar cylinder (the default), or a biped on feet. The biped's soles and
-    # shins reach beyond the body's radius, and with the centre margin and velocity commands
-    # alone its legs have struck a door jamb (a mission with a restarted controller): it
-    # becomes the default once footsteps are planned and checked against the map.
-    walker: WalkerKind = "cylinder"
+    # The robot: a biped on feet (the default), or the planar cylinder kept for comparison.
+    walker: WalkerKind = "stepping"
     gait: BipedConfig = msgspec.field(default_factory=BipedConfig)  # the stepping walker
     # The robot: body (cylinder radius, height, mass; the stepping walker's envelope), command
     # limits and the setpoint's acceleration limits, sensor mounts. Filled from `[robot]`.
@@ -179,6 +175,11 @@ class WalkerState(NamedTuple):
     rest_x: float  # m, where it comes to rest when stopping now
     rest_y: float
     step_phase: float  # 0..1 through the current step (0 when not walking)
+    # The swing sole now (stance left or right; zeros otherwise): centre, height, yaw
+    swing_x: float = 0.0
+    swing_y: float = 0.0
+    swing_z: float = 0.0
+    swing_yaw: float = 0.0
 
 
 def depth_rays(c: SimConfig) -> FloatArray:
@@ -702,6 +703,7 @@ class Simulator:
             xi = b.capture_point()
             stance = b.stance if b.mode == "walking" else "double"
             phase = b.k / b.n_step if b.mode == "walking" else 0.0
+            sw = b.swing_foot() if b.mode == "walking" else FootPose(0.0, 0.0, 0.0, 0.0)
             return WalkerState(
                 "stepping",
                 b.mode,
@@ -712,6 +714,10 @@ class Simulator:
                 pred.rest_x,
                 pred.rest_y,
                 phase,
+                sw.x,
+                sw.y,
+                sw.z,
+                sw.yaw,
             )
         p = self.pose()
         # The cylinder's setpoint ramps down at the acceleration limit: v^2 / 2a along v.

@@ -90,7 +90,9 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     cloud_rate_hz: Pos = 5.0
     depth_enabled: bool = False
     depth_rate_hz: Pos = 10.0
-    walker_rate_hz: Pos = 2.0  # WalkerState (its stop prediction replays the gait model)
+    # WalkerState: the gait, the stopping distance the controller's gate keeps free, and the
+    # swing sole (at 20 Hz a 0.4 s step is drawn in 8 poses)
+    walker_rate_hz: Pos = 20.0
     # Lockstep: who the barrier waits for (None = every participant `proto.graph` declares),
     # per-participant timeouts in wall seconds overriding the declared ones, the least wait
     # for the join at start-up, and how often an unanswered step is sent again (wall s).
@@ -391,6 +393,10 @@ class SimNode:
                 rest_x=st.rest_x,
                 rest_y=st.rest_y,
                 step_phase=min(max(st.step_phase, 0.0), 1.0),
+                swing_x=st.swing_x,
+                swing_y=st.swing_y,
+                swing_z_m=max(0.0, st.swing_z),
+                swing_yaw=st.swing_yaw,
             )
         )
 

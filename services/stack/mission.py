@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 
@@ -40,6 +40,8 @@ from proto.messages import (
     LockstepStatus,
     Odometry,
     PositionGoal,
+    WalkerKind,
+    WalkerState,
 )
 from proto.messages import Path as PathMsg
 from services.runtime.node import Node
@@ -60,6 +62,7 @@ class MissionReport:
     planner: str
     controller: str
     goal: tuple[float, float]
+    walker: str = ""  # the robot the simulator ran, from its walker state
     time_s: float = 0.0  # simulated seconds from goal to arrival (or to the end)
     wall_time_s: float = 0.0
     path_length_m: float = 0.0  # planned path
@@ -76,7 +79,8 @@ class MissionReport:
     min_feet_clearance_to: str = ""
     footsteps: int = 0  # touchdowns during the mission
     contacts: int = 0  # contact events (at most one per control period)
-    collisions: list[dict[str, Any]] = field(default_factory=list)  # the first MAX_LISTED
+    # The first MAX_LISTED: time, place (x, y, z), the robot's part and the obstacle, depth
+    collisions: list[dict[str, Any]] = field(default_factory=list)
     cross_track_mean_m: float = 0.0
     cross_track_max_m: float = 0.0
     planning_time_ms: float = 0.0
@@ -102,6 +106,7 @@ class _Watch:
     poses: list[tuple[int, float, float]] = field(default_factory=list)
     contacts: list[ContactEvent] = field(default_factory=list)
     footsteps: list[Footstep] = field(default_factory=list)
+    walker: str = ""
     paths: list[PathMsg] = field(default_factory=list)
     cross_track: list[float] = field(default_factory=list)
     outcome: tuple[bool, str] | None = None
@@ -122,6 +127,9 @@ class _Watch:
 
     def on_footstep(self, m: Footstep, key: str) -> None:
         self.footsteps.append(m)
+
+    def on_walker(self, m: WalkerState, key: str) -> None:
+        self.walker = m.walker
 
     def on_path(self, m: PathMsg, key: str) -> None:
         if m.goal_id != self.goal_id:
@@ -168,6 +176,7 @@ def run_mission(
     during: Callable[[Stack], object] | None = None,
     stop_on_collision: bool = False,
     settings: Mapping[str, Sequence[str]] | None = None,
+    walker: WalkerKind | None = None,
 ) -> MissionReport:
     """Run one mission and return its report (never raises for a failed mission).
 
@@ -176,7 +185,8 @@ def run_mission(
 
     `during(stack)`, if given, runs in a thread from the moment the goal is sent (fault
     injection in tests); the mission waits for it before stopping the stack. `settings` adds
-    `--set` values per process (`{"sim": ["lockstep_timeouts={planner = 2.0}"]}`).
+    `--set` values per process (`{"sim": ["lockstep_timeouts={planner = 2.0}"]}`); `walker`
+    picks the simulated robot (None: the stack's, by default the stepping biped).
     """
     stack = load_stack(stack_path)
     stack = launch.on_free_port(stack)
@@ -199,6 +209,8 @@ def run_mission(
     )
     for name, values in (settings or {}).items():
         overrides.setdefault(name, []).extend(values)
+    if walker is not None:
+        overrides.setdefault("sim", []).append(f'walker="{walker}"')
     report = MissionReport(
         success=False,
         reason="",
@@ -220,6 +232,7 @@ def run_mission(
             node.subscribe(keys.POSE, watch.on_pose, mode="queue")
             node.subscribe(keys.CONTACT, watch.on_contact, mode="queue")
             node.subscribe(keys.FOOTSTEP, watch.on_footstep, mode="queue")
+            node.subscribe(keys.WALKER, watch.on_walker, mode="latest")
             node.subscribe(keys.PATH, watch.on_path, mode="queue")
             node.subscribe(keys.GOAL_STATUS, watch.on_goal_status, mode="queue")
             node.subscribe(keys.CONTROLLER_STATUS, watch.on_status, mode="queue")
@@ -271,12 +284,15 @@ def _send_goal_in_lockstep(node: Node, goal: PositionGoal, timeout_s: float) -> 
 def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
     assert watch.outcome is not None
     report.success, report.reason = watch.outcome
+    report.walker = watch.walker
     report.contacts = len(watch.contacts)
     report.collisions = [
         {
             "t_s": c.header.stamp_ns / 1e9,
             "x": c.x,
             "y": c.y,
+            "z": c.z,
+            "part": c.part,
             "other": c.other,
             "depth_m": c.depth_m,
         }
@@ -354,6 +370,7 @@ def run(args: argparse.Namespace) -> int:
         stack_path=args.stack,
         convert_rrd=not args.no_rrd,
         stop_on_collision=args.stop_on_collision,
+        walker=args.walker,
     )
     if args.json:
         print(report.json())
@@ -361,7 +378,10 @@ def run(args: argparse.Namespace) -> int:
         verdict = "SUCCESS" if report.success else "FAILURE"
         r = report
         print(f"{verdict}: {r.reason}")
-        print(f"  world {r.world}, goal {r.goal}, planner {r.planner}, controller {r.controller}")
+        print(
+            f"  world {r.world}, goal {r.goal}, planner {r.planner}, controller {r.controller}, "
+            f"walker {r.walker or '-'}"
+        )
         print(f"  time {r.time_s:.1f} s simulated ({r.wall_time_s:.1f} s wall)")
         print(f"  path {r.path_length_m:.2f} m in {r.planning_time_ms:.1f} ms, {r.replans} replans")
         print(
@@ -371,7 +391,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  contacts {r.contacts}")
         for c in r.collisions[:10]:
             print(
-                f"    t={c['t_s']:.2f} s at ({c['x']:.2f}, {c['y']:.2f}): {c['other']}, "
+                f"    t={c['t_s']:.2f} s at ({c['x']:.2f}, {c['y']:.2f}, {c['z']:.2f}): "
+                f"{c['part']} touched {c['other']}, "
                 f"depth {c['depth_m'] * 1e3:.1f} mm"
             )
         print(f"  cross-track mean {r.cross_track_mean_m:.3f} m, max {r.cross_track_max_m:.3f} m")
@@ -391,6 +412,12 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--planner", choices=PLANNERS, default="astar")
     p.add_argument("--controller", default=None, help="controller name (default: the stack's)")
+    p.add_argument(
+        "--walker",
+        choices=get_args(WalkerKind),
+        default=None,
+        help="simulated robot (default: the stack's, the stepping biped unless it says else)",
+    )
     p.add_argument(
         "--lockstep", action="store_true", help="simulator waits for every control command"
     )

@@ -129,7 +129,7 @@ def mcap_to_rrd(
         rec.set_log_time_enabled(False)
         rec.set_log_tick_enabled(False)
         mappers: dict[str, RerunMapper] = {}
-        footprint_m = stack_robot().footprint_radius_m
+        body = stack_robot()
 
         def mapper_for(r: str) -> RerunMapper | None:
             if robot is not None and r != robot:
@@ -138,7 +138,11 @@ def mcap_to_rrd(
             if m is None:
                 # The recording does not carry the robot's body: draw the stack's footprint.
                 m = mappers[r] = RerunMapper(
-                    rec, r, footprint_radius_m=footprint_m, batch_rows=BATCH_ROWS
+                    rec,
+                    r,
+                    footprint_radius_m=body.footprint_radius_m,
+                    sole_m=(body.envelope.sole_length_m, body.envelope.sole_width_m),
+                    batch_rows=BATCH_ROWS,
                 )
                 if not robots:  # robots found while reading (no summary): lay out the first
                     robots.append(r)

@@ -22,6 +22,8 @@ Entity paths (robot `digit`):
     /digit/robot/footsteps          LineStrips2D: each sole's outline at touchdown (stepping
                                     walker; left blue, right orange), every one up to the cursor
     /digit/robot/capture            Points2D: the capture point and where a stop would end
+    /digit/robot/swing              LineStrips2D: the swing sole's outline now, labelled with
+                                    its height (cleared while both feet are down)
     /digit/lidar/points             Points2D of the latest scan's hits, map frame
     /digit/metrics/{vx,vy,wz}/{commanded,measured}   Scalars (the thesis's Figure 4.6)
     /digit/metrics/cross_track_m, heading_error_rad   Scalars (one panel)
@@ -201,6 +203,10 @@ class EntityPaths:
         return f"{self.root}/robot/capture"
 
     @property
+    def swing(self) -> str:
+        return f"{self.root}/robot/swing"
+
+    @property
     def lidar(self) -> str:
         return f"{self.root}/lidar/points"
 
@@ -239,6 +245,12 @@ def to_view(xy: npt.ArrayLike) -> F64:
     out = a.copy()
     out[:, 1] *= -1.0
     return out
+
+
+def _closed_sole(x: float, y: float, yaw: float, length_m: float, width_m: float) -> F64:
+    """A sole's outline in the view frame, its four corners closed into a loop."""
+    corners = sole_outline(x, y, yaw, length_m, width_m)[::2]
+    return to_view(np.vstack((corners, corners[:1])))
 
 
 def from_view(uv: npt.ArrayLike) -> F64:
@@ -523,6 +535,8 @@ class RerunMapper:
         robot: str = keys.DEFAULT_ROBOT,
         *,
         footprint_radius_m: float = DIGIT.footprint_radius_m,  # the body drawn around the pose
+        # The sole (length, width) the swing foot is drawn with until a footstep gives it
+        sole_m: tuple[float, float] = (DIGIT.envelope.sole_length_m, DIGIT.envelope.sole_width_m),
         trajectory_step_m: float = 0.05,
         lidar_point_radius_m: float = 0.03,
         batch_rows: int = 0,
@@ -536,6 +550,7 @@ class RerunMapper:
             for which in ("commanded", "measured")
         } | {name: self.paths.error(name) for name in ERROR_SERIES}
         self.footprint_radius_m = footprint_radius_m
+        self._sole = sole_m
         self.trajectory_step_m = trajectory_step_m
         self.lidar_point_radius_m = lidar_point_radius_m
         self.stats = MapperStats()
@@ -870,11 +885,14 @@ class RerunMapper:
         return True
 
     def _footstep(self, msg: Footstep) -> bool:
-        corners = sole_outline(msg.x, msg.y, msg.yaw, msg.length_m, msg.width_m)[::2]
-        closed = to_view(np.vstack((corners, corners[:1])))
+        self._sole = (msg.length_m, msg.width_m)
         self._log(
             self.paths.footsteps,
-            rr.LineStrips2D([closed], colors=[SOLE_COLORS[msg.side]], radii=[0.01]),
+            rr.LineStrips2D(
+                [_closed_sole(msg.x, msg.y, msg.yaw, *self._sole)],
+                colors=[SOLE_COLORS[msg.side]],
+                radii=[0.01],
+            ),
         )
         return True
 
@@ -887,6 +905,19 @@ class RerunMapper:
                 radii=[0.04, 0.03],
             ),
         )
+        if msg.stance in ("left", "right"):
+            side = "right" if msg.stance == "left" else "left"
+            self._log(
+                self.paths.swing,
+                rr.LineStrips2D(
+                    [_closed_sole(msg.swing_x, msg.swing_y, msg.swing_yaw, *self._sole)],
+                    colors=[SOLE_COLORS[side]],
+                    radii=[0.006],
+                    labels=[f"{side} swing {msg.swing_z_m:.2f} m"],
+                ),
+            )
+        else:
+            self._log(self.paths.swing, rr.Clear(recursive=False))
         return True
 
     def _contact(self, msg: ContactEvent) -> bool:

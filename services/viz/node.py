@@ -146,6 +146,7 @@ class Bridge:
             self.rec,
             node.robot,
             footprint_radius_m=cfg.robot.footprint_radius_m,
+            sole_m=(cfg.robot.envelope.sole_length_m, cfg.robot.envelope.sole_width_m),
             trajectory_step_m=cfg.trajectory_step_m,
         )
         self.subscriptions = []

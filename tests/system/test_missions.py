@@ -118,9 +118,10 @@ height = 0.03
 """
 
 
-def test_a_mission_with_a_contact_fails_with_reason_collision(tmp_path: Path) -> None:
+@pytest.mark.parametrize("walker", ["stepping", "cylinder"])
+def test_a_mission_with_a_contact_fails_with_reason_collision(walker: str, tmp_path: Path) -> None:
     # A 3 cm plate across the corridor lies below the mapper's obstacle band: nothing maps it,
-    # the robot's body strikes it, and the mission fails however far it gets.
+    # the robot strikes it, and the mission fails however far it gets.
     world = tmp_path / "plate.toml"
     world.write_text(PLATE)
     proc = subprocess.run(
@@ -131,6 +132,8 @@ def test_a_mission_with_a_contact_fails_with_reason_collision(tmp_path: Path) ->
             "mission",
             "--world",
             str(world),
+            "--walker",
+            walker,
             "--lockstep",
             "--stop-on-collision",
             "--no-rrd",
@@ -145,16 +148,29 @@ def test_a_mission_with_a_contact_fails_with_reason_collision(tmp_path: Path) ->
     )
     assert proc.returncode == 1, proc.stdout + proc.stderr
     report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["walker"] == walker
     assert report["success"] is False
     assert report["reason"].startswith("collision: "), report["reason"]
     assert report["contacts"] >= 1
     first = report["collisions"][0]
     assert first["other"] == "hidden_plate"
-    assert 3.2 - 0.3 <= first["x"] <= 3.2 + 0.05  # the plate's west face, x = 3.2
     assert first["t_s"] > 1.0
-    # The body (0.25 m in radius) touched it: its centre came within a radius of the plate.
-    assert report["min_clearance_m"] <= 0.25 + 0.005
-    assert report["min_clearance_to"] == "hidden_plate"
+    if walker == "cylinder":
+        assert first["part"] == "body"
+        assert 3.2 - 0.3 <= first["x"] <= 3.2 + 0.05  # the plate's west face, x = 3.2
+        # The body (0.25 m in radius) touched it: its centre came within a radius of the plate.
+        assert report["min_clearance_m"] <= 0.25 + 0.005
+        assert report["min_clearance_to"] == "hidden_plate"
+        assert report["footsteps"] == 0
+    else:
+        # A sole swings over the 3 cm plate (apex 0.1 m) and lands on it, or a leg meets it
+        # first: the part is named, the place is on the plate, at most its height up.
+        assert first["part"].endswith(("_foot", "_shin")), first
+        assert 3.2 - 0.05 <= first["x"] <= 3.8 + 0.05, first
+        assert first["z"] <= 0.03 + 0.005, first
+        assert report["footsteps"] > 5
+        assert report["min_feet_clearance_to"] == "hidden_plate"
+        assert report["min_feet_clearance_m"] < 0.05
 
 
 def test_office_rrtstar_mission(tmp_path: Path) -> None:

@@ -42,8 +42,8 @@ def configs(stack: Path | None, *overrides: str) -> dict[str, object]:
 
 
 def robot_geom_size(cfg: SimConfig) -> tuple[float, float]:
-    """The built MuJoCo model's cylinder: radius and full height."""
-    sim = Simulator(open_field(), cfg)
+    """The cylinder walker's body as MuJoCo builds it from `cfg`: radius and full height."""
+    sim = Simulator(open_field(), msgspec.structs.replace(cfg, walker="cylinder"))
     size = sim.model.geom("robot").size
     return float(size[0]), float(2 * size[1])
 
@@ -83,11 +83,22 @@ def test_every_service_uses_the_table_defaults() -> None:
     sim = cfgs["sim"]
     assert isinstance(sim, SimNodeConfig) and sim.robot == DIGIT
     assert robot_geom_size(sim) == pytest.approx((DIGIT.footprint_radius_m, DIGIT.height_m))
-    built = Simulator(open_field(), sim)
+    built = Simulator(open_field(), msgspec.structs.replace(sim, walker="cylinder"))
     assert built.model.body("robot").mass[0] == pytest.approx(DIGIT.mass_kg)
     assert built.clamp(9.0, 9.0, 9.0) == (DIGIT.max_vx_mps, DIGIT.max_vy_mps, DIGIT.max_wz_radps)
     assert built.model.site("depth").pos.tolist() == pytest.approx(
         [DIGIT.mounts.depth.x_m, DIGIT.mounts.depth.y_m, DIGIT.mounts.depth.z_m]
+    )
+    # The default walker, the biped, is built from the table's envelope.
+    assert sim.walker == "stepping"
+    biped = Simulator(open_field(), sim)
+    e = DIGIT.envelope
+    assert biped.model.geom("left_foot").size.tolist() == pytest.approx(
+        [e.sole_length_m / 2, e.sole_width_m / 2, e.sole_thickness_m / 2]
+    )
+    assert biped.model.geom("pelvis").size[0] == pytest.approx(e.pelvis_radius_m)
+    assert biped.model.geom("right_shin").size.tolist()[:2] == pytest.approx(
+        [e.leg_radius_m, e.shin_length_m / 2]
     )
     mapper = cfgs["mapper"]
     assert isinstance(mapper, MapperConfig)

@@ -12,6 +12,7 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
+import msgspec
 import numpy as np
 import pyarrow as pa  # type: ignore[import-untyped]
 import pytest
@@ -359,9 +360,16 @@ def test_footsteps_are_sole_outlines_and_the_walker_shows_its_capture_point(
         stop_distance_m=0.3,
         rest_x=1.2,
         rest_y=2.2,
+        swing_x=3.0,
+        swing_y=1.0,
+        swing_z_m=0.07,
+        swing_yaw=0.0,
     )
+    # Both feet down: the swing sole is cleared.
+    standing = msgspec.structs.replace(state, header=Header(stamp_ns=7), stance="double")
     assert m.log(keys.FOOTSTEP.key(), step)
     assert m.log(keys.WALKER.key(), state)
+    assert m.log(keys.WALKER.key(), standing)
     rec.flush()
     rec.disconnect()
     (strips,) = chunk_column(out, "/digit/robot/footsteps", "LineStrips2D:strips")
@@ -371,8 +379,17 @@ def test_footsteps_are_sole_outlines_and_the_walker_shows_its_capture_point(
     # view frame (x, -y): corners at x = 1 ± 0.05, y = 2 ± 0.1
     np.testing.assert_allclose(sorted(set(np.round(outline[:, 0], 9))), [0.95, 1.05])
     np.testing.assert_allclose(sorted(set(np.round(outline[:, 1], 9))), [-2.1, -1.9])
-    (pos,) = chunk_column(out, "/digit/robot/capture", "Points2D:positions")
+    pos, _ = chunk_column(out, "/digit/robot/capture", "Points2D:positions")
     np.testing.assert_allclose(pos, [[1.5, -2.5], [1.2, -2.2]])
+    # Stance left: the right sole swings, 0.2 x 0.1 m about (3, 1), yaw 0, 7 cm up.
+    (swing,) = chunk_column(out, "/digit/robot/swing", "LineStrips2D:strips")
+    outline = np.asarray(swing[0])
+    np.testing.assert_allclose(sorted(set(np.round(outline[:, 0], 9))), [2.9, 3.1])
+    np.testing.assert_allclose(sorted(set(np.round(outline[:, 1], 9))), [-1.05, -0.95])
+    (labels,) = chunk_column(out, "/digit/robot/swing", "LineStrips2D:labels")
+    assert labels == ["right swing 0.07 m"]
+    # Both feet down: a (non-recursive) Clear after it.
+    assert chunk_column(out, "/digit/robot/swing", "Clear:is_recursive") == [[False]]
 
 
 @pytest.mark.parametrize("batch_rows", [0, 4])
