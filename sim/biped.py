@@ -450,10 +450,9 @@ class Biped:
         out[self.swing] = self.swing_foot()
         return out
 
-    def stop_prediction(self) -> StopPrediction:
-        """Roll the model forward under a capture stop (zero setpoint at once, the pendulum in
-        closed form tick by tick, the same footstep controller): where the CoM comes to rest,
-        the farthest it gets on the way, the touchdowns and the time until it stands."""
+    def capture_rollout(self) -> tuple[Biped, float]:
+        """A copy of the model stepped under a capture stop (zero setpoint at once, the same
+        footstep controller) until it stands, and the farthest the CoM got on the way (m)."""
         c0x, c0y = self.cx, self.cy
         sim = Biped.__new__(Biped)
         sim.__dict__.update(self.__dict__)
@@ -461,11 +460,44 @@ class Biped:
         sim.footsteps = []
         far = 0.0
         zero = (0.0, 0.0, 0.0)
-        for _ in range(40 * self.n_step):  # a capture stop takes a few steps; this bounds it
-            if sim.mode == "standing":
-                break
+        budget = 40 * self.n_step  # ticks: a capture stop takes a few steps; this bounds it
+        while budget > 0 and sim.mode != "standing":
+            if sim.mode == "walking":
+                # Under a capture stop the setpoint is zero and the heading fixed, and the
+                # landing planned at the step's last tick depends only on the state then: the
+                # ticks before it are the pendulum alone, the same arithmetic as `step`
+                # without the plans it would overwrite.
+                # The loop is `_pendulum` written out on locals: this runs at the walker
+                # state's rate, and the test holds it to `step` bit for bit.
+                sim.sp, sim.wz = zero, 0.0
+                n = max(0, min(sim.n_step - 1 - sim.k, budget - 1))
+                ch, sh, w = sim._ch_dt, sim._sh_dt, sim.w
+                px, py, yaw = sim.px, sim.py, sim.yaw
+                cx, cy, vx, vy = sim.cx, sim.cy, sim.vx, sim.vy
+                for _ in range(n):
+                    yaw = _wrap(yaw)
+                    x, y = cx - px, cy - py
+                    cx = px + ch * x + sh * vx / w
+                    vx = w * sh * x + ch * vx
+                    cy = py + ch * y + sh * vy / w
+                    vy = w * sh * y + ch * vy
+                    far = max(far, math.hypot(cx - c0x, cy - c0y))
+                sim.cx, sim.cy, sim.vx, sim.vy, sim.yaw = cx, cy, vx, vy, yaw
+                sim.k += n
+                sim.ticks += n
+                budget -= n
             sim.step(zero, capture=True)
+            budget -= 1
             far = max(far, math.hypot(sim.cx - c0x, sim.cy - c0y))
+        return sim, far
+
+    def stop_prediction(self) -> StopPrediction:
+        """Where a capture stop from now ends: `capture_rollout` to the moment the walker
+        stands, then a bound on the way to rest (the pendulum in closed form tick by tick up
+        to there): where the CoM comes to rest, the farthest it gets on the way, the
+        touchdowns and the time until it stands."""
+        c0x, c0y = self.cx, self.cy
+        sim, far = self.capture_rollout()
         # Standing, the regulator brings the CoM to rest at the feet's midpoint: along each
         # axis of the support frame the capture point moves monotonically to it and the CoM
         # chases the capture point, so the CoM stays in the box spanned by where it stands

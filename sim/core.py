@@ -51,13 +51,14 @@ from typing import Annotated, NamedTuple
 
 import msgspec
 import mujoco
+import numba as nb
 import numpy as np
 import numpy.typing as npt
 
 from proto.messages import WalkerKind
 from proto.robot import RobotSpec
 from sim.biped import Biped, BipedConfig, FootPose, Side, StopPrediction
-from sim.rays import RayCaster
+from sim.rays import RayCaster, depth_points, lidar_points
 from sim.world import World, sole_outline
 
 NS_PER_S = 1_000_000_000
@@ -364,7 +365,8 @@ class Simulator:
                 )
         self.spec = build_spec(world, c)
         self.model = self.spec.compile()
-        self.data = mujoco.MjData(self.model)
+        self._data = mujoco.MjData(self.model)
+        self._kinematics_stale = False  # stepping: qpos posed, mj_kinematics not yet run
         x0, y0, yaw0 = start if start is not None else world.start
         self.robot_body = self.model.body("robot").id
         self.stepping = c.walker == "stepping"
@@ -382,10 +384,23 @@ class Simulator:
             m = self.model
             self.part_geoms = {int(m.geom(n).id): n for n in PARTS}
             self.robot_geom = int(m.geom("pelvis").id)
-            self._qadr = {
-                name: int(m.jnt_qposadr[m.body(name).jntadr[0]]) for name in ("robot", *PARTS[2:])
-            }
-            self._qbuf = [0.0] * m.nq
+            # qpos addresses of the free joints: the robot (pelvis, torso), then per side
+            # (left, right) thigh, shin, foot, as `_pose_parts` writes them.
+            self._qadr = np.array(
+                [m.jnt_qposadr[m.body(n).jntadr[0]] for n in ("robot", *PARTS[2:])], np.int64
+            )
+            e = c.robot.envelope
+            self._legs = np.array(
+                [
+                    c.gait.com_height_m - e.hip_below_com_m,
+                    e.hip_width_m / 2,
+                    e.thigh_length_m,
+                    e.shin_length_m,
+                    e.sole_thickness_m / 2,
+                    e.ankle_height_m,
+                ]
+            )
+            self._feet = np.zeros((2, 4))
             # Contacts need MuJoCo's collision pass only near obstacles: a coarse distance
             # field (capped where no part of the robot can reach) tells when to skip it.
             xmin, ymin, xmax, ymax = world.bounds()
@@ -401,8 +416,8 @@ class Simulator:
             self.biped = None
             self.robot_geom = int(self.model.geom("robot").id)
             self.part_geoms = {self.robot_geom: "body"}
-            self.data.qpos[:3] = [x0, y0, yaw0]
-            mujoco.mj_forward(self.model, self.data)
+            self._data.qpos[:3] = [x0, y0, yaw0]
+            mujoco.mj_forward(self.model, self._data)
         self._lidar_site = self.model.site("lidar").id
         self._cloud_site = self.model.site("cloud").id
         self._depth_site = self.model.site("depth").id
@@ -418,6 +433,7 @@ class Simulator:
         self._sway_amp = c.sway_amplitude_m
         self._sway_omega = 2 * math.pi * c.sway_frequency_hz
         self._sway_fade = 2 * c.timestep_s
+        # The casters copy the static geoms' poses: from data with its kinematics run.
         self.scan_caster = RayCaster(
             self.model, self.data, c.lidar_range_max_m, (GROUP_OBSTACLE,), self.robot_body
         )
@@ -504,10 +520,10 @@ class Simulator:
             self.biped.place(x, y, yaw)
             self._pose_robot()
             return
-        self.data.qpos[:3] = [x, y, yaw]
-        self.data.qvel[:] = 0.0
-        self.data.ctrl[:] = 0.0
-        mujoco.mj_forward(self.model, self.data)
+        self._data.qpos[:3] = [x, y, yaw]
+        self._data.qvel[:] = 0.0
+        self._data.ctrl[:] = 0.0
+        mujoco.mj_forward(self.model, self._data)
 
     def step_period(self, cmd: tuple[float, float, float] | None = None) -> Pose:
         """Advance one control period, first applying `cmd` if given; returns the new pose."""
@@ -556,13 +572,13 @@ class Simulator:
             if self._sway_scale > 0:
                 phase = self._sway_omega * (self._steps * self.config.timestep_s)
                 by += self._sway_scale * self._sway_amp * self._sway_omega * math.cos(phase)
-        qpos = self.data.qpos
+        qpos = self._data.qpos
         cy, sy_ = math.cos(qpos[2]), math.sin(qpos[2])
-        ctrl = self.data.ctrl
+        ctrl = self._data.ctrl
         ctrl[0] = cy * vx - sy_ * by
         ctrl[1] = sy_ * vx + cy * by
         ctrl[2] = wz
-        mujoco.mj_step(self.model, self.data)
+        mujoco.mj_step(self.model, self._data)
         self._steps += 1
 
     # ------------------------------------------------------------------ stepping walker
@@ -608,64 +624,33 @@ class Simulator:
         reach = max(reach, math.hypot(t.x - b.cx, t.y - b.cy) + corner) + 0.05
         return f[i][j] - res * 0.75 < reach
 
-    def _set_free(
-        self, name: str, x: float, y: float, z: float, qw: float, qz_: tuple[float, float, float]
-    ) -> None:
-        a = self._qadr[name]
-        self._qbuf[a : a + 7] = (x, y, z, qw, qz_[0], qz_[1], qz_[2])
-
-    def _segment(
-        self, name: str, p0: tuple[float, float, float], p1: tuple[float, float, float]
-    ) -> None:
-        """Pose a capsule (axis = its body's z) between p0 and p1, p0 the upper end."""
-        dx, dy, dz = p0[0] - p1[0], p0[1] - p1[1], p0[2] - p1[2]
-        n = math.sqrt(dx * dx + dy * dy + dz * dz)
-        ux, uy, uz = dx / n, dy / n, dz / n
-        # The shortest rotation taking +z to u: q = (1 + uz, -uy, ux, 0), normalised; u
-        # points up the leg (a capsule is symmetric), far from its singularity at u = -z.
-        qn = math.sqrt((1 + uz) ** 2 + uy * uy + ux * ux)
-        self._set_free(
-            name,
-            (p0[0] + p1[0]) / 2,
-            (p0[1] + p1[1]) / 2,
-            (p0[2] + p1[2]) / 2,
-            (1 + uz) / qn,
-            (-uy / qn, ux / qn, 0.0),
-        )
+    @property
+    def data(self) -> mujoco.MjData:
+        """The MuJoCo state, its kinematics up to date (the stepping walker runs
+        `mj_kinematics` only when something reads the bodies: contacts or sensors)."""
+        if self._kinematics_stale:
+            mujoco.mj_kinematics(self.model, self._data)
+            self._kinematics_stale = False
+        return self._data
 
     def _pose_robot(self) -> None:
-        """Every part's pose from the biped model, then MuJoCo's kinematics and collisions."""
+        """Every part's pose from the biped model, then, wherever a part could touch an
+        obstacle, MuJoCo's kinematics and collisions."""
         b = self.biped
         assert b is not None
-        c = self.config
-        yaw = b.yaw
-        self._set_free("robot", b.cx, b.cy, 0.0, math.cos(yaw / 2), (0.0, 0.0, math.sin(yaw / 2)))
-        cy_, sy_ = math.cos(yaw), math.sin(yaw)
-        e = c.robot.envelope
-        hip_z = c.gait.com_height_m - e.hip_below_com_m
-        l1, l2 = e.thigh_length_m, e.shin_length_m
-        for side, foot in b.foot_poses().items():
-            sign = 1.0 if side == "left" else -1.0
-            fz = foot.z + e.sole_thickness_m / 2
-            self._set_free(
-                f"{side}_foot",
-                foot.x,
-                foot.y,
-                fz,
-                math.cos(foot.yaw / 2),
-                (0.0, 0.0, math.sin(foot.yaw / 2)),
-            )
-            half = sign * e.hip_width_m / 2
-            hip = (b.cx - sy_ * half, b.cy + cy_ * half, hip_z)
-            ankle = (foot.x, foot.y, foot.z + e.ankle_height_m)
-            knee = _knee(hip, ankle, l1, l2, math.cos(foot.yaw), math.sin(foot.yaw))
-            self._segment(f"{side}_thigh", hip, knee)
-            self._segment(f"{side}_shin", knee, ankle)
-        self.data.qpos[:] = self._qbuf  # one write: the free joints are the model's only ones
-        mujoco.mj_kinematics(self.model, self.data)
+        feet = self._feet
+        sides: tuple[Side, Side] = ("left", "right")
+        for row, side in enumerate(sides):
+            f = b.swing_foot() if b.mode == "walking" and side == b.swing else b.feet[side]
+            feet[row, 0], feet[row, 1], feet[row, 2], feet[row, 3] = f.x, f.y, f.z, f.yaw
+        _pose_parts(self._data.qpos, self._qadr, b.cx, b.cy, b.yaw, feet, self._legs)
         self._contacts_possible = self._near_obstacle()
         if self._contacts_possible:
-            mujoco.mj_collision(self.model, self.data)
+            mujoco.mj_kinematics(self.model, self._data)
+            mujoco.mj_collision(self.model, self._data)
+            self._kinematics_stale = False
+        else:
+            self._kinematics_stale = True
 
     def _push_out(self) -> None:
         """Pelvis or torso inside an obstacle: move the robot (CoM and feet together) back out
@@ -676,7 +661,7 @@ class Simulator:
         assert b is not None
         if not self._contacts_possible:
             return
-        d = self.data
+        d = self._data
         best = None
         for i in range(d.ncon):
             con = d.contact[i]
@@ -751,14 +736,14 @@ class Simulator:
 
     # ------------------------------------------------------------------ state and sensors
     def _yaw(self) -> float:
-        return self.biped.yaw if self.biped is not None else float(self.data.qpos[2])
+        return self.biped.yaw if self.biped is not None else float(self._data.qpos[2])
 
     def pose(self) -> Pose:
         b = self.biped
         if b is not None:
             bvx, bvy = b.body_velocity()
             return Pose(x=b.cx, y=b.cy, yaw=b.yaw, vx=bvx, vy=bvy, wz=b.wz)
-        q, v = self.data.qpos, self.data.qvel
+        q, v = self._data.qpos, self._data.qvel
         yaw = float(q[2])
         c, s = math.cos(yaw), math.sin(yaw)
         return Pose(
@@ -807,7 +792,7 @@ class Simulator:
         `reference`: cast with one full-range `mj_multiRay` call (same ranges, slower)."""
         origin = self._sensor_origin(self._lidar_site)
         dist, _ = self.scan_caster.cast(
-            self.data, origin, self._world_dirs(self._scan_dirs_body), reference
+            self._data, origin, self._world_dirs(self._scan_dirs_body), reference
         )
         return dist
 
@@ -827,17 +812,22 @@ class Simulator:
         including floor hits; beams without a return within range give no point."""
         c = self.config
         origin = self._sensor_origin(self._cloud_site)
-        dist, _ = self.cloud_caster.cast(self.data, origin, self._world_dirs(self._cloud_dirs_body))
-        noise = self._rng.normal(0.0, c.cloud_noise_m, len(dist)) if c.cloud_noise_m else 0.0
-        r = dist + noise
-        keep = (dist >= 0) & (r <= c.cloud_range_max_m) & (r > 0)
-        return (self._cloud_dirs_body[keep] * r[keep, None]).astype(np.float32)
+        dist, _ = self.cloud_caster.cast(
+            self._data, origin, self._world_dirs(self._cloud_dirs_body)
+        )
+        n = len(dist)
+        noise = self._rng.normal(0.0, c.cloud_noise_m, n) if c.cloud_noise_m else np.zeros(n)
+        out = np.empty((n, 3), np.float32)
+        kept = lidar_points(self._cloud_dirs_body, dist, noise, c.cloud_range_max_m, out)
+        return out[:kept]
 
     def depth_exact(self) -> FloatArray:
         """Noise-free depth (m, along the optical axis) per pixel, float64 (rows * cols,),
         row-major from the top-left pixel; -1 where no surface lies within range."""
         origin = self._sensor_origin(self._depth_site)
-        dist, _ = self.depth_caster.cast(self.data, origin, self._world_dirs(self._depth_dirs_body))
+        dist, _ = self.depth_caster.cast(
+            self._data, origin, self._world_dirs(self._depth_dirs_body)
+        )
         return np.where(dist >= 0, dist / self._depth_norms, -1.0)
 
     def depth(self) -> npt.NDArray[np.float32]:
@@ -846,18 +836,32 @@ class Simulator:
         [depth_range_min_m, depth_range_max_m] give no point, as a real camera reports no
         depth there."""
         c = self.config
-        z = self.depth_exact()
-        sigma = c.depth_noise_m + c.depth_noise_quad_per_m * z * z
-        noise = self._rng.normal(0.0, 1.0, len(z)) * sigma if sigma.any() else 0.0
-        zn = z + noise
-        keep = (z >= 0) & (zn >= c.depth_range_min_m) & (zn <= c.depth_range_max_m)
-        return (self._depth_rays_cam[keep] * zn[keep, None]).astype(np.float32)
+        origin = self._sensor_origin(self._depth_site)
+        dist, _ = self.depth_caster.cast(
+            self._data, origin, self._world_dirs(self._depth_dirs_body)
+        )
+        n = len(dist)
+        noisy = c.depth_noise_m > 0 or c.depth_noise_quad_per_m > 0
+        unit = self._rng.normal(0.0, 1.0, n) if noisy else np.zeros(n)
+        out = np.empty((n, 3), np.float32)
+        kept = depth_points(
+            self._depth_rays_cam,
+            dist,
+            self._depth_norms,
+            unit,
+            c.depth_noise_m,
+            c.depth_noise_quad_per_m,
+            c.depth_range_min_m,
+            c.depth_range_max_m,
+            out,
+        )
+        return out[:kept]
 
     def contacts(self) -> list[Contact]:
         """Current contacts between the robot (any part) and obstacles."""
         if not self._contacts_possible:
             return []  # far from every obstacle: the collision pass was skipped
-        d = self.data
+        d = self._data
         parts = self.part_geoms
         out: list[Contact] = []
         for i in range(d.ncon):
@@ -887,17 +891,23 @@ class Simulator:
         return float(self.world.distance_to_obstacles(np.array([[p.x, p.y]]))[0])
 
 
+@nb.njit(cache=True, nogil=True)
 def _knee(
-    hip: tuple[float, float, float],
-    ankle: tuple[float, float, float],
+    hx: float,
+    hy: float,
+    hz: float,
+    ax: float,
+    ay: float,
+    az: float,
     l1: float,
     l2: float,
     fx: float,
     fy: float,
 ) -> tuple[float, float, float]:
-    """Two-link leg: the knee for thigh `l1` and shin `l2` (m) from hip to ankle, bent
-    towards the foot's forward direction (fx, fy); a straight leg where out of reach."""
-    dx, dy, dz = ankle[0] - hip[0], ankle[1] - hip[1], ankle[2] - hip[2]
+    """Two-link leg: the knee for thigh `l1` and shin `l2` (m) from hip (hx, hy, hz) to ankle
+    (ax, ay, az), bent towards the foot's forward direction (fx, fy); a straight leg where
+    out of reach."""
+    dx, dy, dz = ax - hx, ay - hy, az - hz
     d = math.sqrt(dx * dx + dy * dy + dz * dz)
     ux, uy, uz = dx / d, dy / d, dz / d
     d = min(max(d, abs(l1 - l2) + 1e-6), l1 + l2)
@@ -905,9 +915,87 @@ def _knee(
     b = math.sqrt(max(l1 * l1 - a * a, 0.0))  # off it, forward
     dot = fx * ux + fy * uy
     nx, ny, nz = fx - dot * ux, fy - dot * uy, -dot * uz
-    nn = math.sqrt(nx * nx + ny * ny + nz * nz) or 1.0
-    return (
-        hip[0] + a * ux + b * nx / nn,
-        hip[1] + a * uy + b * ny / nn,
-        hip[2] + a * uz + b * nz / nn,
+    nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if nn == 0.0:
+        nn = 1.0
+    return hx + a * ux + b * nx / nn, hy + a * uy + b * ny / nn, hz + a * uz + b * nz / nn
+
+
+@nb.njit(cache=True, nogil=True)
+def _free(
+    qpos: FloatArray,
+    a: int,
+    x: float,
+    y: float,
+    z: float,
+    qw: float,
+    qx: float,
+    qy: float,
+    qz: float,
+) -> None:
+    qpos[a], qpos[a + 1], qpos[a + 2] = x, y, z
+    qpos[a + 3], qpos[a + 4], qpos[a + 5], qpos[a + 6] = qw, qx, qy, qz
+
+
+@nb.njit(cache=True, nogil=True)
+def _segment(
+    qpos: FloatArray, a: int, x0: float, y0: float, z0: float, x1: float, y1: float, z1: float
+) -> None:
+    """Pose a capsule (axis = its body's z) between p0 and p1, p0 the upper end."""
+    dx, dy, dz = x0 - x1, y0 - y1, z0 - z1
+    n = math.sqrt(dx * dx + dy * dy + dz * dz)
+    ux, uy, uz = dx / n, dy / n, dz / n
+    # The shortest rotation taking +z to u: q = (1 + uz, -uy, ux, 0), normalised; u points
+    # up the leg (a capsule is symmetric), far from its singularity at u = -z.
+    qn = math.sqrt((1 + uz) ** 2 + uy * uy + ux * ux)
+    _free(
+        qpos, a, (x0 + x1) / 2, (y0 + y1) / 2, (z0 + z1) / 2, (1 + uz) / qn, -uy / qn, ux / qn, 0.0
     )
+
+
+@nb.njit(cache=True, nogil=True)
+def _pose_parts(
+    qpos: FloatArray,
+    adr: npt.NDArray[np.int64],
+    cx: float,
+    cy: float,
+    yaw: float,
+    feet: FloatArray,
+    legs: FloatArray,
+) -> None:
+    """Write the stepping robot's free joints into `qpos`: the robot body (pelvis, torso) at
+    the CoM (cx, cy) heading `yaw`; per side (rows of `feet`: left, right; x, y, z of the
+    sole's underside, yaw) the sole, and thigh and shin from the hip to the ankle through the
+    knee. `legs`: hip height, half hip width, thigh, shin, half sole thickness, ankle height
+    (m); `adr`: qpos addresses (robot, then thigh, shin, foot per side). Compiled: this runs
+    every physics step."""
+    hip_z, half_hip, l1, l2, half_sole, ankle_h = (
+        legs[0],
+        legs[1],
+        legs[2],
+        legs[3],
+        legs[4],
+        legs[5],
+    )
+    _free(qpos, adr[0], cx, cy, 0.0, math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+    c, s = math.cos(yaw), math.sin(yaw)
+    for row in range(2):
+        fx, fy, fz, fyaw = feet[row, 0], feet[row, 1], feet[row, 2], feet[row, 3]
+        base = 1 + 3 * row
+        _free(
+            qpos,
+            adr[base + 2],
+            fx,
+            fy,
+            fz + half_sole,
+            math.cos(fyaw / 2),
+            0.0,
+            0.0,
+            math.sin(fyaw / 2),
+        )
+        half = half_hip if row == 0 else -half_hip
+        hx, hy = cx - s * half, cy + c * half
+        az = fz + ankle_h
+        kx, ky, kz = _knee(hx, hy, hip_z, fx, fy, az, l1, l2, math.cos(fyaw), math.sin(fyaw))
+        _segment(qpos, adr[base], hx, hy, hip_z, kx, ky, kz)
+        _segment(qpos, adr[base + 1], kx, ky, kz, fx, fy, az)

@@ -258,6 +258,63 @@ def _cast(
             dist[i], gid[i] = best, best_id
 
 
+@nb.njit(cache=True, nogil=True)
+def lidar_points(
+    dirs: FloatArray,
+    dist: FloatArray,
+    noise: FloatArray,
+    range_max_m: float,
+    out: npt.NDArray[np.float32],
+) -> int:
+    """A 3-D lidar's returns as points: each ray's direction `dirs` (N, 3, sensor frame) times
+    its noisy range `dist + noise`, for the rays that hit (`dist` >= 0) with a range in
+    (0, range_max_m]; written to the first rows of `out` (float32, N x 3), returns how many.
+    The same doubles as the numpy expression, rounded to float32 at the end."""
+    n = 0
+    for i in range(len(dist)):
+        d = dist[i]
+        if d < 0:
+            continue
+        r = d + noise[i]
+        if r <= range_max_m and r > 0:
+            out[n, 0] = dirs[i, 0] * r
+            out[n, 1] = dirs[i, 1] * r
+            out[n, 2] = dirs[i, 2] * r
+            n += 1
+    return n
+
+
+@nb.njit(cache=True, nogil=True)
+def depth_points(
+    rays: FloatArray,
+    dist: FloatArray,
+    norms: FloatArray,
+    unit_noise: FloatArray,
+    noise_m: float,
+    noise_quad_per_m: float,
+    range_min_m: float,
+    range_max_m: float,
+    out: npt.NDArray[np.float32],
+) -> int:
+    """A depth camera's points: pixel `rays` (N, 3, camera frame, x component 1) times the
+    noisy depth z + unit_noise * (noise_m + noise_quad_per_m z^2), z = dist / norms along the
+    optical axis, for the pixels that hit with a depth in [range_min_m, range_max_m]; written
+    to the first rows of `out` (float32, N x 3), returns how many."""
+    n = 0
+    for i in range(len(dist)):
+        d = dist[i]
+        if d < 0:
+            continue
+        z = d / norms[i]
+        zn = z + unit_noise[i] * (noise_m + noise_quad_per_m * z * z)
+        if range_min_m <= zn <= range_max_m:
+            out[n, 0] = rays[i, 0] * zn
+            out[n, 1] = rays[i, 1] * zn
+            out[n, 2] = rays[i, 2] * zn
+            n += 1
+    return n
+
+
 class RayCaster:
     """Nearest hits of rays from one point against the static geoms of some geom groups."""
 

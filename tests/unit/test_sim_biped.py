@@ -188,6 +188,35 @@ def test_stopping_from_full_speed_ends_within_the_predicted_capture_distance() -
         assert s._in_support(s.cx, s.cy, 0.0)
 
 
+def _copy(b: Biped) -> Biped:
+    s = Biped.__new__(Biped)
+    s.__dict__.update(b.__dict__)
+    s.feet, s.footsteps = dict(b.feet), []
+    return s
+
+
+@pytest.mark.parametrize("cmd", [(1.0, 0.0, 0.0), (0.6, 0.1, 0.4), (-0.3, -0.2, -0.5)])
+def test_the_capture_rollout_is_the_tick_by_tick_capture_stop_to_the_bit(
+    cmd: tuple[float, float, float],
+) -> None:
+    """The stop prediction's rollout skips the landing plans a tick-by-tick stop would
+    overwrite; where it ends is where stepping the model under a capture stop ends, bit for
+    bit, at every phase of a step."""
+    b = Biped(BipedConfig(), DT)
+    walk(b, cmd, 3.0)
+    for k in range(b.n_step + 3):  # every phase of a step, and into the next
+        b.step(cmd)
+        fast, far_fast = b.capture_rollout()
+        s, far = _copy(b), 0.0
+        while s.mode != "standing":
+            s.step((0.0, 0.0, 0.0), capture=True)
+            far = max(far, math.hypot(s.cx - b.cx, s.cy - b.cy))
+        assert far_fast == far, k
+        assert s.footsteps and fast.footsteps == s.footsteps, k
+        state = ("cx", "cy", "vx", "vy", "px", "py", "yaw", "wz", "ticks", "k", "stance", "feet")
+        assert {n: getattr(fast, n) for n in state} == {n: getattr(s, n) for n in state}, k
+
+
 def test_gait_sway_is_the_pendulums_own() -> None:
     """Walking straight, the CoM rocks sideways by (W/2)(1 - 1/cosh(wT/2)) either side at
     half the step frequency: nothing is added, it is the frontal pendulum's orbit."""
