@@ -472,6 +472,11 @@ class Simulator:
         norms = np.linalg.norm(self._depth_rays_cam, axis=1)
         self._depth_norms = norms
         self._depth_dirs_body = (self._depth_rays_cam / norms[:, None]) @ tilt.T
+        # Each sensor's ray azimuths in the body frame
+        self._scan_az, self._cloud_az, self._depth_az = (
+            np.arctan2(d[:, 1], d[:, 0])
+            for d in (self._scan_dirs_body, self._cloud_dirs_body, self._depth_dirs_body)
+        )
 
     # ------------------------------------------------------------------ time and commands
     @property
@@ -787,14 +792,28 @@ class Simulator:
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         return dirs_body @ R.T
 
+    def _cast(
+        self,
+        caster: RayCaster,
+        site: int,
+        dirs_body: FloatArray,
+        az_body: FloatArray,
+        reference: bool = False,
+    ) -> FloatArray:
+        """Distances along a sensor's fixed body-frame rays from its site (see `RayCaster`):
+        the rays turn with the body's heading, so their azimuths are the body-frame ones
+        plus the heading, and the caster need not recover them from the directions."""
+        origin = self._sensor_origin(site)
+        az = az_body + self._yaw()
+        dist, _ = caster.cast(self._data, origin, self._world_dirs(dirs_body), reference, az)
+        return dist
+
     def scan_exact(self, reference: bool = False) -> FloatArray:
         """Noise-free 2D ranges (m), float64 (beams,); -1 where nothing lies within range.
         `reference`: cast with one full-range `mj_multiRay` call (same ranges, slower)."""
-        origin = self._sensor_origin(self._lidar_site)
-        dist, _ = self.scan_caster.cast(
-            self._data, origin, self._world_dirs(self._scan_dirs_body), reference
+        return self._cast(
+            self.scan_caster, self._lidar_site, self._scan_dirs_body, self._scan_az, reference
         )
-        return dist
 
     def scan(self) -> npt.NDArray[np.float32]:
         """2D lidar ranges (m), float32 (beams,), with noise; +inf = no return within range."""
@@ -811,9 +830,8 @@ class Simulator:
         """3D lidar returns as float32 (N, 3) points in the sensor frame (x fwd, y left, z up),
         including floor hits; beams without a return within range give no point."""
         c = self.config
-        origin = self._sensor_origin(self._cloud_site)
-        dist, _ = self.cloud_caster.cast(
-            self._data, origin, self._world_dirs(self._cloud_dirs_body)
+        dist = self._cast(
+            self.cloud_caster, self._cloud_site, self._cloud_dirs_body, self._cloud_az
         )
         n = len(dist)
         noise = self._rng.normal(0.0, c.cloud_noise_m, n) if c.cloud_noise_m else np.zeros(n)
@@ -824,9 +842,8 @@ class Simulator:
     def depth_exact(self) -> FloatArray:
         """Noise-free depth (m, along the optical axis) per pixel, float64 (rows * cols,),
         row-major from the top-left pixel; -1 where no surface lies within range."""
-        origin = self._sensor_origin(self._depth_site)
-        dist, _ = self.depth_caster.cast(
-            self._data, origin, self._world_dirs(self._depth_dirs_body)
+        dist = self._cast(
+            self.depth_caster, self._depth_site, self._depth_dirs_body, self._depth_az
         )
         return np.where(dist >= 0, dist / self._depth_norms, -1.0)
 
@@ -836,9 +853,8 @@ class Simulator:
         [depth_range_min_m, depth_range_max_m] give no point, as a real camera reports no
         depth there."""
         c = self.config
-        origin = self._sensor_origin(self._depth_site)
-        dist, _ = self.depth_caster.cast(
-            self._data, origin, self._world_dirs(self._depth_dirs_body)
+        dist = self._cast(
+            self.depth_caster, self._depth_site, self._depth_dirs_body, self._depth_az
         )
         n = len(dist)
         noisy = c.depth_noise_m > 0 or c.depth_noise_quad_per_m > 0

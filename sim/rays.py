@@ -43,6 +43,7 @@ SLACK_M = 1e-9
 SLACK_RAD = 1e-9
 KIND_BOX = 0
 KIND_CYLINDER = 1
+_NO_AZIMUTH = np.empty(0)
 
 
 @nb.njit(cache=True, nogil=True, inline="always")
@@ -166,11 +167,13 @@ def _cast(
     ids: IntArray,
     cutoff: float,
     n_bins: int,
+    azimuth: FloatArray,
     dist: FloatArray,
     gid: IntArray,
 ) -> None:
     """Fill `dist` / `gid` (one entry per row of `dirs`) as mj_multiRay + a cutoff would.
-    `pos`, `mat`, `size`: flat (G*3,), (G*9,), (G*3,) rows of the geoms."""
+    `pos`, `mat`, `size`: flat (G*3,), (G*9,), (G*3,) rows of the geoms. `azimuth`: each
+    ray's azimuth (rad, any turn), or empty to take it from `dirs`."""
     n_geom = len(kind)
     nbin = n_bins
     scale = nbin / (2 * math.pi)
@@ -191,7 +194,10 @@ def _cast(
         r = footprint[g]
         near[g] = horiz - r
         if horiz > r:
-            half = math.asin(r / horiz)
+            # asin(r / horiz) = atan(r / sqrt(horiz^2 - r^2)) <= r / sqrt(horiz^2 - r^2): a
+            # square root instead of an asin, the span widened only for geoms within a few
+            # radii of the sensor (by under 1% of the half-angle beyond 7 radii).
+            half = r / math.sqrt(horiz * horiz - r * r)
             az = math.atan2(e1, e0) + math.pi
             lo[g] = math.floor((az - half - SLACK_RAD) * scale)
             hi[g] = math.floor((az + half + SLACK_RAD) * scale)
@@ -239,9 +245,16 @@ def _cast(
             b = k - nbin if k >= nbin else k
             entries[fill[b]] = g
             fill[b] += 1
+    given = len(azimuth) == len(dirs)
+    turn = 2 * math.pi
     for i in range(len(dirs)):
         v0, v1, v2 = dirs[i, 0], dirs[i, 1], dirs[i, 2]
-        b = min(max(math.floor((math.atan2(v1, v0) + math.pi) * scale), 0), nbin - 1)
+        if given:  # the same bin as atan2 would give, within the spans' slack
+            a = azimuth[i] + math.pi
+            a -= turn * math.floor(a / turn)
+        else:
+            a = math.atan2(v1, v0) + math.pi
+        b = min(max(math.floor(a * scale), 0), nbin - 1)
         best, best_id = -1.0, -1
         for e in range(start[b], start[b + 1]):
             g = entries[e]
@@ -370,10 +383,13 @@ class RayCaster:
         origin: FloatArray,
         dirs: FloatArray,
         reference: bool = False,
+        azimuth: FloatArray | None = None,
     ) -> tuple[FloatArray, IntArray]:
         """Distances (N,) to the nearest hit along unit world-frame `dirs` (N, 3); -1 = none
         within range. Also returns the hit geom ids (-1 = none). `reference` casts with one
-        full-range `mj_multiRay` call instead (the same answer, slower)."""
+        full-range `mj_multiRay` call instead (the same answer, slower). `azimuth`: the rays'
+        azimuths (N,) if the caller knows them (a sensor's fixed beams plus its heading),
+        which saves an atan2 per ray; the answer is the same."""
         dirs = np.ascontiguousarray(dirs, dtype=np.float64)
         origin = np.asarray(origin, dtype=np.float64)
         if reference or not self.compiled:
@@ -393,6 +409,7 @@ class RayCaster:
             self.ids,
             self.range_max_m,
             self.azimuth_bins,
+            _NO_AZIMUTH if azimuth is None else np.ascontiguousarray(azimuth, dtype=np.float64),
             dist,
             gid,
         )
