@@ -10,7 +10,11 @@ and geom id per ray, -1 = nothing within range), bit for bit, at a fraction of t
   from the sensor (an upright prism: the circle around its box or disc, a little widened
   against rounding; anything tilted: its bounding sphere), nearer distance classes first,
   and a ray tests only the obstacles of its own bin, skipping those whose footprint lies
-  beyond the nearest hit found so far and stopping at a distance class that lies beyond it.
+  beyond the nearest hit found so far and stopping at a distance class that lies beyond it,
+  and those it passes over (or under): a ray that has climbed above an obstacle's top by the
+  time it first reaches its footprint cannot meet it. A sensor's beams are fixed in its
+  frame, so it may give their azimuths (body-frame ones plus its heading) instead of an
+  atan2 per ray.
 - Each ray-geom test is MuJoCo's own `ray_box` / `ray_cylinder` (engine_ray.c), operation for
   operation in the same order; numba compiles without fast-math flags (no reassociation, no
   fused multiply-adds), so the distances are the same doubles MuJoCo computes (the tests
@@ -164,6 +168,8 @@ def _cast(
     size: FloatArray,
     rbound: FloatArray,
     footprint: FloatArray,
+    z_lo: FloatArray,
+    z_hi: FloatArray,
     ids: IntArray,
     cutoff: float,
     n_bins: int,
@@ -255,6 +261,10 @@ def _cast(
         else:
             a = math.atan2(v1, v0) + math.pi
         b = min(max(math.floor(a * scale), 0), nbin - 1)
+        # Climb (or fall) per metre of horizontal travel: a ray that is already above a geom's
+        # top (below its bottom) where it first reaches the geom's footprint cannot meet it.
+        vh = math.sqrt(v0 * v0 + v1 * v1)
+        slope = v2 / vh if vh > 0 else 0.0
         best, best_id = -1.0, -1
         for e in range(start[b], start[b + 1]):
             g = entries[e]
@@ -262,6 +272,10 @@ def _cast(
                 if bucket[g] * bucket_m - SLACK_M > best:
                     break  # every later geom's footprint lies beyond the nearest hit
                 continue
+            if vh > 0:
+                z = q2 + slope * max(near[g], 0.0)
+                if (slope > 0 and z > z_hi[g] + SLACK_M) or (slope < 0 and z < z_lo[g] - SLACK_M):
+                    continue
             x = _ray_geom_at(kind[g], pos, mat, size, g, q0, q1, q2, v0, v1, v2)
             if x >= 0 and (best < 0 or x < best or (x == best and ids[g] < best_id)):
                 best, best_id = x, ids[g]
@@ -367,6 +381,13 @@ class RayCaster:
             types == cyl, self._size[:, 0], np.hypot(self._size[:, 0], self._size[:, 1])
         )
         self._footprint = np.where(upright, planar, self._rbound) * (1 + 1e-12) + SLACK_M
+        # Vertical extent: an upright prism's half height (a box's z size, a cylinder's half
+        # length), anything tilted its bounding sphere.
+        half_z = np.where(
+            upright, np.where(types == cyl, self._size[:, 1], self._size[:, 2]), self._rbound
+        )
+        self._z_lo = self._pos[:, 2] - half_z * (1 + 1e-12)
+        self._z_hi = self._pos[:, 2] + half_z * (1 + 1e-12)
         self._pos_flat = self._pos.reshape(-1)
         self._mat_flat = self._mat.reshape(-1)
         self._size_flat = self._size.reshape(-1)
@@ -406,6 +427,8 @@ class RayCaster:
             self._size_flat,
             self._rbound,
             self._footprint,
+            self._z_lo,
+            self._z_hi,
             self.ids,
             self.range_max_m,
             self.azimuth_bins,

@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from proto import codec, keys
 from proto.arrays import Array
@@ -305,14 +306,18 @@ def _process_row(walker: str) -> list[str]:
                 lambda m, k: clocks.append((time.monotonic(), m.header.stamp_ns)),
                 mode="queue",
             )
-            # Poses and scans are only counted, undecoded: the probe shares the two cores with
-            # the simulator and the router, and decoding thousands of samples would slow both.
-            node.subscribe_raw(
-                keys.POSE.key("bench"), lambda *a: poses.__setitem__(0, poses[0] + 1)
-            )
-            node.subscribe_raw(
-                keys.SCAN.key("bench"), lambda *a: scans.__setitem__(0, scans[0] + 1)
-            )
+            # Poses and scans are only counted, undecoded, from FIFO channels drained between
+            # clocks: the probe shares the two cores with the simulator and the router, and a
+            # Python callback per sample (a thread hop and the GIL each) would slow both.
+            fifos = [
+                node.session.declare_subscriber(k.key("bench"), zenoh.handlers.FifoChannel(1 << 22))
+                for k in (keys.POSE, keys.SCAN)
+            ]
+
+            def drain() -> None:
+                for fifo, count in zip(fifos, (poses, scans), strict=True):
+                    count[0] += sum(1 for _ in iter(fifo.try_recv, None))
+
             t_start = time.monotonic()
             proc = support.python_process(
                 [
@@ -340,13 +345,19 @@ def _process_row(walker: str) -> list[str]:
                 node.spin(until=lambda: bool(clocks), timeout_s=30)
                 startup = time.monotonic() - t_start
                 window = 10.0
+                drain()
                 p0, s0, n0 = poses[0], scans[0], len(clocks)
                 cpu0 = _cpu_s(proc.pid)
-                node.spin(timeout_s=window)
+                t_end = time.monotonic() + window
+                while time.monotonic() < t_end:
+                    node.spin(timeout_s=0.05)
+                    drain()
                 cpu1 = _cpu_s(proc.pid)
+                n1 = len(clocks)
+                drain()
             finally:
                 support.stop_process(proc)
-        (w0, t0), (w1, t1) = clocks[n0 - 1], clocks[-1]
+        (w0, t0), (w1, t1) = clocks[n0 - 1], clocks[n1 - 1]
         factor = (t1 - t0) / 1e9 / (w1 - w0)
         sim_window = (t1 - t0) / 1e9
         per_cpu = sim_window / max(cpu1 - cpu0, 1e-9)

@@ -201,6 +201,33 @@ def test_compiled_ray_casting_equals_one_full_range_call(pose: tuple[float, floa
     assert (g1 == sim.model.geom("floor").id).sum() > 100
 
 
+@pytest.mark.parametrize("world_name", ["forest", "warehouse", "storeroom"])
+def test_compiled_casting_equals_mujoco_for_rays_in_every_direction(world_name: str) -> None:
+    """Whole casts of random rays over the sphere (steep up and down, grazing obstacle tops
+    and the floor) from random points high and low: the compiled caster, with the azimuths
+    taken from the rays or given, returns what one `mj_multiRay` call does."""
+    world = load_world(world_name)
+    xmin, ymin, xmax, ymax = world.bounds()
+    sim = Simulator(world, SimConfig(), start=world.start)
+    rng = np.random.default_rng(3)
+    caster = sim.cloud_caster  # obstacles and the floor
+    for _ in range(12):
+        origin = np.array(
+            [rng.uniform(xmin, xmax), rng.uniform(ymin, ymax), rng.choice([0.02, 0.3, 1.0, 2.5])]
+        )
+        dirs = rng.normal(size=(1500, 3))
+        dirs[::5, 2] *= 0.01  # nearly level
+        dirs /= np.linalg.norm(dirs, axis=1)[:, None]
+        ref = caster.cast(sim.data, origin, dirs, reference=True)
+        az = np.arctan2(dirs[:, 1], dirs[:, 0]) + 2 * math.pi * rng.integers(-2, 3, len(dirs))
+        for got in (
+            caster.cast(sim.data, origin, dirs),
+            caster.cast(sim.data, origin, dirs, azimuth=az),
+        ):
+            assert np.array_equal(got[0], ref[0]) and np.array_equal(got[1], ref[1])
+        assert (ref[1] >= 0).sum() > 300
+
+
 def test_ray_geom_kernel_gives_mujocos_doubles_for_random_rays() -> None:
     """The compiled box and cylinder tests against `mju_rayGeom`, bit for bit: tilted and
     yawed geoms, level and sloping rays, origins inside and outside."""
