@@ -90,9 +90,9 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     cloud_rate_hz: Pos = 5.0
     depth_enabled: bool = False
     depth_rate_hz: Pos = 10.0
-    # WalkerState: the gait, the stopping distance the controller's gate keeps free, and the
-    # swing sole (at 20 Hz a 0.4 s step is drawn in 8 poses)
-    walker_rate_hz: Pos = 20.0
+    # WalkerState: the gait, the stopping distance the controller's gate keeps free (its
+    # prediction replays the gait model), and the swing sole (drawn 4 times per 0.4 s step)
+    walker_rate_hz: Pos = 10.0
     # Lockstep: who the barrier waits for (None = every participant `proto.graph` declares),
     # per-participant timeouts in wall seconds overriding the declared ones, the least wait
     # for the join at start-up, and how often an unanswered step is sent again (wall s).
