@@ -9,8 +9,10 @@ to see the traceback instead.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import importlib
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
@@ -60,6 +62,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def entry() -> None:
+    # `kill -USR1 <pid>` prints every thread's stack to stderr: what a stuck command waits on.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     sys.exit(main())
 
 

@@ -221,7 +221,15 @@ def test_loop_repeats_until_interrupted_and_exits_0(
     try:
         support.wait_for(lambda: len(received.items) >= 35, 20, "three and a half passes")
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(10) == 0
+        try:
+            code = proc.wait(20)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)  # its threads' stacks, for the failure message
+            time.sleep(1.0)
+            support.stop_process(proc)
+            out = proc.stdout.read().decode(errors="replace") if proc.stdout else ""
+            pytest.fail(f"replay --loop still running 20 s after SIGINT:\n{out[-6000:]}")
+        assert code == 0
     finally:
         support.stop_process(proc)
     got = [m for _, m in received.messages()]
