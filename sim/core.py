@@ -330,6 +330,22 @@ def build_spec(world: World, config: SimConfig) -> mujoco.MjSpec:
             group=GROUP_OBSTACLE,
             friction=[c.friction, 0.005, 0.0001],
         )
+    # People: kinematic (mocap) bodies moved along their routes every step, seen by every
+    # sensor (obstacle group) and touched by the robot (conaffinity 1 meets the robot's
+    # contype 1); MuJoCo never collides a mocap body with the static world.
+    for person in world.people:
+        t0 = person.at(c.start_time_s)
+        body = wb.add_body(name=f"person:{person.name}", mocap=True, pos=[t0[0], t0[1], 0.0])
+        body.add_geom(
+            name=person.name,
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[person.radius_m, person.height_m / 2, 0.0],
+            pos=[0.0, 0.0, person.height_m / 2],
+            group=GROUP_OBSTACLE,
+            contype=0,
+            conaffinity=1,
+            friction=[c.friction, 0.005, 0.0001],
+        )
     return spec
 
 
@@ -551,7 +567,17 @@ class Simulator:
         for _ in range(n):
             self._physics_step()
 
+    def _move_people(self, t_ns: int) -> None:
+        """Every person where their route has them at `t_ns`."""
+        mocap = self._data.mocap_pos
+        t_s = t_ns / NS_PER_S
+        for k, person in enumerate(self.world.people):
+            x, y, _ = person.at(t_s)
+            mocap[k, 0], mocap[k, 1] = x, y
+
     def _physics_step(self) -> None:
+        if self.world.people:  # where they are at the end of this step
+            self._move_people(self.start_ns + (self._steps + 1) * self.step_ns)
         if self.biped is not None:
             self._walk_step()
             return
@@ -610,8 +636,8 @@ class Simulator:
 
     def _near_obstacle(self) -> bool:
         """Whether some part of the robot could touch an obstacle now: the CoM's distance to
-        the nearest obstacle (from the field, less its cell's half-diagonal) against the
-        farthest reach of a part (a sole's corner, or the body's footprint)."""
+        the nearest obstacle (from the field, less its cell's half-diagonal) or person
+        against the farthest reach of a part (a sole's corner, or the body's footprint)."""
         b = self.biped
         assert b is not None
         ox, oy = self._field_origin
@@ -627,6 +653,10 @@ class Simulator:
             reach = max(reach, math.hypot(foot.x - b.cx, foot.y - b.cy) + corner)
         t = b.target
         reach = max(reach, math.hypot(t.x - b.cx, t.y - b.cy) + corner) + 0.05
+        mocap = self._data.mocap_pos
+        for k, person in enumerate(self.world.people):
+            if math.hypot(mocap[k, 0] - b.cx, mocap[k, 1] - b.cy) - person.radius_m < reach:
+                return True
         return f[i][j] - res * 0.75 < reach
 
     @property

@@ -343,7 +343,8 @@ def depth_points(
 
 
 class RayCaster:
-    """Nearest hits of rays from one point against the static geoms of some geom groups."""
+    """Nearest hits of rays from one point against the static geoms of some geom groups (and
+    mocap ones, people, read from MjData at each cast)."""
 
     def __init__(
         self,
@@ -362,10 +363,15 @@ class RayCaster:
         sel = np.flatnonzero(in_groups)
         types = model.geom_type[sel]
         box, cyl = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CYLINDER
-        static = model.body_weldid[model.geom_bodyid[sel]] == 0
-        # The compiled kernel knows static boxes and cylinders only; anything else goes to
-        # mj_multiRay (none of our worlds has any).
-        self.compiled = bool(np.all(static & ((types == box) | (types == cyl))))
+        bodies = model.geom_bodyid[sel]
+        static = model.body_weldid[bodies] == 0
+        # Mocap bodies (people) move between casts: their rows are refreshed from MjData at
+        # every cast, which is all the kernel needs of them.
+        moving = model.body_mocapid[bodies] >= 0
+        self._moving = np.flatnonzero(moving)
+        # The compiled kernel knows static or mocap boxes and cylinders only; anything else
+        # goes to mj_multiRay (none of our worlds has any).
+        self.compiled = bool(np.all((static | moving) & ((types == box) | (types == cyl))))
         self.ids = sel.astype(np.int32)
         self._kind = np.where(types == cyl, KIND_CYLINDER, KIND_BOX).astype(np.int8)
         self._pos = np.array(data.geom_xpos[sel], dtype=np.float64)
@@ -383,11 +389,11 @@ class RayCaster:
         self._footprint = np.where(upright, planar, self._rbound) * (1 + 1e-12) + SLACK_M
         # Vertical extent: an upright prism's half height (a box's z size, a cylinder's half
         # length), anything tilted its bounding sphere.
-        half_z = np.where(
+        self._half_z = np.where(
             upright, np.where(types == cyl, self._size[:, 1], self._size[:, 2]), self._rbound
-        )
-        self._z_lo = self._pos[:, 2] - half_z * (1 + 1e-12)
-        self._z_hi = self._pos[:, 2] + half_z * (1 + 1e-12)
+        ) * (1 + 1e-12)
+        self._z_lo = self._pos[:, 2] - self._half_z
+        self._z_hi = self._pos[:, 2] + self._half_z
         self._pos_flat = self._pos.reshape(-1)
         self._mat_flat = self._mat.reshape(-1)
         self._size_flat = self._size.reshape(-1)
@@ -415,6 +421,12 @@ class RayCaster:
         origin = np.asarray(origin, dtype=np.float64)
         if reference or not self.compiled:
             return self._multi_ray(data, origin, dirs)
+        if len(self._moving):
+            mv, g = self._moving, self.ids[self._moving]
+            self._pos[mv] = data.geom_xpos[g]
+            self._mat[mv] = data.geom_xmat[g]
+            self._z_lo[mv] = self._pos[mv, 2] - self._half_z[mv]
+            self._z_hi[mv] = self._pos[mv, 2] + self._half_z[mv]
         n = len(dirs)
         dist = np.empty(n)
         gid = np.empty(n, dtype=np.int32)

@@ -2,8 +2,9 @@
 
 A `World` is a flat list of static obstacles standing on the floor, all with vertical sides:
 oriented boxes (walls and furniture become boxes) and upright cylinders (poles, round tables),
-plus the robot's start pose and an optional default goal. It is pure geometry (numpy, no
-MuJoCo); `sim.core` turns it into a MuJoCo model.
+plus the robot's start pose and an optional default goal, and people walking routes
+(`sim.people`, moving, so kept apart from the static obstacles). It is pure geometry (numpy,
+no MuJoCo); `sim.core` turns it into a MuJoCo model.
 
 World files live in `sim/worlds/<name>.toml` (`load_world("office")`) or anywhere
 (`load_world("path/to/file.toml")`); a map file (`.yaml`, `.map`, `.png`, `.npy`, ...) loads
@@ -22,6 +23,8 @@ through the mapper's `load_map` and becomes boxes (`world_from_map`). A world fi
                  trail = [[x, y], ...]  trail_half_width_m = 0.55
     [[maze]]     origin = [x, y]  cells = [nx, ny]  cell_m = 2.0  thickness = 0.15
                  height = 2.0  seed = 1
+    [[person]]   route = [[x, y], ...]  speed_mps = 1.0  mode = "back_and_forth" | "loop"
+                 pause_s = 0.0  start_s = 0.0  radius = 0.25  height = 1.7  name = "..."
 
 `poles` scatters thin upright cylinders at random (seeded, so every load gives the same forest)
 with at least `min_gap_m` between neighbouring surfaces and none within `keepout_m` of the
@@ -48,6 +51,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.mapper.maps import GridMap, InvalidMap, load_map
+from sim.people import Person, RouteMode
 
 WORLDS_DIR = Path(__file__).resolve().parent / "worlds"
 MAP_SUFFIXES = (".yaml", ".yml", ".map", ".png", ".pgm", ".ppm", ".jpg", ".jpeg", ".bmp", ".npy")
@@ -129,6 +133,17 @@ class MazeSpec(_Spec, frozen=True, kw_only=True):
     seed: int = 0
 
 
+class PersonSpec(_Spec, frozen=True, kw_only=True):
+    route: list[XY]  # waypoints, two or more
+    speed_mps: Annotated[float, msgspec.Meta(gt=0.0, le=3.0)] = 1.0
+    mode: RouteMode = "back_and_forth"
+    pause_s: NonNeg = 0.0
+    start_s: NonNeg = 0.0
+    radius: Pos = 0.25
+    height: Pos = 1.7
+    name: str = ""
+
+
 class WorldFile(_Spec, frozen=True, kw_only=True):
     name: str = ""
     description: str = ""
@@ -140,6 +155,7 @@ class WorldFile(_Spec, frozen=True, kw_only=True):
     cylinder: list[CylinderSpec] = []
     poles: list[PolesSpec] = []
     maze: list[MazeSpec] = []
+    person: list[PersonSpec] = []
 
 
 # ---------------------------------------------------------------------------------------------
@@ -165,6 +181,9 @@ class World:
     description: str = ""
     source: str = ""
     declared_bounds: tuple[float, float, float, float] | None = None
+    # People walking routes (`sim.people`): not obstacles of the map, so not in the
+    # distances and rasters below, which are the static world's.
+    people: tuple[Person, ...] = ()
     _cache: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -473,6 +492,27 @@ def parse_world(text: str, source: str = "<string>", default_name: str = "world"
         for j, (x, y, r) in enumerate(poles):
             cylinders.append([x, y, r, ps.height])
             cyl_names.append(f"pole{i}_{j}" if len(spec.poles) > 1 else f"pole{j}")
+    people: list[Person] = []
+    for i, pe in enumerate(spec.person):
+        try:
+            people.append(
+                Person(
+                    pe.name or f"person{i}",
+                    tuple(pe.route),
+                    pe.speed_mps,
+                    pe.mode,
+                    pe.pause_s,
+                    pe.start_s,
+                    pe.radius,
+                    pe.height,
+                )
+            )
+        except ValueError as exc:
+            raise fail(f"$.person[{i}]", str(exc)) from None
+    names = {*box_names, *cyl_names}
+    for i, person in enumerate(people):
+        if person.name in names or [q.name for q in people].count(person.name) > 1:
+            raise fail(f"$.person[{i}].name", f"name {person.name!r} is taken")
     if spec.bounds is not None:
         bx0, by0, bx1, by1 = spec.bounds
         if not (bx1 > bx0 and by1 > by0):
@@ -488,11 +528,26 @@ def parse_world(text: str, source: str = "<string>", default_name: str = "world"
         description=spec.description,
         source=source,
         declared_bounds=spec.bounds,
+        people=tuple(people),
     )
     if world.distance_to_obstacles(np.array([start[:2]]))[0] < 0.0:
         raise fail("$.robot", f"the robot starts inside an obstacle at ({start[0]}, {start[1]})")
     if goal is not None and world.distance_to_obstacles(np.array([goal]))[0] < 0.0:
         raise fail("$.goal", f"the goal lies inside an obstacle at ({goal[0]}, {goal[1]})")
+    for i, person in enumerate(people):
+        # People walk around the furniture, not through it: every 5 cm of the route keeps
+        # their body clear of the static obstacles.
+        for p0, p1 in person.legs:
+            n = max(2, math.ceil(math.dist(p0, p1) / 0.05) + 1)
+            pts = np.linspace(p0, p1, n)
+            d = world.distance_to_obstacles(pts)
+            k = int(np.argmin(d))
+            if d[k] < person.radius_m:
+                raise fail(
+                    f"$.person[{i}].route",
+                    f"{person.name} would walk into {world.nearest_obstacle(pts[k])} at "
+                    f"({pts[k][0]:.2f}, {pts[k][1]:.2f})",
+                )
     return world
 
 

@@ -125,6 +125,27 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     restore_from_bus: bool = True
     restore_timeout_s: float = 1.0
 
+    def live_grid(self) -> VoxelGrid:
+        """The empty live voxel grid these settings describe (raises ValueError if they
+        cannot make one)."""
+        return VoxelGrid(
+            round(self.width_m / self.resolution_m),
+            round(self.height_m / self.resolution_m),
+            self.resolution_m,
+            self.origin_x,
+            self.origin_y,
+            band_min_m=self.band_min_m,
+            band_max_m=self.band_top_m(),
+            voxel_m=self.voxel_m,
+            params=LogOddsParams(
+                p_hit=self.p_hit, p_miss=self.p_miss, p_min=self.p_min, p_max=self.p_max
+            ),
+            keep_before_hit_m=self.keep_before_hit_m,
+            graze_tol_m=self.graze_tol_m,
+            occupied_threshold=self.occupied_threshold,
+            min_observed_voxels=self.min_observed_voxels,
+        )
+
     def band_top_m(self) -> float:
         """Top of the voxel band (m): `band_max_m`, or, when 0, the robot's height and one voxel
         more (anything its body could touch), rounded up to whole voxels above `band_min_m`."""
@@ -400,23 +421,7 @@ def setup(node: Node, cfg: MapperConfig) -> None:
         mapper.publish(grid, np.where(occupied, cfg.band_top_m(), 0.0).astype(np.float32))
         return
     try:
-        mapper.live = VoxelGrid(
-            round(cfg.width_m / cfg.resolution_m),
-            round(cfg.height_m / cfg.resolution_m),
-            cfg.resolution_m,
-            cfg.origin_x,
-            cfg.origin_y,
-            band_min_m=cfg.band_min_m,
-            band_max_m=cfg.band_top_m(),
-            voxel_m=cfg.voxel_m,
-            params=LogOddsParams(
-                p_hit=cfg.p_hit, p_miss=cfg.p_miss, p_min=cfg.p_min, p_max=cfg.p_max
-            ),
-            keep_before_hit_m=cfg.keep_before_hit_m,
-            graze_tol_m=cfg.graze_tol_m,
-            occupied_threshold=cfg.occupied_threshold,
-            min_observed_voxels=cfg.min_observed_voxels,
-        )
+        mapper.live = cfg.live_grid()
     except ValueError as exc:
         raise ConfigError(f"mapper live grid: {exc}") from None
     # Kernels load (or, on a fresh checkout, compile) now rather than on the first scan.

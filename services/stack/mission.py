@@ -78,6 +78,11 @@ class MissionReport:
     min_feet_clearance_m: float = math.inf
     min_feet_clearance_to: str = ""
     footsteps: int = 0  # touchdowns during the mission
+    # Least distance (m) from the robot's centre to a person's body (`[[person]]` of the
+    # world, where their route had them at each pose's time), and who; +inf (null) without
+    # people.
+    min_person_distance_m: float = math.inf
+    min_person_distance_to: str = ""
     contacts: int = 0  # contact events (at most one per control period)
     # The first MAX_LISTED: time, place (x, y, z), the robot's part and the obstacle, depth
     collisions: list[dict[str, Any]] = field(default_factory=list)
@@ -331,6 +336,14 @@ def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
         report.final_distance_m = float(
             math.hypot(xy[-1, 0] - report.goal[0], xy[-1, 1] - report.goal[1])
         )
+    if watch.poses and world.people:
+        t_s = np.array([t for t, _, _ in watch.poses]) / 1e9
+        for person in world.people:
+            at = np.array([person.at(t)[:2] for t in t_s])
+            d = np.hypot(at[:, 0] - xy[:, 0], at[:, 1] - xy[:, 1]) - person.radius_m
+            if float(d.min()) < report.min_person_distance_m:
+                report.min_person_distance_m = float(d.min())
+                report.min_person_distance_to = person.name
     report.footsteps = len(watch.footsteps)
     if watch.footsteps:
         pts = np.concatenate(
