@@ -13,6 +13,7 @@ the route; a contact with anything fails a mission.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -52,6 +53,10 @@ def assert_safe_success(report: MissionReport) -> None:
     assert report.contacts == 0, report.json()
     assert report.min_clearance_m >= MARGIN_M - TRACKING_ALLOWANCE_M, report.json()
     assert report.final_distance_m <= 0.3, report.json()
+    # The suite walks the default robot, the biped: every sole landed clear of every obstacle.
+    assert report.walker == "stepping", report.json()
+    assert report.footsteps > 10, report.json()
+    assert 0.0 < report.min_feet_clearance_m < math.inf, report.json()
 
 
 @pytest.mark.parametrize(("planner", "map_mode"), PLANS)
