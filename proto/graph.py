@@ -70,6 +70,7 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.GOTO_STATUS,
             keys.FOOTSTEP,
             keys.WALKER,
+            keys.PEOPLE,
             keys.STEP,
             keys.LOCKSTEP,
         ),
@@ -124,6 +125,7 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.CONTACT,
             keys.FOOTSTEP,
             keys.WALKER,
+            keys.PEOPLE,
         ),
     ),
     NodeSpec(

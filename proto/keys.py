@@ -37,6 +37,7 @@ from proto.messages import (
     OccupancyGrid,
     Odometry,
     Path,
+    PeopleState,
     PlanReply,
     PlanRequest,
     PointCloud,
@@ -117,6 +118,7 @@ CONTACT = Topic("sim", "contact", ContactEvent, delivery="sensor")
 GOTO_STATUS = Topic("sim", "goto_status", ControllerStatus, latched=True, delivery="sensor")
 FOOTSTEP = Topic("sim", "footstep", Footstep, delivery="sensor")  # every touchdown
 WALKER = Topic("sim", "walker", WalkerState, delivery="sensor")  # gait, capture point, stop
+PEOPLE = Topic("sim", "people", PeopleState, delivery="sensor")  # worlds with people only
 # Lockstep barrier (`services.runtime.lockstep`): the step every participant takes, and the
 # barrier's state (who it waits for, who is past its timeout), latched for late readers.
 STEP = Topic("sim", "step", LockstepStep, priority="data_high")
@@ -150,6 +152,7 @@ TOPICS: Final[tuple[Topic, ...]] = (
     GOTO_STATUS,
     FOOTSTEP,
     WALKER,
+    PEOPLE,
     STEP,
     LOCKSTEP,
     GRID,

@@ -410,6 +410,23 @@ class Footstep(Message, frozen=True, kw_only=True):
     width_m: Positive = 0.1
 
 
+class PersonPose(Message, frozen=True, kw_only=True):
+    """One person of the world: where their body stands (map frame)."""
+
+    name: str
+    x: float  # m, body centre
+    y: float  # m
+    yaw: float  # rad, walking direction
+    radius_m: Positive
+
+
+class PeopleState(Message, frozen=True, kw_only=True):
+    """Where the world's people are (the simulator's ground truth, map frame)."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    people: list[PersonPose]
+
+
 WalkerKind = Literal["stepping", "cylinder"]  # the simulator's robot models (`sim.core`)
 
 

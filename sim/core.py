@@ -567,6 +567,11 @@ class Simulator:
         for _ in range(n):
             self._physics_step()
 
+    def people(self) -> list[tuple[str, float, float, float, float]]:
+        """Every person now: name, centre x, y (m), walking direction (rad), radius (m)."""
+        t_s = self.time_ns / NS_PER_S
+        return [(p.name, *p.at(t_s), p.radius_m) for p in self.world.people]
+
     def _move_people(self, t_ns: int) -> None:
         """Every person where their route has them at `t_ns`."""
         mocap = self._data.mocap_pos

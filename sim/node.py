@@ -9,11 +9,12 @@ Publishes (keys in `proto.keys`): `CLOCK` every control period, `POSE` at `pose_
 depth camera's points in its own frame, with its pose) when enabled,
 `CONTACT` (at most once per control period while a part of the robot touches an obstacle;
 `other` is the obstacle's geom, the part is logged and counted in diagnostics as
-`contacts_<part>`) and `GOTO_STATUS`. With the stepping walker (`walker = "stepping"`) the
-touchdowns (`footsteps` in diagnostics, one log line each at debug level), the walker state
-(`capture_x`, `capture_y`, `stop_distance_m` in diagnostics, at 1 Hz of wall time) and the
-watchdog's capture stop (a log line with its prediction) are reported; they get topics of
-their own once `proto` has their types. Listens to `CMD_VEL` (body-frame velocities; the
+`contacts_<part>`), `GOTO_STATUS`, and `PEOPLE` at `people_rate_hz` in worlds with people
+(where each one is). With the stepping walker (`walker = "stepping"`, the default) every
+touchdown is a `FOOTSTEP` (and one log line at debug level), the gait, capture point, stopping
+distance and swing sole are `WALKER` at `walker_rate_hz` (and `capture_x`, `capture_y`,
+`stop_distance_m` in diagnostics at 1 Hz of wall time), and the watchdog's capture stop is a
+log line with its prediction. Listens to `CMD_VEL` (body-frame velocities; the
 watchdog stops the robot 0.5 s of simulated time after the last one) and `GOTO` (a
 straight-line walk by the built-in walker; a non-zero `CMD_VEL` cancels it).
 
@@ -53,6 +54,8 @@ from proto.messages import (
     LaserScan,
     LockstepAck,
     Odometry,
+    PeopleState,
+    PersonPose,
     PointCloud,
     Pose3D,
     PositionGoal,
@@ -93,6 +96,7 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     # WalkerState: the gait, the stopping distance the controller's gate keeps free (its
     # prediction replays the gait model), and the swing sole (drawn 4 times per 0.4 s step)
     walker_rate_hz: Pos = 10.0
+    people_rate_hz: Pos = 10.0  # PeopleState, in worlds with people
     # Lockstep: who the barrier waits for (None = every participant `proto.graph` declares),
     # per-participant timeouts in wall seconds overriding the declared ones, the least wait
     # for the join at start-up, and how often an unanswered step is sent again (wall s).
@@ -135,6 +139,7 @@ class SimNode:
         self.cloud_ns = _period_ns(cfg.cloud_rate_hz, "cloud_rate_hz", self.pose_ns)
         self.depth_ns = _period_ns(cfg.depth_rate_hz, "depth_rate_hz", self.pose_ns)
         self.walker_ns = _period_ns(cfg.walker_rate_hz, "walker_rate_hz", self.pose_ns)
+        self.people_ns = _period_ns(cfg.people_rate_hz, "people_rate_hz", self.pose_ns)
         self.walker = GotoWalker(
             WalkerConfig(speed_mps=cfg.goto_speed_mps, turn_rate_radps=cfg.goto_turn_rate_radps)
         )
@@ -161,6 +166,7 @@ class SimNode:
         self.goto_pub = pub(keys.GOTO_STATUS)
         self.footstep_pub = pub(keys.FOOTSTEP)
         self.walker_pub = pub(keys.WALKER)
+        self.people_pub = pub(keys.PEOPLE) if world.people else None
         self.last_cmd: VelocityCommand | None = None
         self.commands = 0
         self.barrier: Barrier | None = None
@@ -400,6 +406,19 @@ class SimNode:
             )
         )
 
+    def _publish_people(self) -> None:
+        if self.people_pub is None:
+            return
+        self.people_pub.put(
+            PeopleState(
+                header=self._header(),
+                people=[
+                    PersonPose(name=n, x=x, y=y, yaw=yaw, radius_m=r)
+                    for n, x, y, yaw, r in self.sim.people()
+                ],
+            )
+        )
+
     def _update_walker_values(self) -> None:
         st = self.sim.walker_state()
         self.node.values.update(
@@ -549,6 +568,8 @@ class SimNode:
                 self._publish_depth()
             if rel % self.walker_ns == 0:
                 self._publish_walker()
+            if rel % self.people_ns == 0:
+                self._publish_people()
             now = time.monotonic()
             if now - rate_wall >= 1.0:
                 node.values["sim_time_s"] = t / NS_PER_S

@@ -25,6 +25,8 @@ Entity paths (robot `digit`):
     /digit/robot/swing              LineStrips2D: the swing sole's outline now, labelled with
                                     its height (cleared while both feet are down)
     /digit/lidar/points             Points2D of the latest scan's hits, map frame
+    /digit/people                   Ellipses2D + Arrows2D: the world's people (simulator ground
+                                    truth), named, and where each is walking
     /digit/metrics/{vx,vy,wz}/{commanded,measured}   Scalars (the thesis's Figure 4.6)
     /digit/metrics/cross_track_m, heading_error_rad   Scalars (one panel)
     /digit/metrics/distance_to_goal_m                  Scalars (its own panel: metres, not cm)
@@ -80,6 +82,7 @@ from proto.messages import (
     OccupancyGrid,
     Odometry,
     Path,
+    PeopleState,
     Pose2D,
     PositionGoal,
     VelocityCommand,
@@ -115,6 +118,7 @@ PATH_GREEN = (20, 170, 60)
 ROBOT_BLUE = (30, 110, 230)
 GOAL_ORANGE = (255, 140, 0)
 LIDAR_MAGENTA = (230, 40, 160)
+PERSON_PURPLE = (120, 60, 200)
 COMMANDED = (240, 120, 20)
 MEASURED = (30, 110, 230)
 
@@ -209,6 +213,10 @@ class EntityPaths:
     @property
     def lidar(self) -> str:
         return f"{self.root}/lidar/points"
+
+    @property
+    def people(self) -> str:
+        return f"{self.root}/people"
 
     @property
     def metrics(self) -> str:
@@ -415,6 +423,7 @@ def blueprint(robot: str = keys.DEFAULT_ROBOT) -> rrb.Blueprint:
             f"{p.goal}/**",
             f"{p.robot_root}/**",
             f"{p.root}/lidar/**",
+            f"{p.people}/**",
         ],
         overrides={
             p.trajectory: rrb.VisibleTimeRanges(history),
@@ -585,6 +594,7 @@ class RerunMapper:
             (keys.CONTACT.producer, keys.CONTACT.name): self._contact,
             (keys.FOOTSTEP.producer, keys.FOOTSTEP.name): self._footstep,
             (keys.WALKER.producer, keys.WALKER.name): self._walker,
+            (keys.PEOPLE.producer, keys.PEOPLE.name): self._people,
         }
         self._log_static()
 
@@ -918,6 +928,33 @@ class RerunMapper:
             )
         else:
             self._log(self.paths.swing, rr.Clear(recursive=False))
+        return True
+
+    def _people(self, msg: PeopleState) -> bool:
+        people = msg.people
+        centres = to_view([[p.x, p.y] for p in people]) if people else np.zeros((0, 2))
+        radii = [p.radius_m for p in people]
+        self._log(
+            self.paths.people,
+            rr.Ellipses2D(
+                centers=centres,
+                half_sizes=[[r, r] for r in radii],
+                labels=[p.name for p in people],
+                colors=[PERSON_PURPLE] * len(people),
+            ),
+            rr.Arrows2D(
+                origins=centres,
+                vectors=to_view(
+                    [
+                        [r * math.cos(p.yaw), r * math.sin(p.yaw)]
+                        for p, r in zip(people, radii, strict=True)
+                    ]
+                )
+                if people
+                else np.zeros((0, 2)),
+                colors=[PERSON_PURPLE] * len(people),
+            ),
+        )
         return True
 
     def _contact(self, msg: ContactEvent) -> bool:

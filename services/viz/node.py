@@ -54,6 +54,7 @@ STATE_TOPICS: tuple[Topic, ...] = (
     keys.SCAN,
     keys.GOTO,
     keys.WALKER,
+    keys.PEOPLE,
 )
 # Series and events: commands, the followers' statuses (controller or the simulator's goto
 # walker), contacts, footsteps (every touchdown is drawn).

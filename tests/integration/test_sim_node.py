@@ -24,11 +24,13 @@ from proto.messages import (
     LockstepStatus,
     LockstepStep,
     Odometry,
+    PeopleState,
     PointCloud,
     PositionGoal,
     VelocityCommand,
 )
 from services.runtime.node import Node
+from sim.world import load_world
 from tests.support import python_process, runtime_for, stop_process
 
 T0_NS = 1_000_000_000  # the simulator's clock starts at 1 s (0 means "unset" on the bus)
@@ -359,3 +361,44 @@ def test_a_bad_world_file_exits_2_naming_file_and_line(
         stop_process(proc)
     assert proc.returncode == 2
     assert f"{bad}:6:" in out.decode()
+
+
+def test_a_world_with_people_publishes_where_each_one_is(
+    router_endpoint: str, tmp_path: Path
+) -> None:
+    world = tmp_path / "people.toml"
+    world.write_text(PEOPLE_WORLD)
+    people = load_world(str(world)).people
+    rt = runtime_for(router_endpoint, robot="pp1")
+    with Node("probe", rt) as node:
+        got: list[PeopleState] = []
+        node.subscribe(keys.PEOPLE, lambda m, k: got.append(m), mode="queue")
+        with sim_process(router_endpoint, "pp1", "--world", str(world), "--speed", "5"):
+            if not node.spin(until=lambda: len(got) >= 20, timeout_s=30):
+                raise AssertionError("timed out waiting for 20 people states")
+    for msg in got:
+        assert [p.name for p in msg.people] == ["alice", "bob"]
+        t = msg.header.stamp_ns / 1e9
+        for p, person in zip(msg.people, people, strict=True):
+            assert (p.x, p.y, p.yaw) == pytest.approx(person.at(t))
+            assert p.radius_m == person.radius_m
+    # They move: alice at 1 m/s, 10 states a second of simulated time.
+    span = (got[-1].header.stamp_ns - got[0].header.stamp_ns) / 1e9
+    assert span == pytest.approx((len(got) - 1) / 10, abs=1e-9)
+
+
+PEOPLE_WORLD = """
+name = "two_people"
+bounds = [-1.0, -3.0, 9.0, 3.0]
+[robot]
+x = 0.0
+y = 0.0
+[[person]]
+name = "alice"
+route = [[4.0, -2.0], [4.0, 2.0]]
+[[person]]
+name = "bob"
+route = [[6.0, 2.0], [6.0, -2.0], [8.0, -2.0]]
+mode = "loop"
+speed_mps = 0.8
+"""

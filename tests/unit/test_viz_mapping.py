@@ -430,3 +430,29 @@ def test_wall_clock_stamps_go_on_wall_time_and_never_turn_sim_time_into_dates(
     # wall-stamped rows sit at the newest simulated stamp seen before them (0 before any)
     assert sorted(sim) == [0, 0, 50_000_000, 60_000_000, 60_000_000, 70_000_000]
     assert sorted(wall) == [t0, t0 + 10_000_000, t0 + 20_000_000]
+
+
+def test_people_are_drawn_as_named_discs_with_their_heading(tmp_path: Path) -> None:
+    from proto.messages import PeopleState, PersonPose
+
+    out = tmp_path / "people.rrd"
+    rec = new_stream(out)
+    m = RerunMapper(rec, "digit")
+    msg = PeopleState(
+        header=Header(stamp_ns=3),
+        people=[
+            PersonPose(name="alice", x=2.0, y=1.0, yaw=0.0, radius_m=0.25),
+            PersonPose(name="bob", x=-1.0, y=3.0, yaw=math.pi / 2, radius_m=0.3),
+        ],
+    )
+    assert m.log(keys.PEOPLE.key(), msg)
+    rec.flush()
+    rec.disconnect()
+    (centres,) = chunk_column(out, "/digit/people", "Ellipses2D:centers")
+    np.testing.assert_allclose(centres, [[2.0, -1.0], [-1.0, -3.0]])  # view frame (x, -y)
+    (half,) = chunk_column(out, "/digit/people", "Ellipses2D:half_sizes")
+    np.testing.assert_allclose(half, [[0.25, 0.25], [0.3, 0.3]])
+    (labels,) = chunk_column(out, "/digit/people", "Ellipses2D:labels")
+    assert labels == ["alice", "bob"]
+    (vectors,) = chunk_column(out, "/digit/people", "Arrows2D:vectors")
+    np.testing.assert_allclose(vectors, [[0.25, 0.0], [0.0, -0.3]], atol=1e-12)
