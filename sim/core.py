@@ -7,9 +7,12 @@
   pendulum over footsteps placed one step ahead, see there) gives the pelvis (CoM) and both
   soles; MuJoCo holds the robot as kinematic bodies (pelvis and torso capsules, thigh and shin
   capsules per leg, box soles of 0.2 x 0.1 m), each on a free joint whose position is set from
-  the model every physics step, followed by `mj_kinematics` and, wherever a part could
-  reach an obstacle (a coarse distance field of the world says), `mj_collision` (no
-  integration: the reduced-order model is the robot's dynamics). Joints rather than mocap
+  the model every physics step (a compiled kernel), followed, wherever a part could reach an
+  obstacle (a coarse distance field of the world says) or a person, by `mj_kinematics` and
+  `mj_collision`; elsewhere the kinematics wait until a sensor reads the bodies
+  (`Simulator.data`). No integration: the reduced-order model is the robot's dynamics.
+  People (`[[person]]`, `sim.people`) are mocap bodies moved along their routes every step.
+  Joints rather than mocap
   bodies because MuJoCo never collides mocap bodies with static geoms, and the contacts are
   the point: a sole or a leg touching an obstacle is a `Contact` naming the part and the
   geom. The robot's parts do not collide with each other nor with the floor. Pelvis or torso
