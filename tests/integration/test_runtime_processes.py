@@ -16,7 +16,7 @@ import pytest
 from proto import codec, keys
 from proto.messages import Diagnostics, Path, PositionGoal
 from services.runtime.config import RuntimeConfig
-from services.runtime.node import Node, open_session
+from services.runtime.node import Node, Publisher, open_session
 from tests import support
 
 
@@ -46,6 +46,19 @@ def wait_alive(node: Node, service: str, timeout_s: float = 10.0) -> None:
     support.wait_for(alive, timeout_s, f"liveliness of {service}")
 
 
+def round_trip(node: Node, goals: Publisher[PositionGoal], paths: list[Path]) -> int:
+    """Send a goal until the echo's answer comes back, and return how many were sent: until
+    the router has told the echo of this node's path subscription, its answers go nowhere
+    (the goal's way there is known open, from the publisher's matching status)."""
+    sent = 0
+    while not any(p.goal_id == "warm" for p in paths):
+        assert sent < 50, "the echo never answered a goal"
+        goals.put(PositionGoal(goal_id="warm", x=1.0, y=0.0))
+        sent += 1
+        node.spin(until=lambda: any(p.goal_id == "warm" for p in paths), timeout_s=0.2)
+    return sent
+
+
 def test_two_processes_exchange_typed_messages(
     runtime: RuntimeConfig, echo: subprocess.Popen[bytes]
 ) -> None:
@@ -56,9 +69,15 @@ def test_two_processes_exchange_typed_messages(
         wait_alive(node, "echo")
         # the token can be up before the echo's subscription has reached the router
         support.wait_for(lambda: goals.has_subscribers, 10, "echo's goal subscription")
+        round_trip(node, goals, paths)
         for i in range(3):
             goals.put(PositionGoal(goal_id=f"g{i}", x=float(i), y=2.0))
-        assert node.spin(until=lambda: len(paths) == 3, timeout_s=10)
+
+        def answers() -> list[Path]:
+            return [p for p in paths if p.goal_id != "warm"]
+
+        assert node.spin(until=lambda: len(answers()) == 3, timeout_s=10)
+    paths = answers()
     assert [p.goal_id for p in paths] == ["g0", "g1", "g2"]
     assert paths[2].waypoints.to_numpy((1, 2)).tolist() == [[2.0, 2.0]]
     assert all(isinstance(p, Path) for p in paths)
@@ -116,6 +135,7 @@ def test_bad_samples_are_counted_and_the_node_keeps_handling_good_ones(
         goals = node.publisher(keys.GOAL)
         wait_alive(node, "echo")
         support.wait_for(lambda: goals.has_subscribers, 10, "echo's goal subscription")
+        warm = round_trip(node, goals, paths)
         for payload in bad:
             node.session.put(goal_key, payload)
         goals.put(PositionGoal(goal_id="after", x=7.0, y=0.0))
@@ -125,7 +145,9 @@ def test_bad_samples_are_counted_and_the_node_keeps_handling_good_ones(
             return (
                 bool(diags)
                 and diags[-1].decode_errors.get(goal_key, 0) == len(bad)
-                and diags[-1].values.get("goals") == 1.0
+                # the good ones only (a warm-up goal sent while the routes settle may be
+                # lost on its way)
+                and 2.0 <= diags[-1].values.get("goals", 0.0) <= warm + 1.0
             )
 
         assert node.spin(until=counted, timeout_s=10), diags[-1:] or "no diagnostics"
