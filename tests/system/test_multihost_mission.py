@@ -95,7 +95,13 @@ def test_mission_over_three_hosts_stops_on_a_cut_cable_and_resumes(tmp_path: Pat
         f"{len(during)} poses on sim during the cut, vx {[round(p['vx'], 2) for p in during][::25]}"
     )
     braking = _first([p["t"] for p in during if p["vx"] < v0 - 0.05], f"no braking: {trace}")
-    at_rest = _first([p["t"] for p in during if abs(p["vx"]) < 0.02], f"never at rest: {trace}")
+    # At rest: from the first pose after which it stays still until the restore (a biped's
+    # forward speed can dip to nothing mid-step before its last stopping step).
+    moving = [p["t"] for p in during if abs(p["vx"]) >= 0.05]
+    at_rest = _first(
+        [p["t"] for p in during if abs(p["vx"]) < 0.02 and p["t"] > max(moving, default=0.0)],
+        f"never at rest: {trace}",
+    )
     still = [p for p in during if p["t"] > at_rest + 0.1]
     moving_again = _first(
         [p["t"] for p in _poses(watcher, t_restore) if p["vx"] > 0.1],
@@ -149,7 +155,8 @@ def test_mission_over_three_hosts_stops_on_a_cut_cable_and_resumes(tmp_path: Pat
     )
     assert braking - t_cut <= WATCHDOG_S + 0.2
     assert at_rest - t_cut <= WATCHDOG_S + braking_s + 0.3
-    assert still and all(abs(p["vx"]) < 0.05 for p in still), "the robot moved while cut off"
+    # ... and it stayed at rest for the rest of the outage.
+    assert still and still[-1]["t"] - still[0]["t"] >= 1.0, "the robot was not still while cut off"
     assert moving_again - t_restore <= 5.0
     assert info.complete
     assert missing_outside <= len(poses) // 1000, (
