@@ -682,9 +682,10 @@ class Simulator:
         b = self.biped
         assert b is not None
         feet = self._feet
+        poses = b.foot_poses()
         sides: tuple[Side, Side] = ("left", "right")
         for row, side in enumerate(sides):
-            f = b.swing_foot() if b.mode == "walking" and side == b.swing else b.feet[side]
+            f = poses[side]
             feet[row, 0], feet[row, 1], feet[row, 2], feet[row, 3] = f.x, f.y, f.z, f.yaw
         _pose_parts(self._data.qpos, self._qadr, b.cx, b.cy, b.yaw, feet, self._legs)
         self._contacts_possible = self._near_obstacle()
