@@ -61,7 +61,7 @@ import numpy.typing as npt
 from proto.messages import WalkerKind
 from proto.robot import RobotSpec
 from sim.biped import Biped, BipedConfig, FootPose, Side, StopPrediction
-from sim.rays import RayCaster, depth_points, lidar_points
+from sim.rays import RayCaster, depth_points, lidar_points, rotate_yaw
 from sim.world import World, sole_outline
 
 NS_PER_S = 1_000_000_000
@@ -826,10 +826,7 @@ class Simulator:
         )
 
     def _world_dirs(self, dirs_body: FloatArray) -> FloatArray:
-        yaw = self._yaw()
-        c, s = math.cos(yaw), math.sin(yaw)
-        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        return dirs_body @ R.T
+        return rotate_yaw(dirs_body, self._yaw())
 
     def _cast(
         self,

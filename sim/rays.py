@@ -105,6 +105,37 @@ def _ray_geom_at(
     p, m = 3 * g, 9 * g
     d0, d1, d2 = q0 - pos[p], q1 - pos[p + 1], q2 - pos[p + 2]
     s0, s1, s2 = size[p], size[p + 1], size[p + 2]
+    # The common case, a ray from above an unrotated box going down onto its top face (the
+    # floor, under every downward beam), in closed form. With an identity frame, ray_map's
+    # coordinates are the unmapped ones to the bit (it adds only products with zero), so
+    # `sol` is MuJoCo's own top-face solution. No other face can be met sooner: the ray
+    # crosses the top face's plane before it reaches any other point of the box; and as the
+    # hit lies inside the face by a relative 1e-6 and the ray falls at least 1 cm per metre,
+    # where it meets a side face's plane it is above the top by over 1e-10 m, which rounding
+    # (~1e-15) cannot hide from that face's bounds test. The bounding-sphere test passes: the
+    # ray passes inside the sphere by far more than rounding (det >= 2e-6 (s0^2 + s1^2),
+    # boxes of 1 cm or more), and its far root lies beyond `sol` > 0. Elsewhere (near an
+    # edge, near-level rays, other boxes) MuJoCo's whole test follows.
+    if (
+        kind == KIND_BOX
+        and d2 > s2
+        and v2 < -0.01
+        and s0 >= 0.01
+        and s1 >= 0.01
+        and mat[m] == 1.0
+        and mat[m + 4] == 1.0
+        and mat[m + 8] == 1.0
+        and mat[m + 1] == 0.0
+        and mat[m + 2] == 0.0
+        and mat[m + 3] == 0.0
+        and mat[m + 5] == 0.0
+        and mat[m + 6] == 0.0
+        and mat[m + 7] == 0.0
+    ):
+        sol = (s2 - d2) / v2
+        inner = 1.0 - 1e-6
+        if sol > 1e-9 and abs(d0 + sol * v0) <= inner * s0 and abs(d1 + sol * v1) <= inner * s1:
+            return sol
     # ray_sphere against the bounding sphere
     ssz = s0 * s0 + s1 * s1 if kind == KIND_CYLINDER else s0 * s0 + s1 * s1 + s2 * s2
     a = v0 * v0 + v1 * v1 + v2 * v2
@@ -283,6 +314,20 @@ def _cast(
             dist[i], gid[i] = -1.0, -1
         else:
             dist[i], gid[i] = best, best_id
+
+
+@nb.njit(cache=True, nogil=True)
+def rotate_yaw(dirs: FloatArray, yaw: float) -> FloatArray:
+    """`dirs` (N, 3) turned by `yaw` (rad) about the vertical axis: a sensor's fixed
+    body-frame beams in the map frame."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    out = np.empty_like(dirs)
+    for i in range(len(dirs)):
+        x, y = dirs[i, 0], dirs[i, 1]
+        out[i, 0] = c * x - s * y
+        out[i, 1] = s * x + c * y
+        out[i, 2] = dirs[i, 2]
+    return out
 
 
 @nb.njit(cache=True, nogil=True)

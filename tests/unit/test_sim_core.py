@@ -256,6 +256,32 @@ def test_ray_geom_kernel_gives_mujocos_doubles_for_random_rays() -> None:
         assert hits > 600  # enough of them hit
 
 
+def test_ray_box_top_face_shortcut_gives_mujocos_doubles() -> None:
+    """Unrotated boxes (the floor, desks) under rays from above going down, aimed all over the
+    top face and across its edges and corners: the closed-form top-face hit equals
+    `mju_rayGeom`, bit for bit, and misses stay misses."""
+    rng = np.random.default_rng(12)
+    mat = np.eye(3).reshape(-1)
+    hits = edge = 0
+    for i in range(6000):
+        pos = rng.uniform(-3, 3, 3)
+        size = rng.choice([rng.uniform(0.01, 0.05, 3), rng.uniform(0.05, 15.0, 3)])
+        pnt = pos + rng.uniform(-2, 2, 3) * size
+        pnt[2] = pos[2] + size[2] * (1 + rng.choice([1e-12, 1e-3, 0.5, 20.0]))
+        # Aim at the top face, its edges (within a relative 1e-6 and beyond) and outside it.
+        aim = rng.choice([0.5, 1 - 1e-7, 1 - 1e-6, 1.0, 1 + 1e-9, 1.3])
+        target = pos + np.array([*(rng.choice([-1, 1], 2) * rng.uniform(0, aim, 2)), 1.0]) * size
+        if i % 3 == 0:  # exactly onto an edge or a corner
+            target[:2] = pos[:2] + rng.choice([-1, 1], 2) * size[:2] * [aim, rng.choice([aim, 0.3])]
+        vec = target - pnt
+        vec /= np.linalg.norm(vec)
+        ref = mujoco.mju_rayGeom(pos, mat, size, pnt, vec, mujoco.mjtGeom.mjGEOM_BOX)
+        assert rays._ray_geom(rays.KIND_BOX, pos, mat, size, pnt, vec) == ref, i
+        hits += ref >= 0
+        edge += aim != 0.5
+    assert hits > 2000 and edge > 3000
+
+
 def test_compiled_ray_casting_is_exact_outside_the_world_and_across_the_back_azimuth() -> None:
     """Sensors outside the obstacles' bounds still see the floor (the floor body has no
     bounding volume to skip), and obstacles straddling azimuth ±pi are found."""
