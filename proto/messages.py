@@ -267,16 +267,19 @@ class Path(Message, frozen=True, kw_only=True):
     min_clearance_m: float = 0.0  # least distance from the path to an obstacle edge
 
 
-GoalState = Literal["accepted", "refused", "failed"]
+GoalState = Literal["accepted", "refused", "blocked", "failed"]
 
 
 class GoalStatus(Message, frozen=True, kw_only=True):
     """The planner's answer to a goal, as an action server answers: `accepted` (its plan is on
     the path key, being followed), `refused` (it cannot be planned: the goal is not taken up and
-    the robot goes on with the plan it follows, if any; the path key is not touched) or
-    `failed` (the goal being followed cannot be planned any more: the path key holds an
-    explicit no-plan for it, and the robot stops). `status` is the planner's status ("ok" when
-    accepted); the figures describe the accepted plan."""
+    the robot goes on with the plan it follows, if any; the path key is not touched),
+    `blocked` (the goal being followed cannot be planned now, e.g. a person stands in the only
+    way: the path key holds an explicit no-plan for it and the robot stops, and the planner
+    keeps trying for its patience, `[planner] blocked_patience_s` of stack time, before it
+    gives up) or `failed` (the goal cannot be planned any more, for good: the path key holds an
+    explicit no-plan, the robot stops and the planner drops the goal). `status` is the
+    planner's status ("ok" when accepted); the figures describe the accepted plan."""
 
     header: Header = msgspec.field(default_factory=Header)
     goal_id: str = ""

@@ -8,13 +8,16 @@
   among the latest circles (keys.CIRCLES). The goal waits until a pose and the map it
   needs have arrived. Every answer goes on keys.GOAL_STATUS (latched), as an action server
   answers a goal: `accepted` with the plan's figures, `refused` with the planner's status and
-  message (the goal is not taken up: the robot goes on with the plan it follows), or `failed`
-  when the goal being followed can no longer be planned. keys.PATH (latched) only ever holds
-  the plan being followed, or an explicit no-plan (a failure status) for a followed goal that
-  failed, so a restarted controller fetching it resumes the right plan.
+  message (the goal is not taken up: the robot goes on with the plan it follows), `blocked`
+  when the goal being followed can no longer be planned, and `failed` when it still cannot
+  after `blocked_patience_s` of stack time (the goal is then dropped). keys.PATH (latched)
+  only ever holds the plan being followed, or an explicit no-plan (a failure status) for a
+  followed goal that is blocked or failed (the robot stops), so a restarted controller
+  fetching it resumes the right plan.
 - On each map update the part of the current path still ahead of the robot is re-checked;
   the node replans only when it has become unsafe (and every `replan_period_s` if set). A
-  goal whose last plan failed is retried on every update of its map.
+  blocked goal is retried on every update of its map and every `BLOCKED_RETRY_S`; the no-plan
+  and the `blocked` status go out once, when it becomes blocked.
 - A controller status `blocked` for the current goal triggers a replan; `reached` ends it.
 - keys.PLAN answers `PlanRequest`s on the latest maps without touching the current goal.
 """
@@ -81,6 +84,14 @@ class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     seed: int = 0
     replan_period_s: float = 0.0  # replan the active goal this often (0 = only when unsafe)
     check_on_map_update: bool = True  # re-check the remaining path on every map update
+    # A goal being followed that cannot be planned any more is `blocked`, not failed, for this
+    # long (s of stack time): the robot stops and waits while the planner tries again on every
+    # map update and every `BLOCKED_RETRY_S`, since what blocks the way may move on (a person
+    # in a corridor), as Nav2's navigator waits and retries before it aborts. 0 = fail at once.
+    blocked_patience_s: float = 10.0
+
+
+BLOCKED_RETRY_S = 0.5  # s of stack time between attempts on a blocked goal (a live map's rate)
 
 
 class _Maps:
@@ -212,12 +223,15 @@ def failure_to_path(exc: PlanningError, planner: str, goal_id: str) -> Path:
     )
 
 
-def _goal_status(path: Path, refused: bool) -> GoalStatus:
-    """The goal answer that goes with `path` (a plan, or a failure)."""
+def _goal_status(path: Path, refused: bool, blocked: bool = False) -> GoalStatus:
+    """The goal answer that goes with `path` (a plan, or a failure: of a new goal `refused`, of
+    the goal being followed `blocked` while the planner still tries, else `failed`)."""
     ok = path.status == "ok"
     return GoalStatus(
         goal_id=path.goal_id,
-        state="accepted" if ok else ("refused" if refused else "failed"),
+        state="accepted"
+        if ok
+        else ("refused" if refused else ("blocked" if blocked else "failed")),
         status=path.status,
         message=path.message,
         planner=path.planner,
@@ -241,6 +255,7 @@ class PlannerNode:
         self.plans = 0
         self._first_plan_owed = False  # the pending goal has not been answered yet
         self._refused_keys: set[str] = set()
+        self._blocked_since_ns: int | None = None  # stack time the followed goal got blocked
         self.pub = node.publisher(keys.PATH)
         self.status_pub = node.publisher(keys.GOAL_STATUS)
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
@@ -253,6 +268,8 @@ class PlannerNode:
         node.serve(keys.PLAN, self.on_plan_request)
         if cfg.replan_period_s > 0:
             node.every(cfg.replan_period_s, self.on_period)
+        if cfg.blocked_patience_s > 0:
+            node.every(BLOCKED_RETRY_S, self.on_blocked_retry)
 
     # ------------------------------------------------------------------ inputs
     def on_pose(self, msg: Odometry, key: str) -> None:
@@ -270,11 +287,12 @@ class PlannerNode:
         # A new goal replaces the current one only once it has a path: a goal that cannot be
         # planned (inside an obstacle, off the map, unreachable) is refused with its status
         # and leaves the robot on its way, as an action server refuses a bad goal.
-        previous = (self.goal, self.path)
+        previous = (self.goal, self.path, self._blocked_since_ns)
         self.goal, self.path, self.pending = msg, None, True
+        self._blocked_since_ns = None
         self.replan("goal", new_goal=True)
         if self.path is None and not self.pending and previous[1] is not None:
-            self.goal, self.path = previous
+            self.goal, self.path, self._blocked_since_ns = previous
 
     def on_costmap(self, msg: CostGrid, key: str) -> None:
         if not usable_grid(msg):
@@ -301,6 +319,10 @@ class PlannerNode:
     def on_period(self, now_ns: int) -> None:
         if self.goal is not None:
             self.replan("period")
+
+    def on_blocked_retry(self, now_ns: int) -> None:
+        if self.goal is not None and self._blocked_since_ns is not None:
+            self.replan("blocked")
 
     def on_plan_request(self, req: PlanRequest) -> PlanReply:
         start, goal = (req.start.x, req.start.y), (req.goal.x, req.goal.y)
@@ -368,6 +390,9 @@ class PlannerNode:
             outcome = plan_once(self.maps, goal.planner, start, (goal.x, goal.y))
             msg = outcome_to_path(outcome, goal.goal_id)
             self.path = msg
+            if self._blocked_since_ns is not None:
+                log.info("goal %r: the way is open again", goal.goal_id)
+            self._blocked_since_ns = None
         except PlanningError as exc:
             msg = failure_to_path(exc, goal.planner, goal.goal_id)
             self.path = None
@@ -379,9 +404,22 @@ class PlannerNode:
         # Refusing a new goal leaves the path key to the plan being followed; a followed goal
         # that cannot be planned any more gets its explicit no-plan there (the robot stops).
         refused = msg.status != "ok" and new_goal
+        blocked = again = False
+        if msg.status != "ok" and not refused:
+            now = self.node.clock.now_ns()
+            again = self._blocked_since_ns is not None
+            if self._blocked_since_ns is None:
+                self._blocked_since_ns = now
+            waited_s = (now - self._blocked_since_ns) / 1e9
+            blocked = waited_s < self.cfg.blocked_patience_s
+            if not blocked:  # given up: the goal is dropped, and the failure is final
+                self.goal, self._blocked_since_ns = None, None
+                self.node.values["failed_goals"] = self.node.values.get("failed_goals", 0.0) + 1
+        if blocked and again:
+            return  # still blocked: the no-plan and the status are out already
         if not refused:
             self.pub.put(msg)
-        self.status_pub.put(_goal_status(msg, refused))
+        self.status_pub.put(_goal_status(msg, refused, blocked))
         log.info(
             "goal %r: %s by %s (%s): %d waypoints, %.2f m, %.1f ms",
             goal.goal_id,

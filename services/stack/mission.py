@@ -90,6 +90,10 @@ class MissionReport:
     cross_track_max_m: float = 0.0
     planning_time_ms: float = 0.0
     replans: int = 0
+    # The planner found no way for the followed goal this often, and the robot waited (stopped)
+    # this long in all, for the way to clear (s of simulated time).
+    blocked: int = 0
+    blocked_s: float = 0.0
     final_distance_m: float = math.inf
     mcap: str = ""
     rrd: str = ""
@@ -118,6 +122,9 @@ class _Watch:
     t_goal_ns: int = 0
     goal_sent: bool = False
     t_end_ns: int = 0
+    blocked_times: int = 0  # how often the planner reported the goal blocked
+    blocked_since_ns: int | None = None
+    blocked_ns: int = 0  # stack time spent blocked, closed intervals
 
     def on_pose(self, m: Odometry, key: str) -> None:
         self.poses.append((m.header.stamp_ns, m.x, m.y))
@@ -137,19 +144,26 @@ class _Watch:
         self.walker = m.walker
 
     def on_path(self, m: PathMsg, key: str) -> None:
-        if m.goal_id != self.goal_id:
-            return
-        self.paths.append(m)
-        if m.status != "ok" and self.outcome is None:
-            self.outcome = (False, f"planner: {m.status}: {m.message}".rstrip(": "))
-            self.t_end_ns = m.header.stamp_ns
+        # A no-plan stops the robot; whether the mission has failed is the goal status's say
+        # (a blocked goal may be planned again).
+        if m.goal_id == self.goal_id:
+            self.paths.append(m)
 
     def on_goal_status(self, m: GoalStatus, key: str) -> None:
-        if m.goal_id != self.goal_id or m.state == "accepted":
+        if m.goal_id != self.goal_id:
             return
-        if self.outcome is None:
+        t = m.header.stamp_ns
+        if m.state == "blocked":
+            self.blocked_times += 1
+            if self.blocked_since_ns is None:
+                self.blocked_since_ns = t
+            return
+        if self.blocked_since_ns is not None:
+            self.blocked_ns += t - self.blocked_since_ns
+            self.blocked_since_ns = None
+        if m.state != "accepted" and self.outcome is None:
             self.outcome = (False, f"planner: {m.status}: {m.message}".rstrip(": "))
-            self.t_end_ns = m.header.stamp_ns
+            self.t_end_ns = t
 
     def on_lockstep(self, m: LockstepStatus, key: str) -> None:
         if m.failed and self.outcome is None:
@@ -315,6 +329,9 @@ def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
             f"at t={first.header.stamp_ns / 1e9:.2f} s, ({first.x:.2f}, {first.y:.2f})"
         )
     report.time_s = max(0.0, (watch.t_end_ns - watch.t_goal_ns) / 1e9)
+    report.blocked = watch.blocked_times
+    still = watch.t_end_ns - watch.blocked_since_ns if watch.blocked_since_ns is not None else 0
+    report.blocked_s = (watch.blocked_ns + max(0, still)) / 1e9
     ok_paths = [p for p in watch.paths if p.status == "ok"]
     if ok_paths:
         report.path_length_m = ok_paths[0].length_m

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import subprocess
+import time
 from collections.abc import Iterator
 
 import numpy as np
@@ -22,6 +23,7 @@ from proto.messages import (
     Pose2D,
     PositionGoal,
 )
+from services.planner.node import BLOCKED_RETRY_S
 from services.planner.sampling import path_clearance
 from services.runtime.config import RuntimeConfig
 from services.runtime.node import Node
@@ -50,10 +52,22 @@ def _circles(extra: list[tuple[float, float, float]] = ()) -> CircleSet:  # type
     )
 
 
+PATIENCE_S = 2.0  # how long the planner keeps a blocked goal (s; wall time, no simulator)
+
+
 @pytest.fixture
 def planner(router_endpoint: str) -> Iterator[subprocess.Popen[bytes]]:
     proc = support.python_process(
-        ["-m", "services.planner", "--connect", router_endpoint, "--set", "time_limit_s=0.3"]
+        [
+            "-m",
+            "services.planner",
+            "--connect",
+            router_endpoint,
+            "--set",
+            "time_limit_s=0.3",
+            "--set",
+            f"blocked_patience_s={PATIENCE_S}",
+        ]
     )
     yield proc
     assert support.stop_process(proc) == 0
@@ -167,10 +181,29 @@ def test_planner_node_end_to_end(runtime: RuntimeConfig, planner: subprocess.Pop
         assert next_path("g3", n).status == "ok"
 
         # the goal being followed becomes unplannable (something now stands on it): the plan
-        # fails, the path key gets an explicit no-plan for it and the goal status says failed
+        # fails, the path key gets an explicit no-plan for it and the goal is blocked...
         n, m = len(paths), len(answers)
         circles.put(_circles([(9.0, 1.0, 0.3)]))
         p5 = next_path("g3", n)
         assert p5.status == "goal_in_collision" and p5.waypoints.shape == (0, 2)
         assert node.spin(until=lambda: len(answers) > m, timeout_s=30)
-        assert (answers[-1].goal_id, answers[-1].state) == ("g3", "failed")
+        assert (answers[-1].goal_id, answers[-1].state) == ("g3", "blocked")
+        # ...and planned again once the way is clear, within its patience
+        n, m = len(paths), len(answers)
+        circles.put(_circles([(9.5, 9.5, 0.1)]))
+        assert next_path("g3", n).status == "ok"
+        assert node.spin(until=lambda: len(answers) > m, timeout_s=30)
+        assert (answers[-1].goal_id, answers[-1].state) == ("g3", "accepted")
+        # blocked again for longer than its patience: one no-plan and one `blocked`, then
+        # `failed`, and the goal is dropped (a clear way no longer brings a plan for it)
+        n, m = len(paths), len(answers)
+        circles.put(_circles([(9.0, 1.0, 0.3)]))
+        t_blocked = time.monotonic()
+        assert node.spin(until=lambda: any(a.state == "failed" for a in answers[m:]), timeout_s=30)
+        assert time.monotonic() - t_blocked >= PATIENCE_S - 0.1
+        assert [a.state for a in answers[m:] if a.goal_id == "g3"] == ["blocked", "failed"]
+        assert [p.status for p in paths[n:]] == ["goal_in_collision", "goal_in_collision"]
+        n = len(paths)
+        circles.put(_circles([(9.5, 9.5, 0.1)]))
+        node.spin(timeout_s=2 * BLOCKED_RETRY_S + 0.5)
+        assert len(paths) == n
