@@ -154,6 +154,7 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.CONTACT,
             keys.FOOTSTEP,
             keys.WALKER,
+            keys.PEOPLE,
             keys.LOCKSTEP,
         ),
         role="cli",

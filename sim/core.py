@@ -441,6 +441,8 @@ class Simulator:
         self._cloud_site = self.model.site("cloud").id
         self._depth_site = self.model.site("depth").id
         self._steps = 0
+        # Each person's own clock (ns): it stops while they give way to the robot.
+        self._person_ns = [self.start_ns] * len(world.people)
         self._cmd: tuple[float, float, float] = (0.0, 0.0, 0.0)  # clamped, body frame
         self._cmd_ns: int | None = None  # sim time of the last command (None = never)
         self._setpoint: tuple[float, float, float] = (0.0, 0.0, 0.0)  # ramped, body frame
@@ -572,20 +574,31 @@ class Simulator:
 
     def people(self) -> list[tuple[str, float, float, float, float]]:
         """Every person now: name, centre x, y (m), walking direction (rad), radius (m)."""
-        t_s = self.time_ns / NS_PER_S
-        return [(p.name, *p.at(t_s), p.radius_m) for p in self.world.people]
+        return [
+            (p.name, *p.at(t / NS_PER_S), p.radius_m)
+            for p, t in zip(self.world.people, self._person_ns, strict=True)
+        ]
 
-    def _move_people(self, t_ns: int) -> None:
-        """Every person where their route has them at `t_ns`."""
+    def _move_people(self) -> None:
+        """Every person one step on along their route, unless they give way to the robot
+        (`Person.gives_way`, from where they and the robot are at the start of the step)."""
         mocap = self._data.mocap_pos
-        t_s = t_ns / NS_PER_S
+        b = self.biped
+        rx, ry = (b.cx, b.cy) if b is not None else (self._data.qpos[0], self._data.qpos[1])
+        r = self.config.robot.footprint_radius_m
         for k, person in enumerate(self.world.people):
-            x, y, _ = person.at(t_s)
+            t_ns = self._person_ns[k]
+            x, y, heading = person.at(t_ns / NS_PER_S)
+            if person.gives_way(x, y, heading, rx, ry, r):
+                continue
+            t_ns += self.step_ns
+            self._person_ns[k] = t_ns
+            x, y, _ = person.at(t_ns / NS_PER_S)
             mocap[k, 0], mocap[k, 1] = x, y
 
     def _physics_step(self) -> None:
         if self.world.people:  # where they are at the end of this step
-            self._move_people(self.start_ns + (self._steps + 1) * self.step_ns)
+            self._move_people()
         if self.biped is not None:
             self._walk_step()
             return

@@ -5,7 +5,15 @@ A person walks a polyline of waypoints at a constant speed, stands `pause_s` at 
 and either goes round (`loop`: back from the last waypoint to the first) or turns back at
 both ends (`back_and_forth`). Position is a function of time alone, so a run repeats to the
 bit; `start_s` shifts a person along their own timeline (people who share a route do not
-walk in step). These people do not see the robot: they walk into its path and it must yield.
+walk in step).
+
+A person who `sees_robot` (the default) stops where they are while the robot stands in
+their way: its body within `YIELD_GAP_M` of theirs, ahead of them (within `YIELD_HALF_ANGLE_RAD`
+of their walking direction), and walks on once it is not. Standing still is their own clock
+stopping: `sim.core` keeps one clock per person, advanced by every step they walk, and places
+them at `at(own clock)`, so the route, its pauses and its timing are kept and a lockstep run
+still repeats to the bit (the robot's pose at each step decides). A person who does not see
+the robot walks their timeline regardless, into its path if it is there: the robot must yield.
 """
 
 from __future__ import annotations
@@ -17,6 +25,12 @@ from typing import Literal
 
 RouteMode = Literal["loop", "back_and_forth"]
 XY = tuple[float, float]
+
+# A seeing person stops while the robot's body is this close to theirs (m, surface to surface)
+# and ahead of them: about an arm's length, the room people keep from a stranger in a
+# corridor (Hall's personal distance).
+YIELD_GAP_M = 0.6
+YIELD_HALF_ANGLE_RAD = math.radians(60.0)  # "ahead": within this of their walking direction
 
 
 @dataclass(frozen=True)
@@ -31,6 +45,7 @@ class Person:
     start_s: float = 0.0  # offset along the timeline (s)
     radius_m: float = 0.25
     height_m: float = 1.7
+    sees_robot: bool = True  # stops for the robot in their way (see the module docstring)
     # The timeline, from the route: each leg (from, to), when it starts (after the pause at
     # its start) and ends, and the period (every leg once).
     legs: tuple[tuple[XY, XY], ...] = field(init=False, repr=False)
@@ -75,3 +90,20 @@ class Person:
                 (a, b), f = legs[i + 1], 0.0
         heading = math.atan2(b[1] - a[1], b[0] - a[0])
         return a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f, heading
+
+    def gives_way(
+        self, x: float, y: float, heading: float, robot_x: float, robot_y: float, robot_r: float
+    ) -> bool:
+        """Whether this person, at (x, y) walking along `heading` (rad), stops for a robot of
+        radius `robot_r` centred at (robot_x, robot_y) (m, map frame)."""
+        if not self.sees_robot:
+            return False
+        dx, dy = robot_x - x, robot_y - y
+        d = math.hypot(dx, dy)
+        if d - self.radius_m - robot_r > YIELD_GAP_M:
+            return False
+        if d == 0.0:
+            return True
+        return (dx * math.cos(heading) + dy * math.sin(heading)) / d >= math.cos(
+            YIELD_HALF_ANGLE_RAD
+        )

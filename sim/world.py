@@ -25,6 +25,7 @@ through the mapper's `load_map` and becomes boxes (`world_from_map`). A world fi
                  height = 2.0  seed = 1
     [[person]]   route = [[x, y], ...]  speed_mps = 1.0  mode = "back_and_forth" | "loop"
                  pause_s = 0.0  start_s = 0.0  radius = 0.25  height = 1.7  name = "..."
+                 sees_robot = true
 
 `poles` scatters thin upright cylinders at random (seeded, so every load gives the same forest)
 with at least `min_gap_m` between neighbouring surfaces and none within `keepout_m` of the
@@ -142,6 +143,7 @@ class PersonSpec(_Spec, frozen=True, kw_only=True):
     radius: Pos = 0.25
     height: Pos = 1.7
     name: str = ""
+    sees_robot: bool = True  # stops for the robot in their way; false: walks into it
 
 
 class WorldFile(_Spec, frozen=True, kw_only=True):
@@ -505,6 +507,7 @@ def parse_world(text: str, source: str = "<string>", default_name: str = "world"
                     pe.start_s,
                     pe.radius,
                     pe.height,
+                    pe.sees_robot,
                 )
             )
         except ValueError as exc:

@@ -39,6 +39,7 @@ from proto.messages import (
     GoalStatus,
     LockstepStatus,
     Odometry,
+    PeopleState,
     PositionGoal,
     WalkerKind,
     WalkerState,
@@ -78,9 +79,8 @@ class MissionReport:
     min_feet_clearance_m: float = math.inf
     min_feet_clearance_to: str = ""
     footsteps: int = 0  # touchdowns during the mission
-    # Least distance (m) from the robot's centre to a person's body (`[[person]]` of the
-    # world, where their route had them at each pose's time), and who; +inf (null) without
-    # people.
+    # Least distance (m) from the robot's centre to a person's body (where the simulator's
+    # people states had them, at each state's time), and who; +inf (null) without people.
     min_person_distance_m: float = math.inf
     min_person_distance_to: str = ""
     contacts: int = 0  # contact events (at most one per control period)
@@ -125,6 +125,8 @@ class _Watch:
     blocked_times: int = 0  # how often the planner reported the goal blocked
     blocked_since_ns: int | None = None
     blocked_ns: int = 0  # stack time spent blocked, closed intervals
+    # The simulator's people states: stamp, then each person's name, x, y (m) and radius (m).
+    people: list[tuple[int, list[tuple[str, float, float, float]]]] = field(default_factory=list)
 
     def on_pose(self, m: Odometry, key: str) -> None:
         self.poses.append((m.header.stamp_ns, m.x, m.y))
@@ -142,6 +144,9 @@ class _Watch:
 
     def on_walker(self, m: WalkerState, key: str) -> None:
         self.walker = m.walker
+
+    def on_people(self, m: PeopleState, key: str) -> None:
+        self.people.append((m.header.stamp_ns, [(p.name, p.x, p.y, p.radius_m) for p in m.people]))
 
     def on_path(self, m: PathMsg, key: str) -> None:
         # A no-plan stops the robot; whether the mission has failed is the goal status's say
@@ -252,6 +257,7 @@ def run_mission(
             node.subscribe(keys.CONTACT, watch.on_contact, mode="queue")
             node.subscribe(keys.FOOTSTEP, watch.on_footstep, mode="queue")
             node.subscribe(keys.WALKER, watch.on_walker, mode="latest")
+            node.subscribe(keys.PEOPLE, watch.on_people, mode="queue")
             node.subscribe(keys.PATH, watch.on_path, mode="queue")
             node.subscribe(keys.GOAL_STATUS, watch.on_goal_status, mode="queue")
             node.subscribe(keys.CONTROLLER_STATUS, watch.on_status, mode="queue")
@@ -353,14 +359,18 @@ def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
         report.final_distance_m = float(
             math.hypot(xy[-1, 0] - report.goal[0], xy[-1, 1] - report.goal[1])
         )
-    if watch.poses and world.people:
-        t_s = np.array([t for t, _, _ in watch.poses]) / 1e9
-        for person in world.people:
-            at = np.array([person.at(t)[:2] for t in t_s])
-            d = np.hypot(at[:, 0] - xy[:, 0], at[:, 1] - xy[:, 1]) - person.radius_m
-            if float(d.min()) < report.min_person_distance_m:
-                report.min_person_distance_m = float(d.min())
-                report.min_person_distance_to = person.name
+    # People who give way to the robot keep their own time, so where they were comes from the
+    # simulator's states, each paired with the pose of the same stamp (poses come at a
+    # multiple of the states' rate).
+    pose_at = {t: (x, y) for t, x, y in watch.poses}
+    for stamp, persons in watch.people:
+        at = pose_at.get(stamp)
+        if at is None:
+            continue
+        for name, px, py, radius_m in persons:
+            d = math.hypot(px - at[0], py - at[1]) - radius_m
+            if d < report.min_person_distance_m:
+                report.min_person_distance_m, report.min_person_distance_to = d, name
     report.footsteps = len(watch.footsteps)
     if watch.footsteps:
         pts = np.concatenate(

@@ -57,24 +57,21 @@ def test_a_walker_without_feet_reports_no_feet_clearance() -> None:
 
 
 def test_the_least_distance_to_a_person_is_taken_where_they_were_at_each_pose() -> None:
-    # Alice walks east along y = 1.5 at 1 m/s from x = 0 at t = 0; the robot stands at (3, -2).
-    world = parse_world(
-        WORLD
-        + """
-[[person]]
-name = "alice"
-route = [[-1.0, 1.5], [5.0, 1.5]]
-speed_mps = 1.0
-start_s = 1.0
-"""
-    )
+    # Alice walks east along y = 1.5 at 1 m/s, at x = t; the robot stands at (3, -2) until
+    # t = 3 s and is then at (3, 1) (a pose with no people state at its stamp is not paired).
+    world = parse_world(WORLD)
     watch = _Watch(goal_id="g", outcome=(True, "reached"))
-    watch.poses += [(round(t * 1e9), 3.0, -2.0) for t in (0.0, 1.0, 2.0, 3.0, 4.0)]
+    watch.poses += [(round(t * 1e9), 3.0, -2.0) for t in (0.0, 1.0, 2.0, 3.0)]
+    watch.poses.append((round(3.5e9), 3.0, 1.0))
+    watch.people += [
+        (round(t * 1e9), [("alice", t, 1.5, 0.25), ("bob", -5.0, -2.0, 0.3)])
+        for t in (0.0, 1.0, 2.0, 3.0, 4.0)
+    ]
     report = MissionReport(True, "reached", "one_box", "astar", "default", (4.5, 2.5))
     _fill(report, watch, world)
     # At t = 3 s she is at (3, 1.5): 3.5 m from the robot's centre, less her 0.25 m radius.
     assert report.min_person_distance_m == pytest.approx(3.5 - 0.25, abs=1e-9)
     assert report.min_person_distance_to == "alice"
     bare = MissionReport(True, "reached", "one_box", "astar", "default", (4.5, 2.5))
-    _fill(bare, watch, parse_world(WORLD))
+    _fill(bare, _Watch(goal_id="g", outcome=(True, "reached"), poses=watch.poses), world)
     assert math.isinf(bare.min_person_distance_m)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim.core import SimConfig, Simulator
-from sim.people import Person
+from sim.people import YIELD_GAP_M, Person
 from sim.world import InvalidWorld, parse_world
 
 CORRIDOR = """
@@ -107,7 +107,8 @@ def test_the_sensors_see_people_where_they_are_exactly_as_mujoco_does(walker: st
 
 @pytest.mark.parametrize("walker", ["stepping", "cylinder"])
 def test_a_person_walking_into_a_standing_robot_is_a_contact_naming_them(walker: str) -> None:
-    world = parse_world(CORRIDOR, "people.toml")
+    blind = CORRIDOR.replace('name = "alice"', 'name = "alice"\nsees_robot = false')
+    world = parse_world(blind, "people.toml")
     # The robot stands on alice's route, half way along it.
     sim = Simulator(
         world, msgspec.structs.replace(SimConfig(), walker=walker), start=(4.0, 0.0, 0.0)
@@ -117,6 +118,34 @@ def test_a_person_walking_into_a_standing_robot_is_a_contact_naming_them(walker:
         sim.advance(sim.step_ns)
         seen |= {c.other for c in sim.contacts()}
     assert "alice" in seen
+
+
+@pytest.mark.parametrize("walker", ["stepping", "cylinder"])
+def test_a_person_who_sees_the_robot_stops_in_its_way_and_walks_on_once_it_is_gone(
+    walker: str,
+) -> None:
+    world = parse_world(CORRIDOR, "people.toml")
+    alice = world.people[0]
+    # The robot stands on alice's route, half way along it, facing west (bob walks east of it).
+    sim = Simulator(
+        world, msgspec.structs.replace(SimConfig(), walker=walker), start=(4.0, 0.0, math.pi)
+    )
+    r = sim.config.robot.footprint_radius_m
+    near = math.inf
+    for _ in range(400):  # 4 s: without the robot she would have passed it by now
+        sim.advance(sim.step_ns)
+        assert not sim.contacts()
+        _, x, y, _, _ = sim.people()[0]
+        assert (float(sim.data.mocap_pos[0, 0]), float(sim.data.mocap_pos[0, 1])) == (x, y)
+        near = min(near, math.hypot(x - 4.0, y) - r - alice.radius_m)
+    # She stopped within a step (1 cm) of the gap she keeps, and stands there.
+    assert YIELD_GAP_M - 0.011 <= near <= YIELD_GAP_M
+    assert sim.people()[0][2] == pytest.approx(-(YIELD_GAP_M + r + alice.radius_m), abs=0.011)
+    # The robot walks off west; once it is out of her way she goes on up the corridor.
+    for _ in range(120):
+        sim.step(0.5, 0.0, 0.0)
+        assert not sim.contacts()
+    assert sim.people()[0][2] > 0.5
 
 
 def test_runs_with_people_repeat_to_the_bit() -> None:
