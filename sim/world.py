@@ -30,8 +30,13 @@ through the mapper's `load_map` and becomes boxes (`world_from_map`). A world fi
 `poles` scatters thin upright cylinders at random (seeded, so every load gives the same forest)
 with at least `min_gap_m` between neighbouring surfaces and none within `keepout_m` of the
 start or the goal, nor within `trail_half_width_m` of the `trail` polyline (a forest path);
-`maze` builds a perfect maze (one route between any two cells) of walls. Any
-error raises `InvalidWorld` naming the file and the line.
+`maze` builds a perfect maze (one route between any two cells) of walls.
+
+`extends = "office"` starts from another world (a shipped name, or a file beside this one):
+its obstacles and people come first, this file's are added, and this file's `name`,
+`description`, `bounds`, `[robot]` and `[goal]` replace the base's where given (a world with
+people in the office is the office plus its `[[person]]` tables). Any error raises
+`InvalidWorld` naming the file and the line (a base file's own errors name the base).
 """
 
 from __future__ import annotations
@@ -147,6 +152,7 @@ class PersonSpec(_Spec, frozen=True, kw_only=True):
 
 
 class WorldFile(_Spec, frozen=True, kw_only=True):
+    extends: str = ""  # the base world (merged into the document before this parse)
     name: str = ""
     description: str = ""
     bounds: tuple[float, float, float, float] | None = None
@@ -419,6 +425,46 @@ def load_world(
     return parse_world(p.read_text(encoding="utf-8"), str(p), default_name=p.stem)
 
 
+# The lists a world file adds to its base's; every other key replaces the base's.
+_ADDED = ("wall", "box", "cylinder", "poles", "maze", "person")
+
+
+def _extend(doc: dict[str, Any], source: str, seen: tuple[str, ...] = ()) -> dict[str, Any]:
+    """`doc` merged onto its base (`extends`), resolved beside `source` or among the shipped
+    worlds; bases may extend further bases, never in a cycle."""
+    name = doc["extends"]
+    beside = Path(source).parent / f"{name}.toml" if source != "<string>" else None
+    path = beside if beside is not None and beside.is_file() else world_path(name)
+    if not path.is_file():
+        raise InvalidWorld(
+            f"{source}:{_line_of_key(source, 'extends')}: no world {name!r} to extend"
+        )
+    if str(path) in seen:
+        raise InvalidWorld(f"{source}: worlds extend each other in a cycle: {' -> '.join(seen)}")
+    text = path.read_text(encoding="utf-8")
+    try:
+        base = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InvalidWorld(f"{path}: TOML syntax error: {exc}") from None
+    if isinstance(base.get("extends"), str):
+        base = _extend(base, str(path), (*seen, str(path)))
+    merged = {k: v for k, v in base.items() if k not in ("name", "description")}
+    for k, v in doc.items():
+        if k == "extends":
+            continue
+        merged[k] = [*base.get(k, []), *v] if k in _ADDED and isinstance(v, list) else v
+    return merged
+
+
+def _line_of_key(source: str, key: str) -> str:
+    """The line of `key = ...` in file `source` ("?" when it cannot be read)."""
+    try:
+        lines = Path(source).read_text(encoding="utf-8").splitlines()
+    except OSError:
+        return "?"
+    return next((str(i + 1) for i, t in enumerate(lines) if t.startswith(key)), "?")
+
+
 def parse_world(text: str, source: str = "<string>", default_name: str = "world") -> World:
     """Parse world-file text; errors raise `InvalidWorld` as `<source>:<line>: <problem>`."""
     try:
@@ -427,6 +473,8 @@ def parse_world(text: str, source: str = "<string>", default_name: str = "world"
         m = re.search(r"\(at line (\d+), column (\d+)\)", str(exc))
         line = m.group(1) if m else "?"
         raise InvalidWorld(f"{source}:{line}: TOML syntax error: {exc}") from None
+    if isinstance(doc.get("extends"), str):
+        doc = _extend(doc, source)
     try:
         spec = msgspec.convert(doc, WorldFile, strict=False)
     except msgspec.ValidationError as exc:

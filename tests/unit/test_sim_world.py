@@ -236,3 +236,33 @@ def test_map_world_merges_along_columns_when_that_gives_fewer_boxes() -> None:
     w = world_from_map(grid, start=(0.05, 29 * 0.1))
     assert len(w.boxes) == 9  # one per bar (row merging would need many more)
     assert np.array_equal(w.to_grid(0.1, grid.bounds()).occupied(), grid.occupied())
+
+
+def test_a_world_extends_another_with_its_people_and_its_own_name(tmp_path: Path) -> None:
+    office, busy = load_world("office"), load_world("office_people")
+    assert np.array_equal(busy.boxes, office.boxes)
+    assert np.array_equal(busy.cylinders, office.cylinders)
+    assert (busy.start, busy.goal) == (office.start, office.goal)
+    assert busy.name == "office_people" and len(busy.people) == 4 and not office.people
+    # A file beside the base adds its obstacles after the base's and replaces its goal.
+    (tmp_path / "base.toml").write_text(
+        "[robot]\nx = 0.0\ny = 0.0\n[goal]\nx = 5.0\ny = 0.0\n"
+        '[[box]]\nname = "a"\ncenter = [2.0, 2.0]\nsize = [1.0, 1.0]\n'
+    )
+    (tmp_path / "more.toml").write_text(
+        'extends = "base"\n[goal]\nx = 6.0\ny = 1.0\n'
+        '[[box]]\nname = "b"\ncenter = [2.0, -2.0]\nsize = [1.0, 1.0]\n'
+    )
+    more = load_world(tmp_path / "more.toml")
+    assert more.name == "more" and more.goal == (6.0, 1.0)
+    assert [tuple(b[:2]) for b in more.boxes] == [(2.0, 2.0), (2.0, -2.0)]
+
+
+def test_extending_a_missing_world_or_in_a_cycle_is_reported(tmp_path: Path) -> None:
+    (tmp_path / "w.toml").write_text('extends = "nowhere"\n[robot]\nx = 0.0\ny = 0.0\n')
+    with pytest.raises(InvalidWorld, match=r"w.toml:1: no world 'nowhere' to extend"):
+        load_world(tmp_path / "w.toml")
+    (tmp_path / "a.toml").write_text('extends = "b"\n[robot]\nx = 0.0\ny = 0.0\n')
+    (tmp_path / "b.toml").write_text('extends = "a"\n')
+    with pytest.raises(InvalidWorld, match=r"cycle"):
+        load_world(tmp_path / "a.toml")
