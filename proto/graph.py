@@ -74,7 +74,9 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.STEP,
             keys.LOCKSTEP,
         ),
-        reads=(keys.CMD_VEL, keys.GOTO),
+        # Commands from the controller, or from the collision monitor where the stack has
+        # one (`[sim] command_from`).
+        reads=(keys.CMD_VEL, keys.MONITOR_CMD_VEL, keys.GOTO),
     ),
     NodeSpec(
         "mapper",
@@ -103,6 +105,16 @@ NODES: Final[tuple[NodeSpec, ...]] = (
         publishes=(keys.CMD_VEL, keys.CONTROLLER_STATUS),
         reads=(keys.POSE, keys.PATH, keys.GOAL_STATUS, keys.COSTMAP, keys.GOAL, keys.WALKER),
         lockstep_timeout_s=10.0,  # a restart fits
+    ),
+    NodeSpec(
+        "monitor",
+        "collision monitor: the controller's commands gated by the raw scan",
+        publishes=(keys.MONITOR_CMD_VEL,),
+        reads=(keys.SCAN, keys.WALKER, keys.CMD_VEL),
+        # A participant like the others: it takes the controller's command of period k in at
+        # step k+1, so in lockstep a command reaches the walker one period later than the
+        # controller sent it (in real time it is gated as it arrives).
+        lockstep_timeout_s=10.0,
     ),
     NodeSpec("recorder", "every sample under footpath/** -> MCAP", reads_everything=True),
     NodeSpec(

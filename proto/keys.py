@@ -137,6 +137,8 @@ PLAN = Service("planner", "plan", PlanRequest, PlanReply)
 # Controller
 CMD_VEL = Topic("controller", "cmd_vel", VelocityCommand, publishers=("controller",))
 CONTROLLER_STATUS = Topic("controller", "status", ControllerStatus)
+# Collision monitor: the controller's commands, gated by the raw scan (what the walker obeys)
+MONITOR_CMD_VEL = Topic("monitor", "cmd_vel", VelocityCommand, publishers=("monitor",))
 # Navigation requests from users (CLI, mission runner)
 GOAL = Topic("nav", "goal", PositionGoal, latched=True, publishers=("cli", "planner"))
 # Straight-line walk executed by the simulator: it moves the robot, so it is guarded as goals are.
@@ -163,6 +165,7 @@ TOPICS: Final[tuple[Topic, ...]] = (
     GOAL_STATUS,
     CMD_VEL,
     CONTROLLER_STATUS,
+    MONITOR_CMD_VEL,
     GOAL,
     GOTO,
 )

@@ -27,6 +27,7 @@ def main() -> int:
     from services.mapper import circles, voxels  # noqa: PLC0415
     from services.mapper.occupancy import LogOddsGrid  # noqa: PLC0415
     from services.mapper.products import SafetySettings, build_circles, build_costs  # noqa: PLC0415
+    from services.monitor import core as monitor  # noqa: PLC0415
     from services.planner import compiled  # noqa: PLC0415
     from services.planner.astar import AStarGrid, AStarOptions  # noqa: PLC0415
     from services.planner.errors import PlanningError  # noqa: PLC0415
@@ -53,6 +54,7 @@ def main() -> int:
     live.restore(live.occupancy())
     voxels.warm_up()
     sim.depth()
+    monitor.warm_up()
 
     # Grid search: graded costs (A*), uniform costs (JPS+), landmarks, the thesis variant.
     h, w = costs.shape

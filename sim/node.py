@@ -15,8 +15,10 @@ touchdown is a `FOOTSTEP` (and one log line at debug level), the gait, capture p
 distance and swing sole are `WALKER` at `walker_rate_hz` (and `capture_x`, `capture_y`,
 `stop_distance_m` in diagnostics at 1 Hz of wall time), and the watchdog's capture stop is a
 log line with its prediction. Listens to `CMD_VEL` (body-frame velocities; the
-watchdog stops the robot 0.5 s of simulated time after the last one) and `GOTO` (a
-straight-line walk by the built-in walker; a non-zero `CMD_VEL` cancels it).
+watchdog stops the robot 0.5 s of simulated time after the last one), or with
+`command_from = "monitor"` to `MONITOR_CMD_VEL` (the same commands, gated by the collision
+monitor: the stack runs it so), and `GOTO` (a straight-line walk by the built-in walker; a
+non-zero command cancels it).
 
 Modes: `realtime` paces simulated time to the wall clock; `speed` runs `speed_factor` times
 faster (a huge factor = as fast as the machine allows); `lockstep` advances one control period
@@ -106,6 +108,9 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     lockstep_resend_s: Pos = 0.25
     goto_speed_mps: Pos = 0.5
     goto_turn_rate_radps: Pos = 0.6
+    # Whose velocity commands move the robot: the controller's own, or the collision
+    # monitor's gated copies of them (the stack file's choice, where it runs the monitor).
+    command_from: Literal["controller", "monitor"] = "controller"
 
 
 def _period_ns(rate_hz: float, name: str, base_ns: int) -> int:
@@ -171,7 +176,8 @@ class SimNode:
         self.commands = 0
         self.barrier: Barrier | None = None
         self._cmds: dict[int, VelocityCommand] = {}  # lockstep: recent commands by seq
-        self._cmd_key = keys.CMD_VEL.key(node.robot)
+        cmd_topic = keys.MONITOR_CMD_VEL if cfg.command_from == "monitor" else keys.CMD_VEL
+        self._cmd_key = cmd_topic.key(node.robot)
         self._prerun_cmd = NONE_YET  # lockstep: the last command released by the join
         self._foreign_cmd_logged = False
         if cfg.mode == "lockstep":
@@ -185,7 +191,7 @@ class SimNode:
         self._footsteps_seen = 0
         self._watchdog_stop_seen: object = None
         node.subscribe(
-            keys.CMD_VEL, self._on_cmd, mode="queue" if self.barrier is not None else "latest"
+            cmd_topic, self._on_cmd, mode="queue" if self.barrier is not None else "latest"
         )
         node.subscribe(keys.GOTO, self._on_goto, mode="queue")
         node.values.update(

@@ -5,7 +5,8 @@
 #
 # OUT_DIR/ca.pem + ca-key.pem   the footpath CA (the only CA routers and clients trust)
 # OUT_DIR/<role>.pem + -key.pem one certificate per role, CN = role, signed by the CA:
-#                               router sim mapper planner controller cli recorder viz rogue
+#                               router sim mapper planner controller monitor cli recorder viz
+#                               rogue
 # OUT_DIR/other-ca.pem          an unrelated CA, and OUT_DIR/intruder.pem signed by it (CN
 #                               "controller": the right name from the wrong authority)
 #
@@ -18,7 +19,7 @@ set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 OUT="${1:-$HERE/certs}"
-ROLES=(router sim mapper planner controller cli recorder viz rogue)
+ROLES=(router sim mapper planner controller monitor cli recorder viz rogue)
 DAYS=825
 
 command -v openssl >/dev/null || { echo "make_certs.sh: openssl is not installed" >&2; exit 1; }

@@ -1,5 +1,7 @@
 """The collision monitor's node: gates every raw velocity command against the latest scan.
 
+    python -m services.monitor [--config STACK.toml] [--set zones.KEY=value] [--connect EP]
+
 Subscribes the simulator's 2-D scan (turned into `base` points as it arrives, REP 117 ranges
 filtered and counted), the walker's state (its stopping distance now) and the raw body-frame
 commands; publishes, for each raw command, the gated command with the raw command's stamp
@@ -8,18 +10,21 @@ stop while the scan or the walker's state is missing or stale, or the scan is bl
 did is in its `Diagnostics` values (action, scale, time to collision, clearance, counts) and
 logged when the action changes.
 
-The topics come in a `MonitorTopics`, so the same node runs wherever the stack puts the
-monitor (between the controller and the simulator); the graph declares them.
+The topics come in a `MonitorTopics`; the process (`main`) sits between the controller
+(`CMD_VEL`) and the simulator (`MONITOR_CMD_VEL`, which the stack's simulator obeys), as the
+graph declares.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
 import msgspec
 
+from proto import keys
 from proto.keys import Topic
 from proto.messages import Header, LaserScan, VelocityCommand, WalkerState
 from proto.robot import RobotSpec
@@ -33,6 +38,7 @@ from services.monitor.core import (
     warm_up,
 )
 from services.runtime.node import Node
+from services.runtime.service import service_main
 
 log = logging.getLogger("footpath.monitor")
 
@@ -137,3 +143,13 @@ class MonitorNode:
             )
         self._last_action, self._last_reason = c.action, c.reason
         self.node.status_message = c.action + (f": {c.reason}" if c.reason else "")
+
+
+def setup(node: Node, cfg: MonitorNodeConfig) -> None:
+    MonitorNode(
+        node, cfg, MonitorTopics(keys.SCAN, keys.WALKER, keys.CMD_VEL, keys.MONITOR_CMD_VEL)
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return service_main("monitor", MonitorNodeConfig, setup, argv, description=__doc__)

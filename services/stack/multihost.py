@@ -43,6 +43,7 @@ RUN_STACK = REPO_ROOT / "deploy" / "multihost" / "run_stack.sh"
 # Which host runs which service of the stack file (the router of each host is netns.sh's).
 PLACEMENT: tuple[tuple[str, str], ...] = (
     ("sim", "sim"),
+    ("sim", "monitor"),  # the last gate before the motors sits with them
     ("nav", "mapper"),
     ("nav", "planner"),
     ("nav", "controller"),

@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 import zenoh
 
-from proto import codec, keys
+from proto import codec, graph, keys
 from proto.arrays import Array
 from proto.messages import Path as PathMsg
 from proto.messages import PositionGoal, VelocityCommand
@@ -140,7 +140,7 @@ def test_every_topic_is_either_guarded_or_open_to_members() -> None:
             assert publishers == GUARDED[topic], key
         else:
             assert _covered(open_rule, key), f"{key}: add its producer to publish_open_topics"
-    for service in ("sim", "mapper", "planner", "controller", "cli", "recorder", "viz", "mission"):
+    for service in (n.name for n in graph.NODES):
         assert _covered(open_rule, keys.diagnostics(service).key())
         assert _covered(open_rule, keys.alive_key("digit", service))
 

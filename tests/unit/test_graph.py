@@ -149,7 +149,13 @@ def test_footpath_graph_prints_text_json_and_a_picture(tmp_path: Path) -> None:
     assert pose["congestion_control"] == {"realtime": "drop", "speed": "block", "lockstep": "block"}
     assert {n["name"] for n in d["nodes"]} >= {"sim", "mapper", "planner", "controller"}
     assert "lockstep participants (timeout): mapper (20 s)" in cli()
-    assert graph.lockstep_participants() == ("mapper", "planner", "controller", "mission")
+    assert graph.lockstep_participants() == (
+        "mapper",
+        "planner",
+        "controller",
+        "monitor",
+        "mission",
+    )
     assert cli("--dot").startswith("digraph footpath {")
     if shutil.which("dot") is None:
         pytest.skip("Graphviz's dot is not installed (make setup installs it)")
