@@ -2,7 +2,9 @@
 
 `RobotSpec` holds what the robot *is*: its collision footprint, height and mass, the safety
 margin the stack keeps around it, the velocity and acceleration limits its walking accepts,
-where its sensors are mounted and the parts of the stepping walker's collision envelope. Its
+where its sensors are mounted, the parts of the stepping walker's collision envelope and its
+stepping limits (how far and how wide a step may reach, how much it may turn, how high a swing
+foot rises and what it may step over: the walker and the footstep planner read the same). Its
 defaults are Agility Digit's figures. Every process reads it from the `[robot]` table of the
 stack file (`services.runtime.config.load_robot`) and derives its own settings from it: the
 simulator's collision body, mass, sensor sites and command limits, the mapper's safety
@@ -84,6 +86,33 @@ class Envelope(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=
         _check_positive("envelope", **msgspec.structs.asdict(self))
 
 
+class Stepping(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """The stepping limits: what a single step may do, shared by the walker and the footstep
+    planner. Offsets are the new sole's centre in the stance sole's frame (x along its yaw)."""
+
+    step_period_s: float = 0.4  # single-support duration of one step
+    step_width_m: float = 0.28  # nominal lateral distance between the soles' centres
+    step_width_min_m: float = 0.14  # the feet never come closer (or cross): wider than a sole
+    step_width_max_m: float = 0.5
+    step_length_max_m: float = 0.45  # forward reach of a step from the stance foot
+    step_length_back_m: float = 0.35  # backward reach
+    turn_per_step_max_rad: float = 0.4  # the swing foot turns at most this much per step
+    swing_apex_m: float = 0.1  # swing-foot height at mid-swing (sole bottom above the floor)
+    # Anything lower may be stepped over (never stepped on); anything this tall or taller is
+    # an obstacle for the soles and the body alike.
+    step_over_height_m: float = 0.1
+    sole_margin_m: float = 0.03  # the least gap kept between a planted sole and any obstacle
+
+    def __post_init__(self) -> None:
+        _check_positive("stepping", **msgspec.structs.asdict(self))
+        if not self.step_width_min_m < self.step_width_m < self.step_width_max_m:
+            raise RobotSpecError(
+                "stepping widths must satisfy step_width_min_m < step_width_m < "
+                f"step_width_max_m, got {self.step_width_min_m}, {self.step_width_m}, "
+                f"{self.step_width_max_m}"
+            )
+
+
 class RobotSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The `[robot]` table: Digit's body, margin, limits and sensor mounts (SI units)."""
 
@@ -103,6 +132,7 @@ class RobotSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     max_yaw_accel_radps2: float = 2.0
     mounts: SensorMounts = msgspec.field(default_factory=SensorMounts)
     envelope: Envelope = msgspec.field(default_factory=Envelope)
+    stepping: Stepping = msgspec.field(default_factory=Stepping)
 
     def __post_init__(self) -> None:
         _check_positive(
@@ -128,6 +158,13 @@ class RobotSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
                 f"robot.safety_margin_m={self.safety_margin_m} is below "
                 f"robot.footprint_radius_m={self.footprint_radius_m}: the margin is measured "
                 "from the robot's centre and must hold the whole body"
+            )
+        # Side by side at the least width, two soles must not overlap.
+        if self.envelope.sole_width_m >= self.stepping.step_width_min_m:
+            raise RobotSpecError(
+                f"robot.envelope.sole_width_m={self.envelope.sole_width_m} is not below "
+                f"robot.stepping.step_width_min_m={self.stepping.step_width_min_m}: the soles "
+                "would overlap"
             )
         for name in ("lidar", "cloud", "depth"):
             m: Mount = getattr(self.mounts, name)

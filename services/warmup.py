@@ -28,7 +28,7 @@ def main() -> int:
     from services.mapper.occupancy import LogOddsGrid  # noqa: PLC0415
     from services.mapper.products import SafetySettings, build_circles, build_costs  # noqa: PLC0415
     from services.monitor import core as monitor  # noqa: PLC0415
-    from services.planner import compiled  # noqa: PLC0415
+    from services.planner import compiled, footsteps  # noqa: PLC0415
     from services.planner.astar import AStarGrid, AStarOptions  # noqa: PLC0415
     from services.planner.errors import PlanningError  # noqa: PLC0415
     from services.planner.plan import plan_circles  # noqa: PLC0415
@@ -78,6 +78,7 @@ def main() -> int:
             index, (2.0, 2.0), (10.5, 7.0), SamplingOptions(time_limit_s=0.2, max_iterations=500)
         )
     compiled.warm_up()  # every compiled sampling planner's kernels
+    footsteps.warm_up()  # the footstep checks and the lattice search
     print(f"warm-up: JIT kernels compiled and cached in {time.perf_counter() - t0:.1f} s")
     return 0
 

@@ -37,7 +37,8 @@ The model, as published:
   `stop_prediction` rolls the step-to-step map forward under a zero command and gives where
   it comes to rest and the farthest the CoM gets on the way.
 
-Gait: single-support steps of `step_period_s` with instantaneous double support; gait
+Gait: single-support steps of `step_period_s` (the robot's stepping limits,
+`RobotSpec.stepping`, like every step limit here) with instantaneous double support; gait
 initiation from standing shifts the centre of pressure onto the first swing foot (heel, when
 walking forward) until the CoM is on the sway orbit, then lifts it. The swing foot follows a
 raised-cosine arc to its (continuously re-planned) landing point with an apex of
@@ -65,23 +66,16 @@ NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 
 
 class BipedConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Digit-like gait parameters (SI units); the body's mass, soles and acceleration limits are
-    the robot's (`proto.robot.RobotSpec`, given to `Biped`)."""
+    """Digit-like pendulum and controller parameters (SI units); the body's mass, soles,
+    acceleration limits and stepping limits (step period, lengths, widths, turn per step, swing
+    apex: `RobotSpec.stepping`) are the robot's (`proto.robot.RobotSpec`, given to `Biped`)."""
 
     com_height_m: Pos = 0.95  # pelvis / CoM height H, constant
     gravity_mps2: Pos = 9.81
-    step_period_s: Pos = 0.4  # single-support duration T
-    step_width_m: Pos = 0.28  # nominal lateral distance between the feet's centres
-    step_width_min_m: Pos = 0.14  # the feet never come closer (or cross): wider than a sole
-    step_width_max_m: Pos = 0.5
-    step_length_max_m: Pos = 0.45  # forward reach of a step from the stance foot
-    step_length_back_m: Pos = 0.35  # backward reach
-    turn_per_step_max_rad: Pos = 0.4  # the swing foot turns at most this much per step
     # Turning at speed needs the feet placed outwards to lean into the turn, which the step
     # widths bound: the yaw rate is held to |v| |wz| <= this (a centripetal acceleration).
     turn_accel_max_mps2: Pos = 0.35
     side_speed_max_mps: Pos = 0.25  # side-stepping: the narrow step stays above the min width
-    swing_apex_m: NonNeg = 0.1  # swing-foot height at mid-swing
     stand_gain_per_s: Pos = 4.0  # capture-point regulator while standing
     stand_margin_m: NonNeg = 0.01  # captured only with the capture point this far inside
     capture_margin_m: NonNeg = 0.015  # a foot lands at least this far outside the capture point
@@ -136,11 +130,12 @@ class Biped:
     ) -> None:
         c = self.config = config
         self.robot = robot
+        period = robot.stepping.step_period_s
         self.dt = dt_s
-        self.n_step = round(c.step_period_s / dt_s)
-        if self.n_step < 2 or abs(self.n_step * dt_s - c.step_period_s) > 1e-9:
+        self.n_step = round(period / dt_s)
+        if self.n_step < 2 or abs(self.n_step * dt_s - period) > 1e-9:
             raise ValueError(
-                f"step_period_s={c.step_period_s} must be a whole number (>= 2) of {dt_s} s ticks"
+                f"step_period_s={period} must be a whole number (>= 2) of {dt_s} s ticks"
             )
         self.T = self.n_step * dt_s
         self.H = c.com_height_m
@@ -168,7 +163,6 @@ class Biped:
     # ------------------------------------------------------------------ state
     def place(self, x: float, y: float, yaw: float) -> None:
         """Standing at rest at (x, y, yaw), feet side by side at the nominal width."""
-        c = self.config
         self.cx, self.cy = float(x), float(y)
         self.vx = self.vy = 0.0
         self.yaw = float(yaw)
@@ -176,7 +170,7 @@ class Biped:
         self.sp = (0.0, 0.0, 0.0)  # ramped body-frame setpoint (vx, vy, wz)
         self.mode: Mode = "standing"
         s, co = math.sin(yaw), math.cos(yaw)
-        h = c.step_width_m / 2
+        h = self.robot.stepping.step_width_m / 2
         self.feet: dict[Side, FootPose] = {
             "left": FootPose(x - s * h, y + co * h, 0.0, yaw),
             "right": FootPose(x + s * h, y - co * h, 0.0, yaw),
@@ -227,9 +221,8 @@ class Biped:
     ) -> tuple[float, float]:
         """L_des (map frame, per axis: the momentum that drives x and y) at the end of a step
         on `next_stance`, for the periodic gait of body-frame speed (vx, vy) heading `yaw`."""
-        c = self.config
         lx = self.mHw * (vx * self.T / 2) * self._coth_half
-        sway = self.mHw * (c.step_width_m / 2) * self._tanh_half
+        sway = self.mHw * (self.robot.stepping.step_width_m / 2) * self._tanh_half
         # At the end of a left stance the CoM swings right (towards the next, right, foot).
         ly = self.mHw * (vy * self.T / 2) * self._coth_half + (
             -sway if next_stance == "left" else sway
@@ -253,7 +246,7 @@ class Biped:
         """One-step-ahead placement of the `swing` foot for a stance contact at (px, py), the
         CoM at (cx, cy) moving at (vx, vy), `remaining_s` before touchdown, landing at heading
         `yaw_td`, for the body-frame `setpoint` (vx, vy) of the next step."""
-        c = self.config
+        c, st = self.config, self.robot.stepping
         w = self.w
         ch, sh = math.cosh(w * remaining_s), math.sinh(w * remaining_s)
         # Predicted state at the end of this step (L = m H v for a point mass).
@@ -269,7 +262,7 @@ class Biped:
         # Reach and width limits in the landing heading's frame (the feet never cross).
         co, s = math.cos(yaw_td), math.sin(yaw_td)
         dx, dy = fx - px, fy - py
-        fwd = _clip(co * dx + s * dy, -c.step_length_back_m, c.step_length_max_m)
+        fwd = _clip(co * dx + s * dy, -st.step_length_back_m, st.step_length_max_m)
         lat = -s * dx + co * dy
         # Sideways the next foot cannot cross over to catch the CoM, so the placement keeps
         # the gait capturable one step ahead (a viability window, before the deadbeat aim):
@@ -279,13 +272,13 @@ class Biped:
         xi_x, xi_y = xe + Lx / self.mHw, ye + Ly / self.mHw  # xi - p = x_c + v / w
         lat_xi = -s * xi_x + co * xi_y
         m = c.capture_margin_m
-        reach = max(c.step_width_max_m - m, 0.0) / self._expT
+        reach = max(st.step_width_max_m - m, 0.0) / self._expT
         if swing == "left":
             lat = _clip(lat, lat_xi + m, lat_xi + max(reach, m))
-            lat = _clip(lat, c.step_width_min_m, c.step_width_max_m)
+            lat = _clip(lat, st.step_width_min_m, st.step_width_max_m)
         else:
             lat = _clip(lat, lat_xi - max(reach, m), lat_xi - m)
-            lat = _clip(lat, -c.step_width_max_m, -c.step_width_min_m)
+            lat = _clip(lat, -st.step_width_max_m, -st.step_width_min_m)
         return FootPose(px + co * fwd - s * lat, py + s * fwd + co * lat, 0.0, yaw_td)
 
     def support_box(self) -> tuple[float, float, float, float, float]:
@@ -322,7 +315,8 @@ class Biped:
             dv, dw = r.max_accel_mps2 * dt, r.max_yaw_accel_radps2 * dt
             sx, sy, sw = self.sp
             speed = math.hypot(sx, sy)
-            wz_cap = min(c.turn_per_step_max_rad / self.T, c.turn_accel_max_mps2 / max(speed, 1e-9))
+            turn = r.stepping.turn_per_step_max_rad
+            wz_cap = min(turn / self.T, c.turn_accel_max_mps2 / max(speed, 1e-9))
             tw = _clip(cmd[2], -wz_cap, wz_cap)
             self.sp = (
                 sx + _clip(cmd[0] - sx, -dv, dv),
@@ -438,7 +432,7 @@ class Biped:
         phi = self.k / self.n_step
         a, b = self._liftoff, self.target
         s = (1 - math.cos(math.pi * phi)) / 2
-        z = self.config.swing_apex_m * (1 - math.cos(2 * math.pi * phi)) / 2
+        z = self.robot.stepping.swing_apex_m * (1 - math.cos(2 * math.pi * phi)) / 2
         dyaw = _wrap(b.yaw - a.yaw)
         return FootPose(a.x + (b.x - a.x) * s, a.y + (b.y - a.y) * s, z, a.yaw + dyaw * s)
 

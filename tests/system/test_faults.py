@@ -247,7 +247,7 @@ def test_with_the_controller_killed_the_watchdog_stops_the_robot(tmp_path: Path)
     braking_s = (
         speed0 / cfg.robot.max_accel_mps2
         if cfg.walker == "cylinder"
-        else 3 * cfg.gait.step_period_s
+        else 3 * cfg.robot.stepping.step_period_s
     )
     allowed_s = 0.5 + braking_s + 0.15
     print(

@@ -151,7 +151,9 @@ def test_mission_over_three_hosts_stops_on_a_cut_cable_and_resumes(tmp_path: Pat
     # finishes its step and takes the steps its capture point needs (up to two more).
     cfg = SimConfig()
     braking_s = (
-        v0 / cfg.robot.max_accel_mps2 if cfg.walker == "cylinder" else 3 * cfg.gait.step_period_s
+        v0 / cfg.robot.max_accel_mps2
+        if cfg.walker == "cylinder"
+        else 3 * cfg.robot.stepping.step_period_s
     )
     assert braking - t_cut <= WATCHDOG_S + 0.2
     assert at_rest - t_cut <= WATCHDOG_S + braking_s + 0.3

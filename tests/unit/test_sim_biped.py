@@ -8,10 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from proto.robot import DIGIT
+from proto.robot import DIGIT, RobotSpec, Stepping
 from sim.biped import Biped, BipedConfig, Footstep
 
 DT = 0.01
+ST = DIGIT.stepping  # the stepping limits the biped reads from the robot table
 
 
 def walk(b: Biped, cmd: tuple[float, float, float], seconds: float) -> list[Footstep]:
@@ -38,7 +39,7 @@ def test_step_to_step_map_matches_the_pendulums_closed_form() -> None:
     b = Biped(cfg, DT)
     walk(b, (0.4, 0.1, 0.2), 2.0)
     until_touchdown(b, (0.4, 0.1, 0.2))
-    w, T = math.sqrt(cfg.gravity_mps2 / cfg.com_height_m), cfg.step_period_s
+    w, T = math.sqrt(cfg.gravity_mps2 / cfg.com_height_m), ST.step_period_s
     for _ in range(5):
         p = (b.px, b.py)
         c0, v0 = (b.cx, b.cy), (b.vx, b.vy)
@@ -67,7 +68,7 @@ def test_one_step_ahead_placement_reaches_the_desired_momentum_in_one_step() -> 
         ended_on = "left" if fs.side == "right" else "right"
         L = (mHw / b.w * b.vx, mHw / b.w * b.vy)
         lx = mHw * (0.5 * T / 2) / math.tanh(b.w * T / 2)
-        sway = mHw * (cfg.step_width_m / 2) * math.tanh(b.w * T / 2)
+        sway = mHw * (ST.step_width_m / 2) * math.tanh(b.w * T / 2)
         ly = -sway if ended_on == "left" else sway
         assert L[0] == pytest.approx(lx, rel=1e-9)
         assert L[1] == pytest.approx(ly, rel=1e-9)
@@ -76,7 +77,7 @@ def test_one_step_ahead_placement_reaches_the_desired_momentum_in_one_step() -> 
     xs = [s.x for s in steps]
     assert np.diff(xs) == pytest.approx(0.5 * T, abs=1e-9)
     ys = [s.y for s in steps]
-    assert np.abs(np.diff(ys)) == pytest.approx(cfg.step_width_m, abs=1e-9)
+    assert np.abs(np.diff(ys)) == pytest.approx(ST.step_width_m, abs=1e-9)
 
 
 @pytest.mark.parametrize(
@@ -113,11 +114,11 @@ def test_turning_is_tracked_and_limited_per_step() -> None:
     y0, t0 = b.yaw, b.time_s
     steps = walk(b, (0.3, 0.0, 3.0), 2.0)
     rate = math.remainder(b.yaw - y0, 2 * math.pi) / (b.time_s - t0)
-    assert rate == pytest.approx(cfg.turn_per_step_max_rad / cfg.step_period_s, rel=1e-6)
+    assert rate == pytest.approx(ST.turn_per_step_max_rad / ST.step_period_s, rel=1e-6)
     turns = [
         abs(math.remainder(b_.yaw - a.yaw, 2 * math.pi)) for a, b_ in itertools.pairwise(steps)
     ]
-    assert max(turns) <= cfg.turn_per_step_max_rad + 1e-9
+    assert max(turns) <= ST.turn_per_step_max_rad + 1e-9
 
 
 @pytest.mark.parametrize("seed", [4, 8, 9])
@@ -148,12 +149,12 @@ def test_the_feet_never_cross_and_the_walker_never_falls(seed: int) -> None:
             dx, dy = fs.x - other.x, fs.y - other.y
             fwd, lat = c * dx + s * dy, -s * dx + c * dy
             if fs.side == "left":
-                assert lat >= cfg.step_width_min_m - 1e-9
+                assert lat >= ST.step_width_min_m - 1e-9
             else:
-                assert lat <= -cfg.step_width_min_m + 1e-9
-            assert -cfg.step_length_back_m - 1e-9 <= fwd <= cfg.step_length_max_m + 1e-9
+                assert lat <= -ST.step_width_min_m + 1e-9
+            assert -ST.step_length_back_m - 1e-9 <= fwd <= ST.step_length_max_m + 1e-9
             turn = abs(math.remainder(fs.yaw - other.yaw, 2 * math.pi))
-            assert turn <= cfg.turn_per_step_max_rad + 1e-6
+            assert turn <= ST.turn_per_step_max_rad + 1e-6
     assert n > 100
     # Never fell: the CoM stays within a leg's reach of its contact point (a pendulum that
     # a step cannot capture runs away exponentially).
@@ -228,13 +229,13 @@ def test_gait_sway_is_the_pendulums_own() -> None:
         b.step((0.5, 0.0, 0.0))
         ys.append(b.cy)
     y = np.array(ys) - np.mean(ys)
-    amp = cfg.step_width_m / 2 * (1 - 1 / math.cosh(b.w * b.T / 2))
+    amp = ST.step_width_m / 2 * (1 - 1 / math.cosh(b.w * b.T / 2))
     assert np.ptp(y) / 2 == pytest.approx(amp, rel=0.02)
     spectrum = np.abs(np.fft.rfft(y))
     freqs = np.fft.rfftfreq(len(y), d=DT)
-    assert freqs[np.argmax(spectrum)] == pytest.approx(1 / (2 * cfg.step_period_s), abs=0.05)
+    assert freqs[np.argmax(spectrum)] == pytest.approx(1 / (2 * ST.step_period_s), abs=0.05)
 
 
 def test_a_step_period_that_is_not_whole_ticks_is_refused() -> None:
     with pytest.raises(ValueError, match="whole number"):
-        Biped(BipedConfig(step_period_s=0.375), DT)
+        Biped(BipedConfig(), DT, robot=RobotSpec(stepping=Stepping(step_period_s=0.375)))

@@ -545,7 +545,7 @@ def test_stepping_robot_bodies_follow_the_biped_model() -> None:
             thigh = sim.data.geom_xpos[sim.model.geom(f"{side}_thigh").id]
             shin = sim.data.geom_xpos[sim.model.geom(f"{side}_shin").id]
             assert thigh[2] > shin[2] > 0.0
-    assert apex == pytest.approx(cfg.gait.swing_apex_m, abs=0.002)
+    assert apex == pytest.approx(cfg.robot.stepping.swing_apex_m, abs=0.002)
     assert len(sim.footsteps) >= 5
     assert {f.side for f in sim.footsteps} == {"left", "right"}
 
