@@ -247,7 +247,13 @@ class CircleSet(Message, frozen=True, kw_only=True):
 
 
 PathStatus = Literal[
-    "ok", "no_path", "start_in_collision", "goal_in_collision", "timeout", "invalid_request"
+    "ok",
+    "no_path",
+    "start_in_collision",
+    "goal_in_collision",
+    "timeout",
+    "invalid_request",
+    "no_footholds",  # the footstep planner found no admissible soles to the goal
 ]
 
 

@@ -69,9 +69,8 @@ Two planners:
     and dead ends, with no bound on suboptimality.
 
 Failures are the planner's typed errors (`services.planner.errors`): `NoFootholds` (`reason`
-"no_footholds"; its `status` is `no_path` while `Path.status` has no such value) when no
-footstep sequence exists (the goal on an obstacle, enclosed, or the lattice exhausted),
-`StartSoleNotAdmissible` when a start sole itself fails the check, `Timeout` when the
+and `status` "no_footholds") when no footstep sequence exists (the goal on an obstacle,
+enclosed, or the lattice exhausted), `StartSoleNotAdmissible` when a start sole itself fails the check, `Timeout` when the
 expansion budget runs out first.
 
 Output: `FootstepPlan.steps`, a structured array (`STEP_DTYPE`): side (0 left, 1 right), x, y
@@ -119,9 +118,9 @@ DT_SLACK_M: Final = 1e-5  # above the distance transforms' float32 rounding near
 
 class NoFootholds(PlanningError):  # noqa: N818 (typed failures, named as docs/design.md names them)
     """No sequence of admissible footsteps reaches the goal (on an obstacle, enclosed, or no
-    footholds on the way). `status` stays a `Path.status` value; `reason` names the failure."""
+    footholds on the way)."""
 
-    status: ClassVar[PathStatus] = "no_path"
+    status: ClassVar[PathStatus] = "no_footholds"
     reason: ClassVar[str] = "no_footholds"
 
 

@@ -459,7 +459,8 @@ def test_a_goal_on_an_obstacle_or_enclosed_has_no_footholds() -> None:
     left, right = stance_at(0.6, 1.5, 0.0)
     with pytest.raises(NoFootholds, match="on an obstacle") as err:
         search_lattice(fm, left, right, (4.2, 1.5, None))
-    assert err.value.reason == "no_footholds" and isinstance(err.value, PlanningError)
+    assert err.value.reason == err.value.status == "no_footholds"
+    assert isinstance(err.value, PlanningError)
     pen = corridor(6.0, 3.0)
     pen[15:45, 80] = pen[15:45, 110] = pen[15, 80:111] = pen[45, 80:111] = 0.5  # a closed pen
     with pytest.raises(NoFootholds, match="enclosed"):
