@@ -94,8 +94,15 @@ NODES: Final[tuple[NodeSpec, ...]] = (
     NodeSpec(
         "planner",
         "A* on the cost grid, OMPL planners among the circles, replanning",
-        publishes=(keys.PATH, keys.GOAL_STATUS),
-        reads=(keys.POSE, keys.COSTMAP, keys.CIRCLES, keys.GOAL, keys.CONTROLLER_STATUS),
+        publishes=(keys.PATH, keys.GOAL_STATUS, keys.FOOTSTEP_PLAN),
+        reads=(
+            keys.POSE,
+            keys.COSTMAP,
+            keys.CIRCLES,
+            keys.HEIGHT,
+            keys.GOAL,
+            keys.CONTROLLER_STATUS,
+        ),
         serves=(keys.PLAN,),
         lockstep_timeout_s=20.0,  # as the mapper's: a restart (compiled planners load) fits
     ),
@@ -127,6 +134,7 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.HEIGHT,
             keys.PATH,
             keys.GOAL_STATUS,
+            keys.FOOTSTEP_PLAN,
             keys.GOAL,
             keys.POSE,
             keys.SCAN,

@@ -27,6 +27,7 @@ from proto.messages import (
     CostGrid,
     Diagnostics,
     Footstep,
+    FootstepPlan,
     GoalStatus,
     HeightGrid,
     LaserScan,
@@ -134,6 +135,8 @@ PATH = Topic("planner", "path", Path, latched=True, publishers=("cli", "planner"
 # being followed. Latched, so a late reader learns how its goal was answered.
 GOAL_STATUS = Topic("planner", "goal_status", GoalStatus, latched=True, publishers=("planner",))
 PLAN = Service("planner", "plan", PlanRequest, PlanReply)
+# The soles planned along the path (latched beside it): a walker may one day be driven by them.
+FOOTSTEP_PLAN = Topic("planner", "footsteps", FootstepPlan, latched=True, publishers=("planner",))
 # Controller
 CMD_VEL = Topic("controller", "cmd_vel", VelocityCommand, publishers=("controller",))
 CONTROLLER_STATUS = Topic("controller", "status", ControllerStatus)
@@ -163,6 +166,7 @@ TOPICS: Final[tuple[Topic, ...]] = (
     HEIGHT,
     PATH,
     GOAL_STATUS,
+    FOOTSTEP_PLAN,
     CMD_VEL,
     CONTROLLER_STATUS,
     MONITOR_CMD_VEL,

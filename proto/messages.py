@@ -419,6 +419,25 @@ class Footstep(Message, frozen=True, kw_only=True):
     width_m: Positive = 0.1
 
 
+class FootstepPlan(Message, frozen=True, kw_only=True):
+    """The footsteps planned along the path being followed (map frame), or why none could be
+    (`status`, `message`): each sole's side (uint8 (N,): 0 left, 1 right), centre and heading
+    (`poses`, float64 (N, 3): x, y in m, yaw in rad) and planned touchdown (`times_s`, float64
+    (N,): s after the plan's start), in walking order."""
+
+    header: Header = msgspec.field(default_factory=Header)
+    goal_id: str = ""
+    status: PathStatus = "ok"
+    message: str = ""
+    sides: Array
+    poses: Array
+    times_s: Array
+    method: str = ""  # how it was found: follow, lattice or follow+lattice
+    planning_time_ms: NonNegative = 0.0
+    length_m: Positive = 0.2  # sole size along its heading
+    width_m: Positive = 0.1
+
+
 class PersonPose(Message, frozen=True, kw_only=True):
     """One person of the world: where their body stands (map frame)."""
 

@@ -18,6 +18,12 @@
   the node replans only when it has become unsafe (and every `replan_period_s` if set). A
   blocked goal is retried on every update of its map and every `BLOCKED_RETRY_S`; the no-plan
   and the `blocked` status go out once, when it becomes blocked.
+- Along every plan it publishes (with `footsteps` on and a height grid in, keys.HEIGHT) the
+  footsteps that walk it (`services.planner.footsteps.follow_path`, every sole checked
+  against the height grid, from a stance at the pose), latched on keys.FOOTSTEP_PLAN: the
+  soles, or the footstep planner's failure (e.g. `no_footholds`) with its message. The
+  height grid's columns not yet seen count as floor, as the live cost grid's unknown cells
+  count as free.
 - A controller status `blocked` for the current goal triggers a replan; `reached` ends it.
 - keys.PLAN answers `PlanRequest`s on the latest maps without touching the current goal.
 """
@@ -38,14 +44,19 @@ from proto.messages import (
     ControllerStatus,
     CostGrid,
     GoalStatus,
+    HeightGrid,
     Odometry,
     Path,
     PlanReply,
     PlanRequest,
     PositionGoal,
 )
+from proto.messages import FootstepPlan as FootstepPlanMsg
+from proto.robot import RobotSpec
 from services.planner.astar import AStarGrid, AStarOptions
 from services.planner.errors import InvalidRequest, PlanningError
+from services.planner.footsteps import FootMap, follow_path, stance_at
+from services.planner.footsteps import warm_up as footsteps_warm_up
 from services.planner.plan import (
     GRID_PLANNERS,
     GridFrame,
@@ -89,6 +100,8 @@ class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     # map update and every `BLOCKED_RETRY_S`, since what blocks the way may move on (a person
     # in a corridor), as Nav2's navigator waits and retries before it aborts. 0 = fail at once.
     blocked_patience_s: float = 10.0
+    footsteps: bool = True  # plan the footsteps along every path (needs keys.HEIGHT)
+    robot: RobotSpec = msgspec.field(default_factory=RobotSpec)  # soles and step limits
 
 
 BLOCKED_RETRY_S = 0.5  # s of stack time between attempts on a blocked goal (a live map's rate)
@@ -258,6 +271,14 @@ class PlannerNode:
         self._blocked_since_ns: int | None = None  # stack time the followed goal got blocked
         self.pub = node.publisher(keys.PATH)
         self.status_pub = node.publisher(keys.GOAL_STATUS)
+        self.height: HeightGrid | None = None
+        self._footmap: FootMap | None = None  # of `height`, built when first needed
+        if cfg.footsteps:
+            # Load the footstep kernels now: compiling them on the first path (without numba's
+            # cache) would hold that answer back for tens of seconds.
+            footsteps_warm_up()
+            self.steps_pub = node.publisher(keys.FOOTSTEP_PLAN)
+            node.subscribe(keys.HEIGHT, self.on_height, mode="latest", fetch_latest=True)
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.CIRCLES, self.on_circles, mode="latest", fetch_latest=True)
@@ -300,6 +321,12 @@ class PlannerNode:
             return
         self.maps.set_costmap(msg)
         self._map_updated(grid=True)
+
+    def on_height(self, msg: HeightGrid, key: str) -> None:
+        if not usable_grid(msg):
+            self._refuse(key, f"height grid of shape {msg.data.shape}, dtype {msg.data.dtype}")
+            return
+        self.height, self._footmap = msg, None
 
     def on_circles(self, msg: CircleSet, key: str) -> None:
         if not usable_circles(msg):
@@ -420,6 +447,8 @@ class PlannerNode:
         if not refused:
             self.pub.put(msg)
         self.status_pub.put(_goal_status(msg, refused, blocked))
+        if msg.status == "ok":
+            self.plan_footsteps(msg)
         log.info(
             "goal %r: %s by %s (%s): %d waypoints, %.2f m, %.1f ms",
             goal.goal_id,
@@ -430,6 +459,50 @@ class PlannerNode:
             msg.length_m,
             msg.planning_time_ms,
         )
+
+    def plan_footsteps(self, path: Path) -> None:
+        """Footsteps along `path` from a stance at the latest pose, published (or the failure)."""
+        if not self.cfg.footsteps or self.height is None or self.pose is None:
+            return
+        h = self.height
+        env = self.cfg.robot.envelope
+        try:
+            if self._footmap is None:
+                self._footmap = FootMap(
+                    h.heights_m(), h.resolution_m, (h.origin.x, h.origin.y), robot=self.cfg.robot
+                )
+            left, right = stance_at(self.pose.x, self.pose.y, self.pose.yaw, self.cfg.robot)
+            wp = path.waypoints.to_numpy((None, 2))
+            plan = follow_path(self._footmap, wp, left, right)
+            steps = plan.steps
+            msg = FootstepPlanMsg(
+                goal_id=path.goal_id,
+                sides=Array.from_numpy(np.ascontiguousarray(steps["side"]), dtype="|u1"),
+                poses=Array.from_numpy(
+                    np.stack([steps["x"], steps["y"], steps["yaw"]], axis=1), dtype="<f8"
+                ),
+                times_s=Array.from_numpy(np.ascontiguousarray(steps["time_s"]), dtype="<f8"),
+                method=plan.method,
+                planning_time_ms=plan.planning_time_ms,
+                length_m=env.sole_length_m,
+                width_m=env.sole_width_m,
+            )
+        except PlanningError as exc:
+            log.warning("goal %r: no footsteps along its path: %s", path.goal_id, exc)
+            empty = np.zeros((0, 3))
+            msg = FootstepPlanMsg(
+                goal_id=path.goal_id,
+                status=exc.status,
+                message=str(exc),
+                sides=Array.from_numpy(np.zeros(0, np.uint8), dtype="|u1"),
+                poses=Array.from_numpy(empty, dtype="<f8"),
+                times_s=Array.from_numpy(np.zeros(0), dtype="<f8"),
+                length_m=env.sole_length_m,
+                width_m=env.sole_width_m,
+            )
+        self.node.values["footsteps"] = float(msg.sides.shape[0])
+        self.node.values["footstep_planning_ms"] = msg.planning_time_ms
+        self.steps_pub.put(msg)
 
 
 def setup(node: Node, cfg: PlannerConfig) -> None:

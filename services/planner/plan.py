@@ -23,7 +23,14 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from proto.messages import LETHAL_OBSTACLE, MAX_GRADED_COST, NO_INFORMATION, CircleSet, CostGrid
+from proto.messages import (
+    LETHAL_OBSTACLE,
+    MAX_GRADED_COST,
+    NO_INFORMATION,
+    CircleSet,
+    CostGrid,
+    HeightGrid,
+)
 from services.planner.astar import AStarGrid, AStarOptions
 from services.planner.errors import InvalidRequest
 from services.planner.sampling import (
@@ -222,8 +229,9 @@ def escape_point(
 MAX_GRID_CELLS = 100_000_000  # 10 km x 10 km at 1 m, or 500 m x 500 m at 5 cm
 
 
-def usable_grid(msg: CostGrid) -> bool:
-    """A cost grid the planner can use: 2-D uint8 with at least one cell, not absurdly large."""
+def usable_grid(msg: CostGrid | HeightGrid) -> bool:
+    """A cost (or height) grid the planner can use: 2-D uint8 with at least one cell, not
+    absurdly large."""
     shape = msg.data.shape
     return (
         msg.data.dtype == "|u1"

@@ -14,6 +14,8 @@ Entity paths (robot `digit`):
     /digit/map/circles_margin       Ellipses2D (radius + safety margin: the strict-safety edge)
     /digit/plan/path                LineStrips2D of the planned path
     /digit/plan/waypoints           Points2D of its waypoints
+    /digit/plan/footsteps           LineStrips2D: the soles planned along the path (thin, left
+                                    blue, right orange), beside the executed ones
     /digit/goal                     Points2D + Ellipses2D (position tolerance)
     /digit/robot/pose               Points2D + Arrows2D (heading)
     /digit/robot/footprint          Ellipses2D (body collision radius)
@@ -77,6 +79,7 @@ from proto.messages import (
     ControllerStatus,
     CostGrid,
     Footstep,
+    FootstepPlan,
     LaserScan,
     Message,
     OccupancyGrid,
@@ -173,6 +176,10 @@ class EntityPaths:
     @property
     def waypoints(self) -> str:
         return f"{self.root}/plan/waypoints"
+
+    @property
+    def planned_footsteps(self) -> str:
+        return f"{self.root}/plan/footsteps"
 
     @property
     def goal(self) -> str:
@@ -593,6 +600,7 @@ class RerunMapper:
             (keys.GOTO_STATUS.producer, keys.GOTO_STATUS.name): self._status,
             (keys.CONTACT.producer, keys.CONTACT.name): self._contact,
             (keys.FOOTSTEP.producer, keys.FOOTSTEP.name): self._footstep,
+            (keys.FOOTSTEP_PLAN.producer, keys.FOOTSTEP_PLAN.name): self._footstep_plan,
             (keys.WALKER.producer, keys.WALKER.name): self._walker,
             (keys.PEOPLE.producer, keys.PEOPLE.name): self._people,
         }
@@ -902,6 +910,22 @@ class RerunMapper:
                 [_closed_sole(msg.x, msg.y, msg.yaw, *self._sole)],
                 colors=[SOLE_COLORS[msg.side]],
                 radii=[0.01],
+            ),
+        )
+        return True
+
+    def _footstep_plan(self, msg: FootstepPlan) -> bool:
+        if msg.status != "ok" or msg.sides.shape[0] == 0:
+            self._log(self.paths.planned_footsteps, rr.Clear(recursive=False))
+            return True
+        sides = msg.sides.to_numpy((None,))
+        poses = msg.poses.to_numpy((None, 3))
+        self._log(
+            self.paths.planned_footsteps,
+            rr.LineStrips2D(
+                [_closed_sole(x, y, yaw, msg.length_m, msg.width_m) for x, y, yaw in poses],
+                colors=[SOLE_COLORS["left" if s == 0 else "right"] for s in sides],
+                radii=[0.004],
             ),
         )
         return True

@@ -49,6 +49,7 @@ STATE_TOPICS: tuple[Topic, ...] = (
     keys.COSTMAP,
     keys.CIRCLES,
     keys.PATH,
+    keys.FOOTSTEP_PLAN,
     keys.GOAL,
     keys.POSE,
     keys.SCAN,

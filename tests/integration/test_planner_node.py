@@ -15,7 +15,9 @@ from proto.messages import (
     CircleSet,
     ControllerStatus,
     CostGrid,
+    FootstepPlan,
     GoalStatus,
+    HeightGrid,
     Odometry,
     Path,
     PlanReply,
@@ -23,10 +25,12 @@ from proto.messages import (
     Pose2D,
     PositionGoal,
 )
+from proto.robot import DIGIT
 from services.planner.node import BLOCKED_RETRY_S
 from services.planner.sampling import path_clearance
 from services.runtime.config import RuntimeConfig
 from services.runtime.node import Node
+from sim.world import sole_outline
 from tests import support
 
 RES = 0.1  # m per cell, a 10 m x 10 m world
@@ -201,9 +205,49 @@ def test_planner_node_end_to_end(runtime: RuntimeConfig, planner: subprocess.Pop
         t_blocked = time.monotonic()
         assert node.spin(until=lambda: any(a.state == "failed" for a in answers[m:]), timeout_s=30)
         assert time.monotonic() - t_blocked >= PATIENCE_S - 0.1
+        # (the failure's no-plan, on another key, may come a little after its status)
+        assert node.spin(until=lambda: len(paths) >= n + 2, timeout_s=10)
         assert [a.state for a in answers[m:] if a.goal_id == "g3"] == ["blocked", "failed"]
         assert [p.status for p in paths[n:]] == ["goal_in_collision", "goal_in_collision"]
         n = len(paths)
         circles.put(_circles([(9.5, 9.5, 0.1)]))
         node.spin(timeout_s=2 * BLOCKED_RETRY_S + 0.5)
         assert len(paths) == n
+
+
+def test_the_planner_publishes_footsteps_along_its_path_stepping_over_a_cable(
+    runtime: RuntimeConfig, planner: subprocess.Popen[bytes]
+) -> None:
+    plans: list[FootstepPlan] = []
+    cable_x = (2.0, 2.1)  # a 5 cm high cable across the whole floor, 10 cm deep
+    heights = np.zeros((100, 100))
+    heights[:58, 50] = 2.0  # the wall (its lethal cells)
+    heights[:, 20:21] = 0.05
+    with Node("tester", runtime) as node:
+        node.subscribe(keys.FOOTSTEP_PLAN, lambda m, k: plans.append(m), mode="queue")
+        costmap = node.publisher(keys.COSTMAP, latched=True)
+        height = node.publisher(keys.HEIGHT, latched=True)
+        pose = node.publisher(keys.POSE)
+        goals = node.publisher(keys.GOAL)
+        support.wait_for(lambda: _alive(node), 30, "planner liveliness")
+        support.wait_for(
+            lambda: goals.has_subscribers and pose.has_subscribers, 30, "planner subscriptions"
+        )
+        costmap.put(_costmap())  # the cable is steppable: the CoM may cross it
+        height.put(HeightGrid(resolution_m=RES, data=HeightGrid.encode_heights(heights)))
+        pose.put(Odometry(x=1.0, y=1.0, yaw=0.0))
+        goals.put(PositionGoal(goal_id="g1", x=9.0, y=1.0, planner="astar"))
+        assert node.spin(until=lambda: any(p.goal_id == "g1" for p in plans), timeout_s=60)
+    plan = next(p for p in plans if p.goal_id == "g1")
+    assert plan.status == "ok", plan.message
+    sides = plan.sides.to_numpy((None,))
+    poses = plan.poses.to_numpy((None, 3))
+    assert len(sides) > 20 and np.all(sides[1:] != sides[:-1])  # left and right in turn
+    assert np.all(np.diff(plan.times_s.to_numpy((None,))) > 0)
+    assert np.hypot(*(poses[-2:, :2].mean(axis=0) - [9.0, 1.0])) < 0.3  # standing at the goal
+    # Every sole clear of the cable by the sole margin: the soles step over it, never on it.
+    margin = DIGIT.stepping.sole_margin_m
+    for x, y, yaw in poses:
+        xs = sole_outline(x, y, yaw, plan.length_m, plan.width_m)[:, 0]
+        assert xs.max() < cable_x[0] - margin + 1e-9 or xs.min() > cable_x[1] + margin - 1e-9
+    assert poses[0, 0] < cable_x[0] < poses[-1, 0]  # and it did cross

@@ -392,6 +392,44 @@ def test_footsteps_are_sole_outlines_and_the_walker_shows_its_capture_point(
     assert chunk_column(out, "/digit/robot/swing", "Clear:is_recursive") == [[False]]
 
 
+def test_planned_footsteps_are_thin_sole_outlines_cleared_by_a_failed_plan(
+    tmp_path: Path,
+) -> None:
+    from proto.messages import FootstepPlan
+
+    out = tmp_path / "plan_feet.rrd"
+    rec = new_stream(out)
+    m = RerunMapper(rec, "digit")
+    plan = FootstepPlan(
+        header=Header(stamp_ns=5),
+        goal_id="g",
+        sides=Array.from_numpy(np.array([0, 1], np.uint8), dtype="|u1"),
+        poses=Array.from_numpy(np.array([[1.0, 2.14, 0.0], [1.4, 1.86, 0.0]]), dtype="<f8"),
+        times_s=Array.from_numpy(np.array([0.4, 0.8]), dtype="<f8"),
+    )
+    failed = FootstepPlan(
+        header=Header(stamp_ns=6),
+        goal_id="g",
+        status="no_footholds",
+        message="no footholds",
+        sides=Array.from_numpy(np.zeros(0, np.uint8), dtype="|u1"),
+        poses=Array.from_numpy(np.zeros((0, 3)), dtype="<f8"),
+        times_s=Array.from_numpy(np.zeros(0), dtype="<f8"),
+    )
+    assert m.log(keys.FOOTSTEP_PLAN.key(), plan)
+    assert m.log(keys.FOOTSTEP_PLAN.key(), failed)
+    rec.flush()
+    rec.disconnect()
+    (strips,) = chunk_column(out, "/digit/plan/footsteps", "LineStrips2D:strips")
+    assert len(strips) == 2
+    right = np.asarray(strips[1])  # 0.2 x 0.1 m about (1.4, 1.86), yaw 0
+    np.testing.assert_allclose(sorted(set(np.round(right[:, 0], 9))), [1.3, 1.5])
+    np.testing.assert_allclose(sorted(set(np.round(right[:, 1], 9))), [-1.91, -1.81])
+    (colors,) = chunk_column(out, "/digit/plan/footsteps", "LineStrips2D:colors")
+    assert len(set(colors)) == 2  # left and right told apart
+    assert chunk_column(out, "/digit/plan/footsteps", "Clear:is_recursive") == [[False]]
+
+
 @pytest.mark.parametrize("batch_rows", [0, 4])
 def test_wall_clock_stamps_go_on_wall_time_and_never_turn_sim_time_into_dates(
     tmp_path: Path, batch_rows: int
