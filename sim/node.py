@@ -518,7 +518,8 @@ class SimNode:
             node.spin_once(0.01)  # released, so on its way: acknowledged after it was sent
         cmd = self._cmds.get(want)
         if cmd is None:
-            log.warning("lockstep: command %d was released but never came", want)
+            if not node.stopping:  # (a stop may come while a command is on its way)
+                log.warning("lockstep: command %d was released but never came", want)
             return
         if cmd.header.stamp_ns > t:
             # Stamped on a clock that is not the simulator's (sent before it followed it).
