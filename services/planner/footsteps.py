@@ -70,8 +70,8 @@ Two planners:
 
 Failures are the planner's typed errors (`services.planner.errors`): `NoFootholds` (`reason`
 and `status` "no_footholds") when no footstep sequence exists (the goal on an obstacle,
-enclosed, or the lattice exhausted), `StartSoleNotAdmissible` when a start sole itself fails the check, `Timeout` when the
-expansion budget runs out first.
+enclosed, or the lattice exhausted), `StartSoleNotAdmissible` when a start sole itself fails
+the check, `Timeout` when the expansion budget runs out first.
 
 Output: `FootstepPlan.steps`, a structured array (`STEP_DTYPE`): side (0 left, 1 right), x, y
 (m, map frame, sole centre), yaw (rad) and time_s (the touchdown of step i, 1-based, at
