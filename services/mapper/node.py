@@ -6,7 +6,9 @@ simulator's 2-D scans (keys.SCAN), 3-D lidar clouds (keys.CLOUD) and depth-camer
 (keys.DEPTH) into a height-aware voxel grid (`voxels.VoxelGrid`: a beam clears only the voxels
 it passes through, so the 2-D scan no longer erases what lies below its plane) and republishes
 the three products, which are built from the grid's 2-D projection, at most every
-`publish_period_s` (stack clock), only when something changed.
+`publish_period_s` (stack clock), only when something changed. Each message is inserted with
+its header's stamp, the clock of the grid's rule for moving obstacles (people walking through
+leave no trail: `transient_*` settings, see voxels.py).
 
 Every grid publish also publishes the height grid (keys.HEIGHT, latched): per cell the top of
 the highest occupied voxel, 0 where none. A static map file has no heights, so in static mode
@@ -108,6 +110,13 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     voxel_m: float = 0.05  # voxel height
     graze_tol_m: float = 0.03  # rays this far over a top voxel's recorded surface spare it
     min_observed_voxels: int = 1  # fewer observed voxels (and no obstacle): column unknown
+    # Moving obstacles (voxels.py, "Moving obstacles"): a voxel observed free (p <=
+    # transient_free_p) and then hit is transient; it is cleared once no hit has confirmed it
+    # for transient_hold_s (sensor stamps), unless hit for transient_confirm_s without such a
+    # gap (then static). transient_hold_s = 0 turns the rule off.
+    transient_hold_s: float = 1.0
+    transient_confirm_s: float = 10.0
+    transient_free_p: float = 0.45
     use_scan: bool = True
     use_cloud: bool = True
     use_depth: bool = True
@@ -144,6 +153,9 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             graze_tol_m=self.graze_tol_m,
             occupied_threshold=self.occupied_threshold,
             min_observed_voxels=self.min_observed_voxels,
+            transient_hold_s=self.transient_hold_s,
+            transient_confirm_s=self.transient_confirm_s,
+            transient_free_p=self.transient_free_p,
         )
 
     def band_top_m(self) -> float:
@@ -290,6 +302,7 @@ class Mapper:
             (p.x, p.y, p.z, p.roll, p.pitch, p.yaw),
             max_range_m=c.scan_max_range_m,
             no_return_clear_m=c.no_return_clear_m,
+            stamp_ns=msg.header.stamp_ns,
         )
         self._account("scan", s, msg.header.stamp_ns)
 
@@ -313,6 +326,7 @@ class Mapper:
             min_range_m=min_m,
             absurd_range_m=max(self.cfg.absurd_range_m, max_m),
             forward_only=forward,
+            stamp_ns=msg.header.stamp_ns,
         )
         self._account(source, s, msg.header.stamp_ns)
 

@@ -52,12 +52,69 @@ voxel (m above the floor: `band_min + (layer + 1)·voxel_m`), 0 where none. Both
 summaries (highest log-odds, top occupied layer, observed count) that pass 2 keeps up to date
 for the columns it touched, so a projection costs O(W·H), not O(W·H·L).
 
+Moving obstacles. People walk through the map. Log-odds misses clear the voxels a body filled
+only where later rays cross them, and many are never crossed again (the 2-D lidar sweeps one
+layer, the 3-D lidar's rings and the camera's rows leave gaps between them), so a walking
+person would leave a trail of occupied columns that blocks corridors. The grid keeps evidence
+of motion instead, in the spirit of the decaying voxels of the spatio-temporal voxel layer
+(Macenski et al., "Spatio-Temporal Voxel Layer: A View on Robot Perception for the Dynamic
+World", 2020), but with rays, not time alone, deciding what goes:
+
+- Mark. A hit on a voxel the map had observed free (log-odds <= logit(`transient_free_p`):
+  rays have passed through it; by default one miss will do, as a walking robot's rays cross
+  most places only once or twice before someone steps in) marks it *transient*: something
+  moved in. Rays end at a static obstacle's surface, so its voxels are not observed free
+  before they are hit (a box seen for the first time is ordinary and stays, as before).
+- Clear. A column's transient voxels are set back to the free threshold (the next hit brings
+  a returning person back) when all of these hold: none of them has been hit for
+  `transient_hold_s`; since that last hit a ray has passed through one of them (free where
+  something was hit: it has gone; a walking thing is a vertical body, so the layer a ray does
+  cross stands for the layers no ray crosses); every occupied voxel of the column is transient
+  (otherwise it held something before the motion, and is static); and no column within
+  `EDGE_CELLS` holds a static obstacle (otherwise it may be that obstacle's partly free edge
+  or corner, and is kept).
+- Stay. A column hit for `transient_confirm_s` with no gap of `transient_hold_s` (a person
+  who stops and stays, an object put down in view), or still waiting that long after its last
+  hit for a ray through it, becomes static: its voxels stay and only misses clear them.
+- Time is the insertion's `stamp_ns` (the sensor message's stamp: simulated time in the
+  simulator, never the wall clock), so lockstep runs repeat to the bit; the clock never goes
+  back, and without stamps it stands still (nothing is cleared or confirmed).
+
+Why static obstacles do not erode. The voxels of a static obstacle that rays do cross before
+hitting it are the partly free ones at its surface: a desk's top voxel, crossed by rays on their
+way over it to the floor, and a wall's face voxels, crossed by grazing rays. Both may be marked
+transient. The desk's top is the column's top occupied voxel, and the grazing guard above does
+not count rays over its surface as misses, so they are no evidence; a face voxel's column lies
+within two cells of other columns of the same face that were hit without being crossed first,
+which are static, so it is kept; and an obstacle seen before any motion is static in every
+column. A ray at a layer where a column has no transient voxel (the 2-D lidar passing over a
+low box) is never evidence.
+
+Limits. It cannot clear: a trail that no ray passes through after the person has left (behind
+an occluder, out of every sensor's view, or in the shadow of a person who stays; it becomes
+static after `transient_confirm_s`); a person's columns within two cells of a static obstacle
+(a person brushing past a desk or a wall); where a person stood for `transient_confirm_s` or
+more; voxels of a person that were unknown when hit (the robot first looks where someone
+stands, or a walking robot's rays had not crossed them yet: the upper layers, which only the
+3-D lidar's rising rings reach, most often). It may clear what was put down where the floor
+had been seen free and was seen for less than `transient_confirm_s`, if a ray then crosses one
+of its partly free voxels: a moved-in obstacle may lose columns at its edges (its interior's
+voxels are crossed by no ray, and a low one is never cleared by rays passing over it). These
+arguments, and tests in rooms and an office with the robot standing and walking, are what
+the rule's safety rests on, not a proof: a static obstacle's column crossed by rays before and
+after its hits, with every column within two cells transient too, would be cleared. Hold
+and confirm are per column, not per voxel. When the table of transient columns is full, further
+motion hits are plain hits, as without the rule (counted in `transient_unmarked`).
+
 Memory, for W·H columns of L <= 64 layers: log-odds int16 per voxel (fixed point, 1/1000 of a
 log-odds unit; a sentinel marks unknown) = 2·W·H·L bytes; per column the two uint64 insertion
 masks (16 B), highest-hit height (uint16), touched-list slot (int32), highest log-odds (int16),
-top layer (int8), observed count (uint8) and surface height (uint16) = 28 B. A 50 x 50 m floor
-at 5 cm (1000 x 1000 columns x 32 layers) costs 64 MB + 28 MB = 92 MB (`nbytes`); a per-voxel
-int32 insertion tag (the 2-D grid's dedup) would cost 128 MB on its own.
+top layer (int8), observed count (uint8), surface height (uint16) and transient-table slot
+(int32) = 32 B; the transient table holds `transient_capacity` columns (default one in 16),
+each with its column (int32), layer mask (uint64) and three stamps (int64: last hit, first hit,
+last ray through) = 36 B, 2.25 B a column. A 50 x 50 m floor at 5 cm (1000 x 1000 columns x
+32 layers) costs 64 MB + 32 MB + 2.25 MB = 98.25 MB (`nbytes`); a per-voxel int32 insertion
+tag (the 2-D grid's dedup) would cost 128 MB on its own, a per-voxel int64 hit stamp 256 MB.
 
 Restore. `restore(occupancy, heights)` seeds the grid from a published occupancy image (and
 the height grid published with it, when there is one): an occupied column gets its log-odds in
@@ -92,6 +149,8 @@ LOGODDS_SCALE = 1000.0  # int16 voxel value = round(log-odds · scale)
 UNKNOWN = -32768  # int16 sentinel: never observed (below every clamped value)
 NO_SURFACE = 0xFFFF  # uint16 `surface`: no return recorded in the column's top voxel
 MAX_LAYERS = 64  # one bit per layer in a uint64 mask
+EDGE = -2  # transient-table slot of a column settled as a static obstacle's edge (not in it)
+EDGE_CELLS = 2  # a column this near a static obstacle's column (in cells) may be its edge
 _EPS = 1e-9  # keeps clipped end points inside the box (index units)
 
 
@@ -326,13 +385,35 @@ def _apply(
     q_max: int,
     q_occ: int,
     layer_mm: float,
+    tslot: np.ndarray,
+    tcol: np.ndarray,
+    tmask: np.ndarray,
+    tlast: np.ndarray,
+    tsince: np.ndarray,
+    tfree: np.ndarray,
+    tcount: np.ndarray,
+    q_free: int,
+    now_ns: int,
+    hold_ns: int,
 ) -> None:
-    """Pass 2: one update per marked voxel (a hit wins), column summaries kept current."""
+    """Pass 2: one update per marked voxel (a hit wins), column summaries kept current.
+
+    A hit on a voxel observed free (log-odds <= `q_free`, never UNKNOWN) marks it transient in
+    its column's entry of the transient table (`tslot` -> `tcol`, `tmask`, `tlast`, `tsince`;
+    `tcount` = [entries, hits left unmarked because the table was full]); any hit on a
+    transient voxel stamps the entry's `tlast` with `now_ns`. `q_free` = UNKNOWN: no marks."""
     hw = colmax.shape[0]
+    cap = tcol.shape[0]
     for j in range(n_touched):
         c = touched[j]
         hb = hit[c]
+        s_t = int(tslot[c])
+        tm = tmask[s_t] if s_t >= 0 else np.uint64(0)
+        t_hit = False
+        any_hit = hb != 0
         mb = miss[c] & ~hb
+        if mb & tm:
+            tfree[s_t] = now_ns  # a ray through a transient voxel: free where it was hit
         old_top = int(top[c])
         t = old_top
         cm = int(colmax[c])
@@ -359,9 +440,14 @@ def _apply(
         while hb != 0:
             if hb & np.uint64(1):
                 old = int(q[k * hw + c])
+                bit = np.uint64(1) << np.uint64(k)
                 if old == UNKNOWN:
                     nobs[c] += 1
                     old = 0
+                elif old <= q_free:
+                    tm |= bit  # rays passed through it before: something moved in
+                if tm & bit:
+                    t_hit = True
                 new = min(max(old + q_hit, q_min), q_max)
                 q[k * hw + c] = new
                 cm = max(cm, new)
@@ -398,6 +484,113 @@ def _apply(
         miss[c] = 0
         hit[c] = 0
         hitz[c] = 0
+        if s_t == EDGE and any_hit and not t_hit:
+            tslot[c] = -1  # hit again, without motion evidence: a static obstacle's column
+        if t_hit:
+            if s_t < 0:
+                if tcount[0] < cap:
+                    s_t = int(tcount[0])
+                    tcount[0] += 1
+                    tslot[c] = s_t
+                    tcol[s_t] = c
+                    tsince[s_t] = now_ns
+                    tfree[s_t] = -1
+                else:
+                    tcount[1] += 1  # table full: the hit stays, as a static one would
+            elif now_ns - tlast[s_t] > hold_ns:
+                tsince[s_t] = now_ns  # seen again after a gap: a new stay begins
+            if s_t >= 0:
+                tmask[s_t] = tm
+                tlast[s_t] = now_ns
+
+
+@numba.njit(cache=True, nogil=True)
+def _expire(
+    q: np.ndarray,
+    w: int,
+    h: int,
+    nl: int,
+    colmax: np.ndarray,
+    top: np.ndarray,
+    surface: np.ndarray,
+    tslot: np.ndarray,
+    tcol: np.ndarray,
+    tmask: np.ndarray,
+    tlast: np.ndarray,
+    tsince: np.ndarray,
+    tfree: np.ndarray,
+    tcount: np.ndarray,
+    now_ns: int,
+    hold_ns: int,
+    confirm_ns: int,
+    q_occ: int,
+    q_clear: int,
+) -> int:
+    """Settle the transient table at time `now_ns`; returns the columns cleared.
+
+    An entry whose column has not been hit for more than `hold_ns` and has had a ray through one
+    of its transient voxels since (`tfree` after `tlast`) is settled: its transient voxels are
+    set to at most `q_clear` when every occupied voxel of the column is transient and no
+    column within EDGE_CELLS holds a static obstacle; otherwise the column is static (it held
+    something before the motion: tslot -1) or the edge of one (tslot EDGE). An entry hit for
+    `confirm_ns` without such a gap, or waiting `confirm_ns` for a ray after its last hit, is
+    dropped as static: its voxels stay, and only rays clear them. The rest are kept, compacted.
+    """
+    hw = colmax.shape[0]
+    n = int(tcount[0])
+    kept = 0
+    cleared = 0
+    for i in range(n):
+        c = int(tcol[i])
+        m = tmask[i]
+        keep = True
+        age = now_ns - tlast[i]
+        if age > hold_ns and tfree[i] > tlast[i]:
+            keep = False
+            mixed = False
+            for k in range(nl):
+                if q[k * hw + c] >= q_occ and not (m >> np.uint64(k)) & np.uint64(1):
+                    mixed = True
+                    break
+            # A column next to a static obstacle (occupied, never transient) may be its edge,
+            # whose partly free voxels rays do cross: kept, but not counted as static itself.
+            edge = False
+            cy, cx = divmod(c, w)
+            for ny in range(max(cy - EDGE_CELLS, 0), min(cy + EDGE_CELLS + 1, h)):
+                for nx in range(max(cx - EDGE_CELLS, 0), min(cx + EDGE_CELLS + 1, w)):
+                    nc = ny * w + nx
+                    if top[nc] >= 0 and tslot[nc] == -1:
+                        edge = True
+            if mixed:
+                tslot[c] = -1
+            elif edge:
+                tslot[c] = EDGE
+            else:
+                cleared += 1
+                cm = UNKNOWN
+                for k in range(nl):
+                    v = int(q[k * hw + c])
+                    if (m >> np.uint64(k)) & np.uint64(1) and v > q_clear:
+                        v = q_clear
+                        q[k * hw + c] = v
+                    cm = max(cm, v)
+                colmax[c] = cm
+                top[c] = -1  # every occupied voxel was transient: none is left
+                surface[c] = NO_SURFACE
+                tslot[c] = -1
+        elif tlast[i] - tsince[i] >= confirm_ns or age > confirm_ns:
+            keep = False
+            tslot[c] = -1
+        if keep:
+            tcol[kept] = c
+            tmask[kept] = m
+            tlast[kept] = tlast[i]
+            tsince[kept] = tsince[i]
+            tfree[kept] = tfree[i]
+            tslot[c] = kept
+            kept += 1
+    tcount[0] = kept
+    return cleared
 
 
 @numba.njit(cache=True, nogil=True)
@@ -540,6 +733,10 @@ class VoxelGrid:
         graze_guard: bool = True,
         occupied_threshold: int = 50,
         min_observed_voxels: int = 1,
+        transient_hold_s: float = 1.0,
+        transient_confirm_s: float = 10.0,
+        transient_free_p: float = 0.45,
+        transient_capacity: int = 0,
     ) -> None:
         if width <= 0 or height <= 0:
             raise OccupancyParameterError(f"grid size must be positive, got {width}x{height}")
@@ -575,6 +772,22 @@ class VoxelGrid:
             raise OccupancyParameterError(
                 f"min_observed_voxels must lie in 1..{layers}, got {min_observed_voxels}"
             )
+        if not (math.isfinite(transient_hold_s) and transient_hold_s >= 0):
+            raise OccupancyParameterError(
+                f"transient_hold_s must be >= 0 (0: off), got {transient_hold_s}"
+            )
+        if not (math.isfinite(transient_confirm_s) and transient_confirm_s > 0):
+            raise OccupancyParameterError(
+                f"transient_confirm_s must be positive, got {transient_confirm_s}"
+            )
+        if not 0.0 < transient_free_p < 0.5:
+            raise OccupancyParameterError(
+                f"transient_free_p must lie in (0, 0.5), got {transient_free_p}"
+            )
+        if transient_capacity < 0:
+            raise OccupancyParameterError(
+                f"transient_capacity must be >= 0 (0: one column in 16), got {transient_capacity}"
+            )
         self.width, self.height, self.layers = int(width), int(height), int(layers)
         self.resolution_m = float(resolution_m)
         self.origin_x, self.origin_y = float(origin_x), float(origin_y)
@@ -608,6 +821,22 @@ class VoxelGrid:
         self._top = np.full(n, -1, np.int8)  # highest occupied layer, -1 none
         self._nobs = np.zeros(n, np.uint8)  # observed voxels per column
         self._surface = np.full(n, NO_SURFACE, np.uint16)  # mm above band_min, top voxel
+        # Motion evidence (module docstring, "Moving obstacles"): a table of the columns that
+        # hold transient voxels, and each column's slot in it.
+        self.transient_hold_s = float(transient_hold_s)  # 0: no voxel is ever transient
+        self.transient_confirm_s = float(transient_confirm_s)
+        self.transient_free_p = float(transient_free_p)
+        self.q_free = round(logit(self.transient_free_p) * LOGODDS_SCALE)
+        cap = transient_capacity or max(1024, n // 16)
+        self._tslot = np.full(n, -1, np.int32)  # column -> table slot, -1 none
+        self._tcol = np.zeros(cap, np.int32)  # slot -> column
+        self._tmask = np.zeros(cap, np.uint64)  # slot -> transient layers (one bit each)
+        self._tlast = np.zeros(cap, np.int64)  # slot -> stamp (ns) of the last transient hit
+        self._tsince = np.zeros(cap, np.int64)  # slot -> stamp (ns) of the first one
+        self._tfree = np.zeros(cap, np.int64)  # slot -> last ray through a transient voxel
+        self._tcount = np.zeros(2, np.int64)  # [slots in use, hits unmarked: table full]
+        self.now_ns = 0  # newest insertion stamp: the grid's clock (simulated time in sims)
+        self.transient_cleared = 0  # columns cleared by the rule since the start
         self.insertions = 0
 
     # -- geometry and state -----------------------------------------------------------------
@@ -628,6 +857,13 @@ class VoxelGrid:
                 self._nobs,
                 self._surface,
                 self._lut,
+                self._tslot,
+                self._tcol,
+                self._tmask,
+                self._tlast,
+                self._tsince,
+                self._tfree,
+                self._tcount,
             )
         )
 
@@ -638,6 +874,19 @@ class VoxelGrid:
         Stored layer by layer (L, H, W): a level ray, and every cell of a ray within one layer,
         walks memory in order, which the traversal's speed depends on."""
         return self._q.reshape(self.layers, self.height, self.width).transpose(1, 2, 0)
+
+    def transient(self) -> npt.NDArray[np.bool_]:
+        """bool (H, W, L): voxels whose occupancy is transient now (observed free, then hit)."""
+        out = np.zeros((self.height * self.width, self.layers), bool)
+        n = int(self._tcount[0])
+        bits = (self._tmask[:n, None] >> np.arange(self.layers, dtype=np.uint64)) & np.uint64(1)
+        out[self._tcol[:n]] = bits.astype(bool)
+        return out.reshape(self.height, self.width, self.layers)
+
+    @property
+    def transient_unmarked(self) -> int:
+        """Hits that found the transient table full and stayed as static ones would."""
+        return int(self._tcount[1])
 
     def column_logodds(self, ix: int, iy: int) -> FloatArray:
         """Log-odds of column (ix, iy)'s voxels, bottom first; NaN where never observed."""
@@ -668,9 +917,15 @@ class VoxelGrid:
         ends: np.ndarray,
         ret: np.ndarray,
         length: np.ndarray,
+        stamp_ns: int | None,
     ) -> tuple[int, int]:
-        """Both passes for rays from `sensor` (metres) to `ends` (index units)."""
+        """Both passes for rays from `sensor` (metres) to `ends` (index units), then the
+        transient table settled at the insertion's stamp."""
         self.insertions += 1
+        if stamp_ns is not None:
+            # Sensors arrive interleaved and a little out of order: the clock never goes back.
+            self.now_ns = max(self.now_ns, int(stamp_ns))
+        on = self.transient_hold_s > 0
         inv_res = 1.0 / self.resolution_m
         layer_mm = self.voxel_m * 1000.0
         n_touched, hits, outside = _trace(
@@ -713,7 +968,39 @@ class VoxelGrid:
             self.q_max,
             self.q_occ,
             layer_mm,
+            self._tslot,
+            self._tcol,
+            self._tmask,
+            self._tlast,
+            self._tsince,
+            self._tfree,
+            self._tcount,
+            self.q_free if on else UNKNOWN,
+            self.now_ns,
+            round(self.transient_hold_s * 1e9),
         )
+        if on and self._tcount[0]:
+            self.transient_cleared += _expire(
+                self._q,
+                self.width,
+                self.height,
+                self.layers,
+                self._colmax,
+                self._top,
+                self._surface,
+                self._tslot,
+                self._tcol,
+                self._tmask,
+                self._tlast,
+                self._tsince,
+                self._tfree,
+                self._tcount,
+                self.now_ns,
+                round(self.transient_hold_s * 1e9),
+                round(self.transient_confirm_s * 1e9),
+                self.q_occ,
+                self.q_free,
+            )
         return hits, outside
 
     def insert_scan(
@@ -726,9 +1013,11 @@ class VoxelGrid:
         sensor_pose: Pose6,
         max_range_m: float | None = None,
         no_return_clear_m: float = 0.0,
+        stamp_ns: int | None = None,
     ) -> VoxelStats:
         """Integrate one planar scan; beam i points at `angle_min + i·increment` in the sensor
-        frame (its x-y plane), moved to the map with `sensor_pose` (x, y, z, roll, pitch, yaw)."""
+        frame (its x-y plane), moved to the map with `sensor_pose` (x, y, z, roll, pitch, yaw).
+        `stamp_ns`: the scan's time, the clock of the transient rule (None: it stands still)."""
         r = np.asarray(ranges, dtype=np.float64).reshape(-1)
         limit = range_max_m if max_range_m is None else min(range_max_m, max_range_m)
         if not (math.isfinite(limit) and limit > 0):
@@ -766,7 +1055,7 @@ class VoxelGrid:
         )
         stats.rays = len(idx)
         stats.hits, stats.outside_grid = self._insert(
-            (x, y, z), np.ascontiguousarray(ends), np.ascontiguousarray(ret), length
+            (x, y, z), np.ascontiguousarray(ends), np.ascontiguousarray(ret), length, stamp_ns
         )
         return stats
 
@@ -778,10 +1067,12 @@ class VoxelGrid:
         min_range_m: float = 0.0,
         absurd_range_m: float = 1000.0,
         forward_only: bool = False,
+        stamp_ns: int | None = None,
     ) -> VoxelStats:
         """Integrate a cloud (N, 3) in the sensor frame (x forward, y left, z up) taken from
         `sensor_pose` (x, y, z, roll, pitch, yaw in the map). `forward_only`: the sensor sees
-        only ahead (a depth camera), so points at x <= 0 are absurd."""
+        only ahead (a depth camera), so points at x <= 0 are absurd. `stamp_ns`: the cloud's
+        time, the clock of the transient rule (None: it stands still)."""
         if not (math.isfinite(max_range_m) and max_range_m > 0):
             raise OccupancyParameterError(f"max_range_m must be positive, got {max_range_m}")
         if not (min_range_m >= 0 and absurd_range_m >= max_range_m):
@@ -820,7 +1111,7 @@ class VoxelGrid:
             rays=len(ends),
         )
         if len(ends):
-            stats.hits, stats.outside_grid = self._insert((x, y, z), ends, ret, length)
+            stats.hits, stats.outside_grid = self._insert((x, y, z), ends, ret, length, stamp_ns)
         return stats
 
     # -- output -----------------------------------------------------------------------------
@@ -904,6 +1195,9 @@ class VoxelGrid:
         _summarize(
             self._q, self.layers, self._colmax, self._top, self._nobs, self._surface, self.q_occ
         )
+        # The image holds no motion evidence: restored obstacles are static ones.
+        self._tslot[:] = -1
+        self._tcount[:] = 0
         return int(seen.sum())
 
 
@@ -911,7 +1205,16 @@ def warm_up() -> None:
     """Load (or compile, once per checkout) every kernel with the types the mapper uses, so
     the first sensor message does not wait on numba."""
     g = VoxelGrid(8, 8, 0.5, band_min_m=0.05, band_max_m=1.65, voxel_m=0.05)
-    g.insert_scan(np.full(8, 2.0, np.float32), 0.0, 0.8, 0.1, 20.0, (2.0, 2.0, 0.5, 0, 0, 0))
+    scan_pose = (2.0, 2.0, 0.5, 0.0, 0.0, 0.0)
+    # Free, free, free, hit (transient), then long after: the transient rule's kernels too.
+    for stamp_ns, r in (
+        (0, 3.0),
+        (10**8, 3.0),
+        (2 * 10**8, 3.0),
+        (3 * 10**8, 1.0),
+        (4 * 10**9, 3.0),
+    ):
+        g.insert_scan(np.full(8, r, np.float32), 0.0, 0.8, 0.1, 20.0, scan_pose, stamp_ns=stamp_ns)
     g.insert_cloud(np.array([[1.0, 0.0, -0.5]], np.float32), (2.0, 2.0, 1.0, 0, 0.5, 0), 4.0)
     occ, heights = g.project()
     g.restore(occ, heights)

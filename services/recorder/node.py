@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import threading
 import time
@@ -68,6 +69,11 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     file_thread: bool = True
     exclude: tuple[str, ...] = ()  # key expressions not to record (default: record everything)
     linger_s: NonNegF = 0.3  # keep receiving this long after SIGINT/SIGTERM (samples in flight)
+    # Scheduling priority, as a `nice` increment taken at start (negative = ahead of the
+    # stack's other processes; needs the right to raise it, else it is logged and skipped).
+    # On a machine the stack saturates (lockstep runs flat out), a recorder at the common
+    # priority falls behind, and what it holds unwritten is what a kill would lose.
+    nice: Annotated[int, msgspec.Meta(ge=-20, le=19)] = -5
 
 
 class Intake:
@@ -322,6 +328,16 @@ class Recorder:
         return "\n".join(lines)
 
 
+def _take_priority(increment: int) -> None:
+    """Apply the configured `nice` increment to this process (see `RecorderConfig.nice`)."""
+    if increment == 0:
+        return
+    try:
+        os.nice(increment)
+    except OSError as exc:  # raising priority needs CAP_SYS_NICE
+        log.info("recorder: keeps the common priority (nice %+d refused: %s)", increment, exc)
+
+
 def setup(node: Node, cfg: RecorderConfig) -> Recorder:
     """Wire the recorder onto `node`."""
     return Recorder(node, cfg)
@@ -331,6 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = standard_parser("recorder", __doc__ or "").parse_args(argv)
     try:
         cfg, rt = load_all("recorder", RecorderConfig, args)
+        _take_priority(cfg.nice)
         with Node("recorder", rt) as node:
             rec = setup(node, cfg)
             try:

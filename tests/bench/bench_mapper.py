@@ -19,6 +19,13 @@
    same points from the same origin at 5 cm with the same max range; the 360-beam scan into
    the voxel grid (target <= 1 ms); and the publish-time projection (occupancy + heights) of
    an 800 x 800 x 32 grid.
+5. People in view: the live mapper (the node's handlers and settings, its 800 x 800 x 32
+   grid) fed the simulator's real sensor messages (2-D scan and depth camera at 10 Hz, 3-D
+   lidar at 5 Hz) from a standing robot while a person crosses the room ahead of it twice
+   (`tests.unit.test_mapper_people`), per insertion, with the rule for moving obstacles
+   (voxels.py, "Moving obstacles") and without it (`transient_hold_s = 0`), and in the same
+   room without the person; beside it what the rule is for: how long occupied cells outlive
+   the person.
 """
 
 from __future__ import annotations
@@ -428,7 +435,93 @@ def _voxel_section(report: Report) -> None:
     )
 
 
+def _people_section(report: Report) -> None:
+    from tests.unit.test_mapper_people import (
+        GONE_S,
+        RoomRun,
+        insert,
+        live_mapper,
+        room,
+        room_walk,
+        run_world,
+        sensor_messages,
+        trail,
+    )
+
+    seconds = 16.0
+    cases: list[tuple[str, bool, dict[str, float]]] = [
+        ("person, rule on (default)", True, {}),
+        ("person, rule off (transient_hold_s = 0)", True, {"transient_hold_s": 0.0}),
+        ("no person, rule on", False, {}),
+    ]
+    recorded = {p: list(sensor_messages(room(p), seconds)) for p in (True, False)}
+    samples: dict[tuple[str, str], list[float]] = {}
+    for _ in range(3):  # the cases in turn, so the machine's load weighs on all alike
+        for label, person, settings in cases:
+            m = live_mapper((-5.0, -5.0, 40.0, 40.0), **settings)
+            for _, messages, _ in recorded[person]:
+                for kind, msg in messages:
+                    t0 = time.perf_counter()
+                    insert(m, kind, msg)
+                    samples.setdefault((label, kind), []).append(time.perf_counter() - t0)
+    rows = []
+    for label, _, _ in cases:
+        for kind in ("scan", "cloud", "depth"):
+            st = Stats(tuple(samples[label, kind]))
+            p99 = float(np.percentile(st.samples, 99)) * 1e3
+            rows.append([label, kind, len(st.samples) // 3, st.ms(), f"{p99:.3f}"])
+    report.heading("People in view: live mapper insertion, 800 x 800 x 32")
+    report.table(
+        ["case", "message", "per run", "ms median (min–max)", "ms p99"],
+        rows,
+    )
+
+    def outlived(run: RoomRun) -> float:
+        worst = 0.0
+        for t, occ, now in zip(run.times_s, run.occupied, run.covered_now, strict=True):
+            m = occ & np.isfinite(run.last_covered_s) & ~now
+            if m.any():
+                worst = max(worst, float((t - run.last_covered_s[m]).max()))
+        return worst
+
+    effect = []
+    for robot, walk in (("standing", None), ("walking (`room_walk`)", room_walk)):
+        for label, settings in (("rule on", {}), ("rule off", {"transient_hold_s": 0.0})):
+            run = run_world(room(True), seconds, (-0.5, -0.5, 9.0, 9.5), walk, **settings)
+            effect.append(
+                [
+                    robot,
+                    label,
+                    max(n for _, n in trail(run)),
+                    f"{outlived(run):.2f}",
+                    run.grid.transient_cleared,
+                ]
+            )
+    report.table(
+        [
+            "robot",
+            "map",
+            f"most cells occupied {GONE_S} s after the person left",
+            "longest an occupied cell outlived the person (s)",
+            "columns cleared by the rule",
+        ],
+        effect,
+    )
+    report.note(
+        f"{seconds:.0f} s of simulated sensor messages (the simulator node's rates, stamped with "
+        "simulated time), recorded once and replayed 3 times per case through the mapper "
+        "node's handlers (message decoding included), cases in turn. The rule costs a table "
+        "look-up per touched column and one pass over the columns holding transient voxels "
+        "per insertion. The effect rows run the simulator with the mapper in step "
+        "(`test_mapper_people`); a cell counts as left once the person's disc, widened by half "
+        "a cell's diagonal and 5 cm of sensor noise, no longer reaches it. A walking robot's "
+        "rays have crossed fewer of the person's voxels before the person steps in (unknown "
+        "voxels hit are not transient), which is what the rule leaves of its trail."
+    )
+
+
 def run(report: Report) -> None:
     _circles_section(report)
     _sensor_section(report)
     _voxel_section(report)
+    _people_section(report)

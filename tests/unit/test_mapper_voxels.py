@@ -1,5 +1,6 @@
 """Height-aware occupancy: voxel traversal, the log-odds update, the 2-D projection and the
-height grid, grazing rays, bad input, restore and memory; low boxes in a simulated world."""
+height grid, grazing rays, bad input, restore and memory; low boxes in a simulated world; the
+rule for moving obstacles (transient voxels) on synthetic rays."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ from services.mapper.occupancy import (
     logit,
     rotation_rpy,
 )
-from services.mapper.voxels import LOGODDS_SCALE, UNKNOWN, VoxelGrid, VoxelStats, _walk
+from services.mapper.voxels import LOGODDS_SCALE, UNKNOWN, Pose6, VoxelGrid, VoxelStats, _walk
 from sim.core import Simulator
 from sim.world import parse_world
 
@@ -535,8 +536,9 @@ def test_memory_of_a_50_m_floor_at_5_cm_is_bounded():
     g = VoxelGrid(1000, 1000, 0.05, band_min_m=0.05, band_max_m=1.65, voxel_m=0.05)
     assert g.layers == 32
     cols = 1000 * 1000
-    # int16 per voxel, 28 bytes per column, and the 64 KB occupancy table.
-    assert g.nbytes == 2 * cols * 32 + 28 * cols + 65536
+    # int16 per voxel, 32 bytes per column, a transient table of one 36-byte entry per 16
+    # columns (and its two counters), and the 64 KB occupancy table.
+    assert g.nbytes == 2 * cols * 32 + 32 * cols + 36 * (cols // 16) + 16 + 65536
     assert g.nbytes < 100 * 2**20
     arrays = [v for v in vars(g).values() if isinstance(v, np.ndarray)]
     assert sum(a.nbytes for a in arrays) == g.nbytes  # nothing held outside the count
@@ -544,3 +546,197 @@ def test_memory_of_a_50_m_floor_at_5_cm_is_bounded():
     pose = (25.0, 25.0, 1.0, 0.0, math.radians(50), 0.0)
     g.insert_cloud(depth_camera_points([], pose), pose, 4.0, 0.2, forward_only=True)
     assert sum(a.nbytes for a in vars(g).values() if isinstance(a, np.ndarray)) == g.nbytes
+
+
+# -- moving obstacles (the transient rule) --------------------------------------------------
+
+TICK_NS = 100_000_000  # 10 Hz
+FAN_SENSOR = (0.0, 0.01, 1.0, 0.0, 0.0, 0.0)  # a lidar 1 m up
+WALL_X_M = 3.02  # a wall across the fan's rays
+MOVER_X_M = 2.02  # where something steps into them
+
+
+def fan(x_m: float) -> np.ndarray:
+    """A vertical fan of rays (sensor frame) towards the wall's points at heights 0.1-1.6 m,
+    ending at `x_m`: the same rays, shortened where something stands in them."""
+    z = np.linspace(0.1, 1.6, 31) - FAN_SENSOR[2]
+    wall = np.column_stack([np.full_like(z, WALL_X_M), np.zeros_like(z), z])
+    return (wall * (x_m / WALL_X_M)).astype(np.float32)
+
+
+def level_scan(g: VoxelGrid, stamp_ns: int) -> VoxelStats:
+    """One beam at 0.5 m along the fan's azimuth to the wall: it crosses one layer only."""
+    pose = (0.0, 0.01, 0.52, 0.0, 0.0, 0.0)
+    return g.insert_scan([WALL_X_M], 0.0, 0.0, 0.1, 20.0, pose, stamp_ns=stamp_ns)
+
+
+def column_occupied(g: VoxelGrid, x: float) -> bool:
+    ix, iy = cell(g, x, 0.01)
+    return bool(g.occupancy()[iy, ix] >= 50)
+
+
+def watch_the_wall(g: VoxelGrid, ticks: int, sensors: Sequence[Pose6] = (FAN_SENSOR,)) -> int:
+    """The fan sees the empty space before the wall: its rays clear it."""
+    for t in range(ticks):
+        for pose in sensors:
+            g.insert_cloud(fan(WALL_X_M), pose, 10.0, stamp_ns=t * TICK_NS)
+    return ticks
+
+
+def test_a_voxel_observed_free_then_hit_is_cleared_after_the_hold():
+    """Something steps into rays that crossed free space, then leaves; afterwards only the
+    level scan's layer is crossed again. The grid clears the whole column once the hold has
+    passed since the last hit; without the rule its other layers stay occupied for good."""
+    grids = [make_grid(keep_before_hit_m=0.1), make_grid(keep_before_hit_m=0.1, transient_hold_s=0)]
+    for g in grids:
+        t = watch_the_wall(g, 10)
+        assert column_occupied(g, WALL_X_M) and not column_occupied(g, MOVER_X_M)
+        ix, iy = cell(g, WALL_X_M, 0.01)
+        assert not g.transient()[iy, ix].any()  # the wall was never seen free: static
+        for _ in range(3):  # it stands there for 0.3 s
+            g.insert_cloud(fan(MOVER_X_M), FAN_SENSOR, 10.0, stamp_ns=t * TICK_NS)
+            t += 1
+        last_hit_ns = (t - 1) * TICK_NS
+        assert column_occupied(g, MOVER_X_M)
+        jx, jy = cell(g, MOVER_X_M, 0.01)
+        if g.transient_hold_s > 0:
+            assert g.transient()[jy, jx].sum() >= 20  # marked in most of its layers
+        # It has gone: the level scan passes through where it stood, at 10 Hz.
+        cleared_at = None
+        for _ in range(40):
+            level_scan(g, t * TICK_NS)
+            if cleared_at is None and not column_occupied(g, MOVER_X_M):
+                cleared_at = t * TICK_NS
+            t += 1
+        assert column_occupied(g, WALL_X_M)  # the wall stays
+        if g.transient_hold_s > 0:
+            assert cleared_at is not None
+            # Not before the hold, and at the first insertion after it.
+            assert cleared_at - last_hit_ns == pytest.approx(1.1e9)
+            assert (g.q[jy, jx] < g.q_occ).all() and not g.transient()[jy, jx].any()
+            assert g.transient_cleared >= 1
+        else:
+            assert cleared_at is None
+            assert (g.q[jy, jx] >= g.q_occ).sum() >= 20  # a ghost in every layer not crossed
+
+
+def test_without_stamps_the_rule_never_clears():
+    g = make_grid(keep_before_hit_m=0.1)
+    for _ in range(10):
+        g.insert_cloud(fan(WALL_X_M), FAN_SENSOR, 10.0)
+    for _ in range(3):
+        g.insert_cloud(fan(MOVER_X_M), FAN_SENSOR, 10.0)
+    for _ in range(40):
+        g.insert_scan([WALL_X_M], 0.0, 0.0, 0.1, 20.0, (0.0, 0.01, 0.52, 0.0, 0.0, 0.0))
+    assert column_occupied(g, MOVER_X_M) and g.now_ns == 0 and g.transient_cleared == 0
+
+
+def test_something_that_stays_long_enough_becomes_static():
+    """Hit for transient_confirm_s without a gap: an obstacle; leaving, only misses clear it."""
+    g = make_grid(keep_before_hit_m=0.1, transient_hold_s=1.0, transient_confirm_s=2.0)
+    t = watch_the_wall(g, 10)
+    for _ in range(25):  # 2.5 s
+        g.insert_cloud(fan(MOVER_X_M), FAN_SENSOR, 10.0, stamp_ns=t * TICK_NS)
+        t += 1
+    jx, jy = cell(g, MOVER_X_M, 0.01)
+    assert not g.transient()[jy, jx].any()
+    for _ in range(40):
+        level_scan(g, t * TICK_NS)
+        t += 1
+    assert column_occupied(g, MOVER_X_M) and g.transient_cleared == 0
+
+
+def test_a_column_holding_a_static_obstacle_keeps_what_stepped_in_above_it():
+    """Occupied voxels not transient (a low box seen before) make the column static: nothing
+    of it is cleared, though rays pass through the transient voxels above the box."""
+    g = make_grid(keep_before_hit_m=0.1)
+    t = watch_the_wall(g, 10)
+    jx, jy = cell(g, MOVER_X_M, 0.01)
+    box = [(2.005, 0.005, 2.045, 0.045, 0.2)]  # inside the column the mover steps into
+    cam = (MOVER_X_M - 1.0, 0.01, 1.0, 0.0, math.radians(45), 0.0)
+    g.insert_cloud(depth_camera_points(box, cam), cam, 4.0, 0.2, forward_only=True, stamp_ns=0)
+    box_layers = g.q[jy, jx] >= g.q_occ
+    assert box_layers.any() and not g.transient()[jy, jx][box_layers].any()
+    for _ in range(3):
+        g.insert_cloud(fan(MOVER_X_M), FAN_SENSOR, 10.0, stamp_ns=t * TICK_NS)
+        t += 1
+    above = g.q[jy, jx] >= g.q_occ
+    for _ in range(30):
+        level_scan(g, t * TICK_NS)
+        t += 1
+    assert g.transient_cleared == 0
+    assert (g.q[jy, jx][box_layers] >= g.q_occ).all()
+    assert (above & (g.q[jy, jx] >= g.q_occ)).sum() >= above.sum() - 1  # but the scan's layer
+
+
+def depth_frames(
+    g: VoxelGrid, boxes: Sequence[Box], frames: int, t: int, every: int = 1
+) -> tuple[int, VoxelStats]:
+    """`mark_box`'s camera, stamped at 10 Hz from tick `t`; returns the next tick."""
+    pose = (1.1, 0.0, 1.0, 0.0, math.radians(50), 0.0)
+    pts = depth_camera_points(boxes, pose, cols=160, rows=120)
+    s = VoxelStats()
+    for _ in range(frames):
+        s = g.insert_cloud(pts, pose, 4.0, 0.2, forward_only=True, stamp_ns=t * TICK_NS)
+        t += every
+    return t, s
+
+
+def stamped_sweep(g: VoxelGrid, sim: Simulator, seconds: float, t: int) -> int:
+    """`sim_sweep` with every scan and cloud stamped at 10 Hz from tick `t`."""
+    c = sim.config
+    inc = 2 * math.pi / c.lidar_beams
+    for i in range(round(seconds * 10)):
+        x, y, yaw = SWEEP_POSES[i % len(SWEEP_POSES)]
+        sim.place(x, y, yaw)
+        lx, ly, lz, lyaw = sim.lidar_pose()
+        pose = (lx, ly, lz, 0.0, 0.0, lyaw)
+        stamp = t * TICK_NS
+        g.insert_scan(sim.scan(), float(sim.scan_angles[0]), inc, 0.1, 20.0, pose, 20.0, 5.0, stamp)
+        cx, cy, cz, cyaw = sim.cloud_pose()
+        g.insert_cloud(sim.cloud(), (cx, cy, cz, 0.0, 0.0, cyaw), 10.0, 0.3, stamp_ns=stamp)
+        t += 1
+    return t
+
+
+@pytest.mark.parametrize("floor_seen_first", [False, True])
+def test_a_low_box_seen_once_stays_through_30_s_of_stamped_scans(floor_seen_first: bool):
+    """A 0.2 m box the depth camera saw once stays while the lidars sweep over it for 30 s:
+    when it was never seen free before (a static obstacle seen for the first time, in one
+    frame), and also when the camera had seen the floor there first (it moved in, its voxels
+    are transient; seen in the three frames its hits need to outweigh the free evidence): rays
+    over it cross no transient voxel of its columns, so they are no evidence of motion."""
+    sim = Simulator(parse_world(LOW_BOX_WORLD))
+    g = make_grid(params=LogOddsParams(p_miss=0.45), keep_before_hit_m=0.1)
+    t = 0
+    if floor_seen_first:
+        t, _ = depth_frames(g, [], 10, t)
+    t, s = depth_frames(g, [BOX], 3 if floor_seen_first else 1, t)
+    assert s.hits > 0
+    rows, cols = box_columns(g)
+    assert (g.occupancy()[rows, cols] >= 50).all()
+    assert g.transient()[rows, cols].any() == floor_seen_first
+    t = stamped_sweep(g, sim, 30.0, t)
+    occ, hgt = g.occupancy(), g.heights()
+    assert (occ[rows, cols] >= 50).all()
+    assert ((hgt[rows, cols] >= 0.2 - 1e-6) & (hgt[rows, cols] <= 0.25 + 1e-6)).all()
+    assert not g.transient()[rows, cols].any()  # 30 s without a ray through it: static
+    # The box is taken away: the camera's rays reach the floor through its voxels again.
+    t, _ = depth_frames(g, [], 20, t)
+    assert ((g.occupancy()[rows, cols] >= 0) & (g.occupancy()[rows, cols] < 50)).all()
+
+
+def test_restore_starts_with_no_transient_voxels_and_a_full_table_keeps_hits():
+    g = make_grid(keep_before_hit_m=0.1, transient_capacity=1)
+    fans = (FAN_SENSOR, (0.0, 0.31, 1.0, 0.0, 0.0, 0.0))  # two fans, 0.3 m apart
+    t = watch_the_wall(g, 10, fans)
+    for _ in range(3):  # something steps into both: two columns, a table of one
+        for pose in fans:
+            g.insert_cloud(fan(MOVER_X_M), pose, 10.0, stamp_ns=t * TICK_NS)
+        t += 1
+    assert g.transient().any(axis=2).sum() == 1 and g.transient_unmarked > 0
+    ix, iy = cell(g, MOVER_X_M, 0.31)
+    assert g.occupancy()[iy, ix] >= 50  # the unmarked column is an ordinary obstacle
+    occ, hgt = g.project()
+    g.restore(occ, hgt)
+    assert not g.transient().any()
