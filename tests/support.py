@@ -142,3 +142,25 @@ def pid_stopped(pid: int) -> bool:
             return fh.read().rsplit(")", 1)[1].split()[0] == "Z"
     except FileNotFoundError:
         return True
+
+
+class _KeepNothing:
+    def put(self, msg: Any) -> Any:
+        return msg
+
+
+class _ClockAtOne:
+    def now_ns(self) -> int:
+        return 1
+
+
+class NodeStandIn:
+    """The part of `services.runtime.node.Node` a service's handlers use (diagnostics values, a
+    clock, publishers that keep nothing): node logic tested without the bus."""
+
+    def __init__(self) -> None:
+        self.values: dict[str, float] = {}
+        self.clock = _ClockAtOne()
+
+    def publisher(self, topic: Any, latched: bool = False) -> _KeepNothing:
+        return _KeepNothing()

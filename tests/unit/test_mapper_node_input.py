@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import logging
 import math
-from typing import Any
 
 import numpy as np
 
@@ -13,31 +12,11 @@ from proto.arrays import Array
 from proto.messages import Header, LaserScan, PointCloud, Pose3D
 from services.mapper.node import Mapper, MapperConfig
 from services.mapper.voxels import VoxelGrid
-
-
-class _Pub:
-    def put(self, msg: Any) -> Any:
-        return msg
-
-
-class _Clock:
-    def now_ns(self) -> int:
-        return 1
-
-
-class _Node:
-    """The part of `Node` the mapper's handlers use."""
-
-    def __init__(self) -> None:
-        self.values: dict[str, float] = {}
-        self.clock = _Clock()
-
-    def publisher(self, topic: Any, latched: bool = False) -> _Pub:
-        return _Pub()
+from tests.support import NodeStandIn
 
 
 def make_mapper() -> Mapper:
-    m = Mapper(_Node(), MapperConfig(), live=True)  # type: ignore[arg-type]
+    m = Mapper(NodeStandIn(), MapperConfig(), live=True)  # type: ignore[arg-type]
     m.live = VoxelGrid(200, 200, 0.05, -5.0, -5.0)
     return m
 

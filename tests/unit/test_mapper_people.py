@@ -21,6 +21,7 @@ from services.mapper.node import Mapper, MapperConfig
 from services.mapper.voxels import VoxelGrid
 from sim.core import SimConfig, Simulator
 from sim.world import World, load_world, parse_world
+from tests.support import NodeStandIn
 
 # A 8 x 6 m room with a door north; the robot stands at its west end looking east. A person
 # comes in through the door from the corridor behind the wall (out of sight), walks across the
@@ -82,27 +83,6 @@ GONE_S = 1.5  # the bar: a cell the person left this long ago is not occupied
 Command = Callable[[float], tuple[float, float, float]]  # time (s) -> vx, vy (m/s), wz (rad/s)
 Message = tuple[str, LaserScan | PointCloud]  # ("scan" | "cloud" | "depth", message)
 Body = tuple[float, float, float]  # a person: centre x, y, radius (m)
-
-
-class _Pub:
-    def put(self, msg: Any) -> Any:
-        return msg
-
-
-class _Clock:
-    def now_ns(self) -> int:
-        return 1
-
-
-class _Node:
-    """The part of `Node` the mapper's handlers use."""
-
-    def __init__(self) -> None:
-        self.values: dict[str, float] = {}
-        self.clock = _Clock()
-
-    def publisher(self, topic: Any, latched: bool = False) -> _Pub:
-        return _Pub()
 
 
 def room(person: bool) -> World:
@@ -182,7 +162,7 @@ def live_mapper(extent: tuple[float, float, float, float], **mapper: Any) -> Map
     height (m) and the node's settings otherwise."""
     x0, y0, w, h = extent
     cfg = MapperConfig(width_m=w, height_m=h, origin_x=x0, origin_y=y0, **mapper)
-    m = Mapper(_Node(), cfg, live=True)  # type: ignore[arg-type]
+    m = Mapper(NodeStandIn(), cfg, live=True)  # type: ignore[arg-type]
     m.live = cfg.live_grid()
     return m
 
