@@ -151,12 +151,17 @@ def test_a_person_who_sees_the_robot_stops_in_its_way_and_walks_on_once_it_is_go
 def test_runs_with_people_repeat_to_the_bit() -> None:
     world = parse_world(CORRIDOR, "people.toml")
 
-    def run() -> list[bytes]:
-        sim = Simulator(world, SimConfig(seed=4))
+    def run(start: tuple[float, float, float] | None = None, periods: int = 40) -> list[bytes]:
+        sim = Simulator(world, SimConfig(seed=4), start=start)
         out = []
-        for k in range(40):
+        for k in range(periods):
             sim.step(0.4, 0.0, 0.1 * math.sin(k / 5))
-            out.append(sim.scan().tobytes() + sim.cloud().tobytes())
+            people = np.array([p[1:4] for p in sim.people()])
+            out.append(sim.scan().tobytes() + sim.cloud().tobytes() + people.tobytes())
         return out
 
     assert run() == run()
+    # Also where people give way: the robot walks down alice's route towards her, and she
+    # stands for the last second and more of the run.
+    towards = (4.0, 1.2, -math.pi / 2)
+    assert run(towards, 70) == run(towards, 70)
