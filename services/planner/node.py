@@ -273,6 +273,7 @@ class PlannerNode:
         self.status_pub = node.publisher(keys.GOAL_STATUS)
         self.height: HeightGrid | None = None
         self._footmap: FootMap | None = None  # of `height`, built when first needed
+        self._stepped: Path | None = None  # the path whose footsteps were last published
         if cfg.footsteps:
             # Load the footstep kernels now: compiling them on the first path (without numba's
             # cache) would hold that answer back for tens of seconds.
@@ -327,6 +328,9 @@ class PlannerNode:
             self._refuse(key, f"height grid of shape {msg.data.shape}, dtype {msg.data.dtype}")
             return
         self.height, self._footmap = msg, None
+        # A path planned before the first height grid came gets its footsteps now.
+        if self.path is not None and self.path is not self._stepped:
+            self.plan_footsteps(self.path)
 
     def on_circles(self, msg: CircleSet, key: str) -> None:
         if not usable_circles(msg):
@@ -472,7 +476,7 @@ class PlannerNode:
                     h.heights_m(), h.resolution_m, (h.origin.x, h.origin.y), robot=self.cfg.robot
                 )
             left, right = stance_at(self.pose.x, self.pose.y, self.pose.yaw, self.cfg.robot)
-            wp = path.waypoints.to_numpy((None, 2))
+            wp = remaining_path(path.waypoints.to_numpy((None, 2)), (self.pose.x, self.pose.y))
             plan = follow_path(self._footmap, wp, left, right)
             steps = plan.steps
             msg = FootstepPlanMsg(
@@ -500,6 +504,7 @@ class PlannerNode:
                 length_m=env.sole_length_m,
                 width_m=env.sole_width_m,
             )
+        self._stepped = path
         self.node.values["footsteps"] = float(msg.sides.shape[0])
         self.node.values["footstep_planning_ms"] = msg.planning_time_ms
         self.steps_pub.put(msg)

@@ -58,7 +58,7 @@ class RecorderConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     all_robots: bool = True  # footpath/** (True) or only this node's robot's keys
     compression: Compression = "zstd"
     chunk_size_kb: Annotated[int, msgspec.Meta(ge=1)] = 1024  # chunk closed at this size...
-    flush_period_s: PositiveF = 0.5  # ...or this long after its first message, whichever first
+    flush_period_s: PositiveF = 0.25  # ...or this long after its first message, whichever first
     rotate_size_mb: NonNegF = 0.0  # start a new file past this size (0 = never)
     rotate_duration_s: NonNegF = 0.0  # start a new file after this long (0 = never)
     max_queue: Annotated[int, msgspec.Meta(ge=1)] = 1_000_000  # samples buffered before loss

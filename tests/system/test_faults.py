@@ -156,6 +156,10 @@ def test_killing_each_service_in_turn_does_not_stop_the_mission(tmp_path: Path) 
         run_dir=tmp_path,
         convert_rrd=False,
         during=kill_each,
+        # The 2-D lidar alone feeds the live map here: what a killed recorder loses is its
+        # unflushed chunk, measured against the last pose; the 3-D clouds' volume, on a
+        # machine the lockstep run saturates, would add the transit lag of the bus as well.
+        settings={"sim": ["cloud_enabled=false", "depth_enabled=false"]},
     )
     assert [k for k, _ in kills] == ["controller", "mapper", "planner", "recorder"]
     assert_success(report)
