@@ -75,8 +75,8 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.LOCKSTEP,
         ),
         # Commands from the controller, or from the collision monitor where the stack has
-        # one (`[sim] command_from`).
-        reads=(keys.CMD_VEL, keys.MONITOR_CMD_VEL, keys.GOTO),
+        # one (`[sim] command_from`); footstep plans from the controller.
+        reads=(keys.CMD_VEL, keys.MONITOR_CMD_VEL, keys.FOOTSTEP_CMD, keys.GOTO),
     ),
     NodeSpec(
         "mapper",
@@ -102,6 +102,7 @@ NODES: Final[tuple[NodeSpec, ...]] = (
             keys.HEIGHT,
             keys.GOAL,
             keys.CONTROLLER_STATUS,
+            keys.FOOTSTEP,  # the feet it plans footsteps from
         ),
         serves=(keys.PLAN,),
         lockstep_timeout_s=20.0,  # as the mapper's: a restart (compiled planners load) fits
@@ -109,8 +110,17 @@ NODES: Final[tuple[NodeSpec, ...]] = (
     NodeSpec(
         "controller",
         "path following behind a safety gate",
-        publishes=(keys.CMD_VEL, keys.CONTROLLER_STATUS),
-        reads=(keys.POSE, keys.PATH, keys.GOAL_STATUS, keys.COSTMAP, keys.GOAL, keys.WALKER),
+        publishes=(keys.CMD_VEL, keys.CONTROLLER_STATUS, keys.FOOTSTEP_CMD),
+        reads=(
+            keys.POSE,
+            keys.PATH,
+            keys.GOAL_STATUS,
+            keys.COSTMAP,
+            keys.GOAL,
+            keys.WALKER,
+            keys.FOOTSTEP_PLAN,
+            keys.FOOTSTEP,
+        ),
         lockstep_timeout_s=10.0,  # a restart fits
     ),
     NodeSpec(

@@ -135,11 +135,14 @@ PATH = Topic("planner", "path", Path, latched=True, publishers=("cli", "planner"
 # being followed. Latched, so a late reader learns how its goal was answered.
 GOAL_STATUS = Topic("planner", "goal_status", GoalStatus, latched=True, publishers=("planner",))
 PLAN = Service("planner", "plan", PlanRequest, PlanReply)
-# The soles planned along the path (latched beside it): a walker may one day be driven by them.
+# The soles planned along the path (latched beside it), from the feet where they stand.
 FOOTSTEP_PLAN = Topic("planner", "footsteps", FootstepPlan, latched=True, publishers=("planner",))
 # Controller
 CMD_VEL = Topic("controller", "cmd_vel", VelocityCommand, publishers=("controller",))
 CONTROLLER_STATUS = Topic("controller", "status", ControllerStatus)
+# The footstep plan the walker executes (robots on footstep plans, `command_interface`): the
+# planner's, streamed by the controller; its velocity commands then only say go or stop.
+FOOTSTEP_CMD = Topic("controller", "footsteps", FootstepPlan, publishers=("controller",))
 # Collision monitor: the controller's commands, gated by the raw scan (what the walker obeys)
 MONITOR_CMD_VEL = Topic("monitor", "cmd_vel", VelocityCommand, publishers=("monitor",))
 # Navigation requests from users (CLI, mission runner)
@@ -169,6 +172,7 @@ TOPICS: Final[tuple[Topic, ...]] = (
     FOOTSTEP_PLAN,
     CMD_VEL,
     CONTROLLER_STATUS,
+    FOOTSTEP_CMD,
     MONITOR_CMD_VEL,
     GOAL,
     GOTO,

@@ -22,6 +22,7 @@ Pure: msgspec and the standard library only, so every process may import it.
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import msgspec
 
@@ -86,6 +87,9 @@ class Envelope(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=
         _check_positive("envelope", **msgspec.structs.asdict(self))
 
 
+CommandInterface = Literal["velocity", "footsteps"]
+
+
 class Stepping(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The stepping limits: what a single step may do, shared by the walker and the footstep
     planner. Offsets are the new sole's centre in the stance sole's frame (x along its yaw)."""
@@ -130,6 +134,13 @@ class RobotSpec(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields
     # How fast the gait can change speed: linear (each body axis) and yaw.
     max_accel_mps2: float = 1.0
     max_yaw_accel_radps2: float = 2.0
+    # How the walker is driven: by body-frame velocity commands (Digit's `action-move`; the
+    # walker places its own feet, so nothing may be stepped over and every obstacle is one for
+    # the centre of mass), or by footstep plans (Digit's research controllers take footstep
+    # targets; the soles may cross what is lower than `stepping.step_over_height_m`). The
+    # mapper prices steppable cells, the planner plans from the feet, the controller streams
+    # the plan and the simulator's walker lands on it, all from this one setting.
+    command_interface: CommandInterface = "velocity"
     mounts: SensorMounts = msgspec.field(default_factory=SensorMounts)
     envelope: Envelope = msgspec.field(default_factory=Envelope)
     stepping: Stepping = msgspec.field(default_factory=Stepping)

@@ -15,6 +15,11 @@ Discrete layers (`layer_costs`, thesis section 3.2): obstacle cells cost 254, la
 8-connected boundary of the obstacles (free cells touching them, diagonals included), layer k
 the 8-connected boundary of layers 0..k-1; each layer gets its own cost (254 = strict, an
 impassable layer; lower = lenient, graded).
+
+Steppable cells (`steppable_cells`, for a walker driven by footstep plans): an occupied cell
+whose column is lower than the step-over height, in a strip shallow enough for a step to
+straddle it, is no obstacle for the centre of mass -- the soles step over it -- but it costs
+`STEPPABLE_COST` to cross; every other occupied cell stays an obstacle.
 """
 
 from __future__ import annotations
@@ -28,13 +33,52 @@ import numpy as np
 import numpy.typing as npt
 
 from proto.messages import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, NO_INFORMATION
+from proto.robot import RobotSpec
 
 BoolGrid = npt.NDArray[np.bool_]
 CostArray = npt.NDArray[np.uint8]
 
 
+# Crossing a steppable cell: the top of Nav2's graded scale, so with the planner's graded
+# weight w a step across the strip costs (1 + w)x its length (services.planner.astar):
+# a detour shorter than w times the strip's depth wins over stepping over it.
+STEPPABLE_COST = 252
+
+
 class CostParameterError(ValueError):
     """A safety-layer parameter is out of range (the message names it)."""
+
+
+def straddle_depth_m(robot: RobotSpec) -> float:
+    """The deepest strip one step can straddle (m): the stance sole's front edge to the
+    landing sole's back edge at the longest step, less the sole margin on both sides."""
+    st, env = robot.stepping, robot.envelope
+    return st.step_length_max_m - env.sole_length_m - 2.0 * st.sole_margin_m
+
+
+def steppable_cells(
+    occupied: BoolGrid,
+    heights_m: npt.ArrayLike,
+    resolution_m: float,
+    step_over_height_m: float,
+    max_depth_m: float,
+) -> BoolGrid:
+    """Occupied cells a footstep walker may cross: lower than `step_over_height_m` (heights
+    in m, float (H, W), the mapper's column tops) and within half of `max_depth_m` (plus half a
+    cell) of a cell that is not such a low cell, so a strip up to that deep, measured centre to
+    centre, qualifies and a wide low platform does not (its inside is too far from the floor
+    around it). Conservative for the centre of mass only: the footstep planner checks every
+    sole exactly."""
+    occ = np.asarray(occupied, dtype=bool)
+    h = np.asarray(heights_m, dtype=np.float32)
+    if h.shape != occ.shape:
+        raise CostParameterError(f"heights shape {h.shape} is not the grid's {occ.shape}")
+    low = occ & (h > 0.0) & (h < step_over_height_m - 1e-6)
+    if not low.any():
+        return low
+    # Distance (cells, centre to centre) from each low cell to the nearest cell that is not low.
+    d = cv2.distanceTransform(low.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return low & (d <= (max_depth_m / resolution_m + 1.0) / 2.0 + 1e-6)
 
 
 def obstacle_distance_m(occupied: BoolGrid, resolution_m: float) -> npt.NDArray[np.float32]:

@@ -32,7 +32,7 @@ from proto.messages import (
 )
 from proto.robot import DIGIT
 from services.mapper.circles import cover_circles, thesis_circles
-from services.mapper.costs import inflation_costs, layer_costs
+from services.mapper.costs import STEPPABLE_COST, inflation_costs, layer_costs, steppable_cells
 from services.mapper.maps import GridMap
 
 CostMethod = Literal["inflation", "layers"]
@@ -61,6 +61,11 @@ class SafetySettings:
     cover_slack_m: float = -1.0  # < 0: the default 0.2 cell
     max_circles: int = 0  # 0 = no bound beyond one circle per occupied cell
     circles_into_unknown: bool = False  # let cover circles grow into unknown space
+    # A walker on footstep plans (`RobotSpec.command_interface`): occupied cells lower than
+    # this (m) in strips no deeper than `step_over_depth_m` are crossed at STEPPABLE_COST
+    # instead of being obstacles (costs.steppable_cells). 0 = every occupied cell is one.
+    step_over_height_m: float = 0.0
+    step_over_depth_m: float = 0.0
 
     def strict_reach_m(self) -> float:
         """Distance (centre to centre, m) inside which cells must be at least 253."""
@@ -78,9 +83,33 @@ class SafetySettings:
         return max(math.ceil(m - 1e-9), 0)
 
 
-def build_costs(grid: GridMap, s: SafetySettings) -> npt.NDArray[np.uint8]:
-    """The cost grid (uint8 (H, W), Nav2 values) of `grid` under settings `s`."""
+def _obstacles(
+    grid: GridMap, s: SafetySettings, heights_m: npt.ArrayLike | None
+) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_] | None]:
+    """The obstacle cells of `grid`, and the steppable ones taken out of them (or None)."""
     occ = grid.occupied(s.occupied_threshold)
+    if s.step_over_height_m <= 0.0 or heights_m is None:
+        return occ, None
+    low = steppable_cells(
+        occ, heights_m, grid.resolution_m, s.step_over_height_m, s.step_over_depth_m
+    )
+    return occ & ~low, low
+
+
+def build_costs(
+    grid: GridMap, s: SafetySettings, heights_m: npt.ArrayLike | None = None
+) -> npt.NDArray[np.uint8]:
+    """The cost grid (uint8 (H, W), Nav2 values) of `grid` under settings `s`; with the
+    column heights (m, (H, W)) and a step-over height in `s`, steppable cells cost
+    STEPPABLE_COST (or more, inside another obstacle's inflation) instead of being obstacles."""
+    occ, low = _obstacles(grid, s, heights_m)
+    costs = _costs(grid, s, occ)
+    if low is not None:
+        costs[low] = np.maximum(costs[low], STEPPABLE_COST)
+    return costs
+
+
+def _costs(grid: GridMap, s: SafetySettings, occ: npt.NDArray[np.bool_]) -> npt.NDArray[np.uint8]:
     unknown = grid.unknown()
     res = grid.resolution_m
     if s.cost_method == "inflation":
@@ -102,10 +131,14 @@ def build_costs(grid: GridMap, s: SafetySettings) -> npt.NDArray[np.uint8]:
 
 
 def build_circles(
-    grid: GridMap, s: SafetySettings, method: CircleMethod | None = None
+    grid: GridMap,
+    s: SafetySettings,
+    method: CircleMethod | None = None,
+    heights_m: npt.ArrayLike | None = None,
 ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
-    """Circle centres (N, 2) m and radii (N,) m of `grid`'s obstacles."""
-    occ = grid.occupied(s.occupied_threshold)
+    """Circle centres (N, 2) m and radii (N,) m of `grid`'s obstacles (steppable cells left
+    out, as in `build_costs`)."""
+    occ, _ = _obstacles(grid, s, heights_m)
     origin = (grid.origin_x, grid.origin_y)
     m = method or s.circle_method
     if m == "thesis":

@@ -1187,10 +1187,13 @@ def follow_path(
     right: Pose,
     goal_yaw: float | None = None,
     max_steps: int = 1000,
+    first: int | None = None,
 ) -> FootstepPlan:
     """Footsteps along a CoM path (module docstring, (a)): (N, 2) waypoints (m), from the
     stance (left, right sole poses) to both soles side by side at the path's end (heading
-    `goal_yaw`, or the path's final direction)."""
+    `goal_yaw`, or the path's final direction). `first`: the side (LEFT, RIGHT) that steps
+    first -- a walking robot's swing foot; None picks the one leading into the path's first
+    turn."""
     t0 = time.perf_counter()
     pts = np.asarray(path, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)):
@@ -1209,6 +1212,10 @@ def follow_path(
     h0 = _heading(pts, cum, 0.0, 0.5)
     syaw = _mid_yaw(left[2], right[2])
     swing = LEFT if _wrap(h0 - syaw) > 0.05 else RIGHT
+    if first is not None:
+        if first not in (LEFT, RIGHT):
+            raise InvalidRequest(f"first must be LEFT ({LEFT}) or RIGHT ({RIGHT}), got {first}")
+        swing = first
     seq: list[tuple[int, float, float, float]] = []
     half_w = st.step_width_m / 2
     look = 0.3  # m: the heading ahead a sole aligns with

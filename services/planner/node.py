@@ -20,10 +20,13 @@
   and the `blocked` status go out once, when it becomes blocked.
 - Along every plan it publishes (with `footsteps` on and a height grid in, keys.HEIGHT) the
   footsteps that walk it (`services.planner.footsteps.follow_path`, every sole checked
-  against the height grid, from a stance at the pose), latched on keys.FOOTSTEP_PLAN: the
+  against the height grid, from where the feet last touched down, keys.FOOTSTEP, or the
+  walker's starting stance at the pose), latched on keys.FOOTSTEP_PLAN: the
   soles, or the footstep planner's failure (e.g. `no_footholds`) with its message. The
   height grid's columns not yet seen count as floor, as the live cost grid's unknown cells
-  count as free.
+  count as free. For a robot on footstep plans (`RobotSpec.command_interface`) they are
+  planned again on every new height grid while a path is followed: what was not yet seen may
+  turn out to be a cable, and the walker executes the latest plan.
 - A controller status `blocked` for the current goal triggers a replan; `reached` ends it.
 - keys.PLAN answers `PlanRequest`s on the latest maps without touching the current goal.
 """
@@ -31,6 +34,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 
 import msgspec
@@ -43,6 +47,7 @@ from proto.messages import (
     CircleSet,
     ControllerStatus,
     CostGrid,
+    Footstep,
     GoalStatus,
     HeightGrid,
     Odometry,
@@ -55,7 +60,7 @@ from proto.messages import FootstepPlan as FootstepPlanMsg
 from proto.robot import RobotSpec
 from services.planner.astar import AStarGrid, AStarOptions
 from services.planner.errors import InvalidRequest, PlanningError
-from services.planner.footsteps import FootMap, follow_path, stance_at
+from services.planner.footsteps import LEFT, RIGHT, FootMap, Pose, follow_path, stance_at
 from services.planner.footsteps import warm_up as footsteps_warm_up
 from services.planner.plan import (
     GRID_PLANNERS,
@@ -274,12 +279,17 @@ class PlannerNode:
         self.height: HeightGrid | None = None
         self._footmap: FootMap | None = None  # of `height`, built when first needed
         self._stepped: Path | None = None  # the path whose footsteps were last published
+        # The soles where they last touched down (map frame: x, y m, yaw rad), and the side of
+        # the latest touchdown: the stance foot, so the other one steps next.
+        self.feet: dict[str, tuple[float, float, float]] = {}
+        self.stance_side = ""
         if cfg.footsteps:
             # Load the footstep kernels now: compiling them on the first path (without numba's
             # cache) would hold that answer back for tens of seconds.
             footsteps_warm_up()
             self.steps_pub = node.publisher(keys.FOOTSTEP_PLAN)
             node.subscribe(keys.HEIGHT, self.on_height, mode="latest", fetch_latest=True)
+            node.subscribe(keys.FOOTSTEP, self.on_touchdown, mode="queue", depth=64)
         node.subscribe(keys.POSE, self.on_pose, mode="latest")
         node.subscribe(keys.COSTMAP, self.on_costmap, mode="latest", fetch_latest=True)
         node.subscribe(keys.CIRCLES, self.on_circles, mode="latest", fetch_latest=True)
@@ -328,9 +338,20 @@ class PlannerNode:
             self._refuse(key, f"height grid of shape {msg.data.shape}, dtype {msg.data.dtype}")
             return
         self.height, self._footmap = msg, None
-        # A path planned before the first height grid came gets its footsteps now.
-        if self.path is not None and self.path is not self._stepped:
+        # A path planned before the first height grid came gets its footsteps now; a walker on
+        # footstep plans gets them replanned on every new map, from where its feet are (what
+        # was unknown may now be a cable).
+        if self.path is not None and (
+            self.path is not self._stepped or self.cfg.robot.command_interface == "footsteps"
+        ):
             self.plan_footsteps(self.path)
+
+    def on_touchdown(self, msg: Footstep, key: str) -> None:
+        if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.yaw)):
+            self._refuse(key, "touchdown with a non-finite pose")
+            return
+        self.feet[msg.side] = (msg.x, msg.y, msg.yaw)
+        self.stance_side = msg.side
 
     def on_circles(self, msg: CircleSet, key: str) -> None:
         if not usable_circles(msg):
@@ -464,8 +485,19 @@ class PlannerNode:
             msg.planning_time_ms,
         )
 
+    def _start_stance(self) -> tuple[Pose, Pose, int | None]:
+        """The soles to plan from, and the side that steps first: where the feet last touched
+        down (the stance foot stays, the other one steps next), or, before any touchdown, the
+        stance the walker starts in at the latest pose."""
+        if "left" in self.feet and "right" in self.feet:
+            first = RIGHT if self.stance_side == "left" else LEFT
+            return self.feet["left"], self.feet["right"], first
+        assert self.pose is not None
+        left, right = stance_at(self.pose.x, self.pose.y, self.pose.yaw, self.cfg.robot)
+        return left, right, None
+
     def plan_footsteps(self, path: Path) -> None:
-        """Footsteps along `path` from a stance at the latest pose, published (or the failure)."""
+        """Footsteps along `path` from the feet (`_start_stance`), published (or the failure)."""
         if not self.cfg.footsteps or self.height is None or self.pose is None:
             return
         h = self.height
@@ -475,9 +507,9 @@ class PlannerNode:
                 self._footmap = FootMap(
                     h.heights_m(), h.resolution_m, (h.origin.x, h.origin.y), robot=self.cfg.robot
                 )
-            left, right = stance_at(self.pose.x, self.pose.y, self.pose.yaw, self.cfg.robot)
+            left, right, first = self._start_stance()
             wp = remaining_path(path.waypoints.to_numpy((None, 2)), (self.pose.x, self.pose.y))
-            plan = follow_path(self._footmap, wp, left, right)
+            plan = follow_path(self._footmap, wp, left, right, first=first)
             steps = plan.steps
             msg = FootstepPlanMsg(
                 goal_id=path.goal_id,

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import msgspec
 import numpy as np
 
 from proto import codec, keys
 from proto.messages import INSCRIBED_INFLATED_OBSTACLE, LETHAL_OBSTACLE, NO_INFORMATION
+from proto.robot import DIGIT
 from services.mapper.circles import circle_metrics
+from services.mapper.costs import STEPPABLE_COST, straddle_depth_m
 from services.mapper.maps import GridMap
 from services.mapper.node import MapperConfig
 from services.mapper.products import (
@@ -62,3 +65,54 @@ def test_circles_and_messages_round_trip():
     back = codec.decode(keys.COSTMAP.key(), codec.encode(cmsg))
     np.testing.assert_array_equal(back.data.to_numpy((40, 60)), costs)  # type: ignore[attr-defined]
     assert back.source_stamp_ns == 5  # type: ignore[attr-defined]
+
+
+def _room_with_strips() -> tuple[GridMap, np.ndarray]:
+    """A 4 x 3 m floor with a wall along its bottom, a cable (6 cm high, 10 cm deep), a low
+    platform (6 cm high, 1 m deep) and a tall step (12 cm high, 10 cm deep) across it."""
+    occ = np.zeros((60, 80), np.int8)
+    h = np.zeros((60, 80), np.float32)
+    occ[0:2, :], h[0:2, :] = 100, 1.66  # wall
+    occ[:, 20:22], h[:, 20:22] = 100, 0.06  # cable
+    occ[:, 40:60], h[:, 40:60] = 100, 0.06  # platform
+    occ[:, 70:72], h[:, 70:72] = 100, 0.14  # tall step
+    return GridMap(occupancy=occ, resolution_m=0.05), h
+
+
+def test_a_footstep_walker_may_cross_a_cable_at_a_price_and_nothing_else():
+    """With the robot on footstep plans the cable is crossed at STEPPABLE_COST (no inflation
+    around it); the platform (deeper than a step can straddle), the tall step and the wall stay
+    obstacles with their margin; velocity walking keeps the cable an obstacle too."""
+    g, h = _room_with_strips()
+    robot = msgspec.structs.replace(DIGIT, command_interface="footsteps")
+    feet = MapperConfig(robot=robot).safety(live=True)
+    assert feet.step_over_height_m == DIGIT.stepping.step_over_height_m
+    assert feet.step_over_depth_m == straddle_depth_m(DIGIT)
+    c = build_costs(g, feet, h)
+    assert (c[10:, 20:22] == STEPPABLE_COST).all()
+    assert (c[10:, 17:20] < STEPPABLE_COST).all() and (c[10:, 22:25] < STEPPABLE_COST).all()
+    # The platform's rim is within a straddle of the floor, but its inside is not: it stays an
+    # obstacle, and its margin covers the rim.
+    assert (c[:, 40:60] >= INSCRIBED_INFLATED_OBSTACLE).all()
+    assert (c[:, 45:55] == LETHAL_OBSTACLE).all()
+    assert (c[:, 70:72] == LETHAL_OBSTACLE).all()
+    assert (c[0:2, 30] == LETHAL_OBSTACLE).all()
+    assert (c[2:9, 30] >= INSCRIBED_INFLATED_OBSTACLE).all()  # the wall keeps its margin
+    centers, radii = build_circles(g, feet, heights_m=h)
+    near_cable = np.abs(centers[:, 0] - 1.05) < 0.05 + radii
+    assert not near_cable[centers[:, 1] > 0.6].any()  # no circle on the cable
+    walking = MapperConfig(robot=DIGIT)
+    c2 = build_costs(g, walking.safety(live=True), h)
+    assert (c2[:, 20:22] == LETHAL_OBSTACLE).all()
+
+
+def test_a_footstep_walkers_voxels_tell_a_cable_from_a_tall_step():
+    """Velocity walking keeps the 5 cm band floor and voxels; on footstep plans the band starts
+    below a 3 cm cable and a voxel boundary falls at the step-over height, and explicit
+    settings still win."""
+    assert (MapperConfig().band_min_m, MapperConfig().voxel_m) == (0.05, 0.05)
+    feet = MapperConfig(robot=msgspec.structs.replace(DIGIT, command_interface="footsteps"))
+    assert feet.band_min_m < 0.03
+    layers = (DIGIT.stepping.step_over_height_m - feet.band_min_m) / feet.voxel_m
+    assert abs(layers - round(layers)) < 1e-9
+    assert MapperConfig(band_min_m=0.1, voxel_m=0.1).voxel_m == 0.1
