@@ -9,6 +9,15 @@ the walker's state (its stopping distance, which the gate keeps free ahead).
 Publishes a body-frame `VelocityCommand` on every tick of `rate_hz` on the stack clock, even
 when idle (zero), stamped with the stack clock, and a `ControllerStatus` with it.
 
+A robot on footstep plans (`RobotSpec.command_interface = "footsteps"`) walks on the soles the
+planner lays along the path, not on velocities: the controller streams every footstep plan of
+the path it follows to the walker (keys.FOOTSTEP_CMD, the planner's latest, planned from where
+the feet stand) and holds while it has none for that path or the latest is a failure (no
+footholds: the walker stops rather than step where no sole was checked). Its velocity
+commands still go out, gated as ever, and say go or stop: the walker executes the plan while
+they are non-zero and makes a capture stop on a zero one (from here, the safety gate or the
+collision monitor) as on a stale one.
+
 On the simulator's clock, when a tick fires before the pose of the same period has arrived,
 the tick is held until that pose arrives (or `max_defer_s` of wall time passes), so the
 command answers the current pose instead of one period ago.
@@ -33,6 +42,7 @@ from proto import keys
 from proto.messages import (
     ControllerStatus,
     CostGrid,
+    FootstepPlan,
     GoalStatus,
     Header,
     Odometry,
@@ -115,6 +125,16 @@ class ControllerNode:
             lambda m, k: self.follower.set_stop_distance(m.stop_distance_m),
             mode="latest",
         )
+        # Footstep plans: the planner's latest (any goal), and the stamp of the last streamed.
+        self.footsteps = cfg.robot.command_interface == "footsteps"
+        self.plan: FootstepPlan | None = None
+        self._streamed: tuple[int, int] | None = None
+        if self.footsteps:
+            self.steps_pub = node.publisher(keys.FOOTSTEP_CMD)
+            node.subscribe(
+                keys.FOOTSTEP_PLAN, self.on_footstep_plan, mode="queue", depth=16,
+                fetch_latest=True,
+            )  # fmt: skip
         self._map_stamp_ns = 0  # stamp of the latest cost grid
         self._last_state = "idle"
         self._refused_costmap = False
@@ -159,6 +179,37 @@ class ControllerNode:
         self._path_id = ident
         self._take_path(msg)
 
+    def on_footstep_plan(self, msg: FootstepPlan, key: str) -> None:
+        n = msg.sides.shape[0] if msg.sides.shape else 0
+        if msg.status == "ok" and (msg.poses.shape != (n, 3) or msg.times_s.shape != (n,)):
+            self._refuse_plan(f"footstep plan of shapes {msg.sides.shape}, {msg.poses.shape}")
+            return
+        self.plan = msg
+        self._stream()
+
+    def _refuse_plan(self, why: str) -> None:
+        self.node.values["refused_inputs"] = self.node.values.get("refused_inputs", 0.0) + 1
+        log.warning("ignoring %s", why)
+
+    def _stream(self) -> None:
+        """Send the walker the latest footstep plan if it walks the path being followed and
+        has not been sent yet."""
+        plan = self.plan
+        if (
+            plan is None
+            or plan.status != "ok"
+            or self.follower.path is None
+            or plan.goal_id != self.follower.goal_id
+        ):
+            return
+        ident = (plan.header.stamp_ns, plan.header.seq)
+        if ident == self._streamed:
+            return
+        self._streamed = ident
+        now = self.node.clock.now_ns()
+        self.steps_pub.put(msgspec.structs.replace(plan, header=Header(stamp_ns=now)))
+        self.node.values["footstep_plans"] = self.node.values.get("footstep_plans", 0.0) + 1
+
     def _answer_pending(self) -> None:
         """Answer the pending tick once the pose of its period has come."""
         pose, pending = self.pose, self._pending_ns
@@ -191,6 +242,8 @@ class ControllerNode:
             self.follower.clear_path(f"bad path: {exc}")
             return
         log.info("following path %r: %d waypoints, %.2f m", msg.goal_id, len(pts), msg.length_m)
+        if self.footsteps:
+            self._stream()
 
     def on_costmap(self, msg: CostGrid, key: str) -> None:
         try:
@@ -245,6 +298,12 @@ class ControllerNode:
         down = [name for name, up in self._alive.items() if not up]
         if down:
             return f"waiting for {', '.join(down)}: not running"
+        if self.footsteps and self.follower.path is not None:
+            plan = self.plan
+            if plan is None or plan.goal_id != self.follower.goal_id:
+                return "waiting for footsteps"
+            if plan.status != "ok":
+                return f"no footsteps: {plan.status}: {plan.message}".rstrip(": ")
         max_age = self.cfg.max_map_age_s
         if max_age > 0.0:
             if self._map_stamp_ns == 0:

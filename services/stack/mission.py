@@ -45,6 +45,8 @@ from proto.messages import (
     WalkerState,
 )
 from proto.messages import Path as PathMsg
+from proto.robot import CommandInterface
+from services.runtime.config import stack_robot
 from services.runtime.node import Node
 from services.stack import launch
 from services.stack.goal import PLANNERS, finite
@@ -64,6 +66,8 @@ class MissionReport:
     controller: str
     goal: tuple[float, float]
     walker: str = ""  # the robot the simulator ran, from its walker state
+    # How the walker was driven (`RobotSpec.command_interface`): "" = the stack's.
+    command_interface: str = ""
     time_s: float = 0.0  # simulated seconds from goal to arrival (or to the end)
     wall_time_s: float = 0.0
     path_length_m: float = 0.0  # planned path
@@ -201,6 +205,7 @@ def run_mission(
     stop_on_collision: bool = False,
     settings: Mapping[str, Sequence[str]] | None = None,
     walker: WalkerKind | None = None,
+    command_interface: CommandInterface | None = None,
 ) -> MissionReport:
     """Run one mission and return its report (never raises for a failed mission).
 
@@ -210,7 +215,8 @@ def run_mission(
     `during(stack)`, if given, runs in a thread from the moment the goal is sent (fault
     injection in tests); the mission waits for it before stopping the stack. `settings` adds
     `--set` values per process (`{"sim": ["lockstep_timeouts={planner = 2.0}"]}`); `walker`
-    picks the simulated robot (None: the stack's, by default the stepping biped).
+    picks the simulated robot (None: the stack's, by default the stepping biped);
+    `command_interface` how every process drives it (None: the stack's `[robot]` table).
     """
     stack = load_stack(stack_path)
     stack = launch.on_free_port(stack)
@@ -235,6 +241,11 @@ def run_mission(
         overrides.setdefault(name, []).extend(values)
     if walker is not None:
         overrides.setdefault("sim", []).append(f'walker="{walker}"')
+    if command_interface is not None:
+        for proc in (p for p in stack.processes if p.service):  # one robot table for all
+            overrides.setdefault(proc.name, []).append(
+                f'robot.command_interface="{command_interface}"'
+            )
     report = MissionReport(
         success=False,
         reason="",
@@ -242,6 +253,7 @@ def run_mission(
         planner=planner,
         controller=controller or "default",
         goal=goal_xy,
+        command_interface=command_interface or stack_robot(stack_path).command_interface,
     )
     report.run_dir = str(run_dir)
     report.mcap = str(launch.mcap_path(run_dir))
@@ -398,7 +410,42 @@ def _pose(text: str) -> tuple[float, float, float]:
 
 def run(args: argparse.Namespace) -> int:
     launch.load_world(args.world)  # a bad world name or file fails here, in one line
-    report = run_mission(
+    if args.compare_interfaces:
+        return _compare(args)
+    report = _run_one(args, args.command_interface)
+    if args.json:
+        print(report.json())
+    else:
+        _print(report)
+    return 0 if report.success else 1
+
+
+COMPARED: tuple[CommandInterface, ...] = get_args(CommandInterface)
+
+
+def _compare(args: argparse.Namespace) -> int:
+    """The same mission driven by velocity commands and by footstep plans, side by side."""
+    reports = [_run_one(args, ci) for ci in COMPARED]
+    if args.json:
+        print(json.dumps([json.loads(r.json()) for r in reports]))
+        return 0 if all(r.success for r in reports) else 1
+    rows = [
+        ("outcome", lambda r: "reached" if r.success else f"failed: {r.reason}"[:60]),
+        ("path planned (m)", lambda r: f"{r.path_length_m:.2f}"),
+        ("walked (m)", lambda r: f"{r.walked_length_m:.2f}"),
+        ("time (s simulated)", lambda r: f"{r.time_s:.1f}"),
+        ("contacts", lambda r: str(r.contacts)),
+        ("least sole clearance (m)", lambda r: f"{r.min_feet_clearance_m:.3f}"),
+        ("footsteps", lambda r: str(r.footsteps)),
+    ]
+    print(f"{args.world}: {' | '.join(COMPARED)}")
+    for name, cell in rows:
+        print(f"  {name:26s} " + " | ".join(cell(r) for r in reports))
+    return 0 if all(r.success for r in reports) else 1
+
+
+def _run_one(args: argparse.Namespace, command_interface: CommandInterface | None) -> MissionReport:
+    return run_mission(
         args.world,
         args.goal,
         start=args.start,
@@ -411,36 +458,41 @@ def run(args: argparse.Namespace) -> int:
         convert_rrd=not args.no_rrd,
         stop_on_collision=args.stop_on_collision,
         walker=args.walker,
+        command_interface=command_interface,
     )
-    if args.json:
-        print(report.json())
-    else:
-        verdict = "SUCCESS" if report.success else "FAILURE"
-        r = report
-        print(f"{verdict}: {r.reason}")
+
+
+def _print(report: MissionReport) -> None:
+    verdict = "SUCCESS" if report.success else "FAILURE"
+    r = report
+    print(f"{verdict}: {r.reason}")
+    print(
+        f"  world {r.world}, goal {r.goal}, planner {r.planner}, controller {r.controller}, "
+        f"walker {r.walker or '-'} on {r.command_interface or '-'} commands"
+    )
+    print(f"  time {r.time_s:.1f} s simulated ({r.wall_time_s:.1f} s wall)")
+    print(f"  path {r.path_length_m:.2f} m in {r.planning_time_ms:.1f} ms, {r.replans} replans")
+    print(
+        f"  walked {r.walked_length_m:.2f} m, min clearance {r.min_clearance_m:.3f} m "
+        f"(true geometry; to {r.min_clearance_to or '-'})"
+    )
+    print(f"  contacts {r.contacts}")
+    if r.footsteps:
         print(
-            f"  world {r.world}, goal {r.goal}, planner {r.planner}, controller {r.controller}, "
-            f"walker {r.walker or '-'}"
+            f"  {r.footsteps} footsteps, least sole clearance {r.min_feet_clearance_m:.3f} m "
+            f"(to {r.min_feet_clearance_to or '-'})"
         )
-        print(f"  time {r.time_s:.1f} s simulated ({r.wall_time_s:.1f} s wall)")
-        print(f"  path {r.path_length_m:.2f} m in {r.planning_time_ms:.1f} ms, {r.replans} replans")
+    for c in r.collisions[:10]:
         print(
-            f"  walked {r.walked_length_m:.2f} m, min clearance {r.min_clearance_m:.3f} m "
-            f"(true geometry; to {r.min_clearance_to or '-'})"
+            f"    t={c['t_s']:.2f} s at ({c['x']:.2f}, {c['y']:.2f}, {c['z']:.2f}): "
+            f"{c['part']} touched {c['other']}, "
+            f"depth {c['depth_m'] * 1e3:.1f} mm"
         )
-        print(f"  contacts {r.contacts}")
-        for c in r.collisions[:10]:
-            print(
-                f"    t={c['t_s']:.2f} s at ({c['x']:.2f}, {c['y']:.2f}, {c['z']:.2f}): "
-                f"{c['part']} touched {c['other']}, "
-                f"depth {c['depth_m'] * 1e3:.1f} mm"
-            )
-        print(f"  cross-track mean {r.cross_track_mean_m:.3f} m, max {r.cross_track_max_m:.3f} m")
-        print(f"  mcap {report.mcap}")
-        print(f"  rrd  {report.rrd or '(not converted)'}")
-        for note in report.notes:
-            print(f"  note: {note}")
-    return 0 if report.success else 1
+    print(f"  cross-track mean {r.cross_track_mean_m:.3f} m, max {r.cross_track_max_m:.3f} m")
+    print(f"  mcap {report.mcap}")
+    print(f"  rrd  {report.rrd or '(not converted)'}")
+    for note in report.notes:
+        print(f"  note: {note}")
 
 
 def register(sub: Any) -> None:
@@ -470,5 +522,20 @@ def register(sub: Any) -> None:
         action="store_true",
         help="end the mission at its first contact (a contact fails it in any case)",
     )
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument(
+        "--command-interface",
+        choices=COMPARED,
+        default=None,
+        help="drive the walker by velocity commands or footstep plans (default: the stack's)",
+    )
+    p.add_argument(
+        "--compare-interfaces",
+        action="store_true",
+        help="run the mission both ways (velocity, footsteps) and show them side by side",
+    )
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object (a list with --compare-interfaces)",
+    )
     p.set_defaults(run=run)
