@@ -91,8 +91,8 @@ class MonitorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
 
     # Body clearance kept at rest: gait sway and lidar noise are a few centimetres each.
     stop_margin_m: float = 0.05
-    # The slowdown band reaches a little past the planner's safety margin (0.35 m from the
-    # centre for Digit), so the robot slows where it passes things closely.
+    # The slowdown band reaches a little past the planner's safety margin (the robot table's
+    # `safety_margin_m`, from the centre), so the robot slows where it passes things closely.
     slowdown_margin_m: float = 0.15
     slowdown_factor: float = 0.5  # command scale in the slowdown zone, (0, 1]
     # Time the robot may walk on at the gated speed before it must begin to stop (Nav2's
