@@ -15,6 +15,7 @@ from proto.messages import (
     CircleSet,
     ControllerStatus,
     CostGrid,
+    Footstep,
     FootstepPlan,
     GoalStatus,
     HeightGrid,
@@ -26,7 +27,9 @@ from proto.messages import (
     PositionGoal,
 )
 from proto.robot import DIGIT
+from services.planner.footsteps import LEFT, FootMap, follow_path
 from services.planner.node import BLOCKED_RETRY_S
+from services.planner.plan import remaining_path
 from services.planner.sampling import path_clearance
 from services.runtime.config import RuntimeConfig
 from services.runtime.node import Node
@@ -238,6 +241,31 @@ def test_the_planner_publishes_footsteps_along_its_path_stepping_over_a_cable(
         pose.put(Odometry(x=1.0, y=1.0, yaw=0.0))
         goals.put(PositionGoal(goal_id="g1", x=9.0, y=1.0, planner="astar"))
         assert node.spin(until=lambda: any(p.goal_id == "g1" for p in plans), timeout_s=60)
+        # The feet touch down somewhere else than the stance at the pose, the right one last:
+        # the next plan starts from them, the left foot first -- exactly what the footstep
+        # planner gives from those soles along the path's rest.
+        steps = node.publisher(keys.FOOTSTEP)
+        support.wait_for(lambda: steps.has_subscribers, 30, "planner touchdown subscription")
+        left, right = (1.05, 1.2, 0.1), (1.2, 0.9, 0.05)
+        steps.put(Footstep(side="left", x=left[0], y=left[1], yaw=left[2]))
+        steps.put(Footstep(side="right", x=right[0], y=right[1], yaw=right[2]))
+        node.spin(timeout_s=0.5)
+        got: list[Path] = []
+        node.subscribe(keys.PATH, lambda m, k: got.append(m), mode="queue")
+        goals.put(PositionGoal(goal_id="g2", x=9.0, y=1.2, planner="astar"))
+        assert node.spin(until=lambda: any(p.goal_id == "g2" for p in plans), timeout_s=60)
+        assert node.spin(until=lambda: any(p.goal_id == "g2" for p in got), timeout_s=10)
+    after = next(p for p in plans if p.goal_id == "g2")
+    assert after.status == "ok", after.message
+    path = next(p for p in got if p.goal_id == "g2")
+    fm = FootMap(heights.astype(np.float32), RES, (0.0, 0.0), robot=DIGIT)
+    wp = remaining_path(path.waypoints.to_numpy((None, 2)), (1.0, 1.0))
+    want = follow_path(fm, wp, left, right, first=LEFT).steps
+    assert int(after.sides.to_numpy((None,))[0]) == LEFT  # the right foot stands
+    np.testing.assert_array_equal(after.sides.to_numpy((None,)), want["side"])
+    np.testing.assert_array_equal(
+        after.poses.to_numpy((None, 3)), np.stack([want["x"], want["y"], want["yaw"]], axis=1)
+    )
     plan = next(p for p in plans if p.goal_id == "g1")
     assert plan.status == "ok", plan.message
     sides = plan.sides.to_numpy((None,))
