@@ -476,6 +476,10 @@ class WalkerState(Message, frozen=True, kw_only=True):
     swing_y: float = 0.0  # m
     swing_z_m: NonNegative = 0.0  # sole's underside above the floor
     swing_yaw: float = 0.0  # rad
+    # The footstep plan being walked (robots on footstep plans): none | executing | done |
+    # aborted (a capture stop, or a plan the walker could not hold), and its touchdowns left.
+    footstep_status: Literal["none", "executing", "done", "aborted"] = "none"
+    steps_left: Count = 0
 
 
 DiagnosticLevel = Literal["ok", "warn", "error"]

@@ -102,13 +102,21 @@ class Stepping(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=
     step_length_back_m: float = 0.35  # backward reach
     turn_per_step_max_rad: float = 0.4  # the swing foot turns at most this much per step
     swing_apex_m: float = 0.1  # swing-foot height at mid-swing (sole bottom above the floor)
-    # Anything lower may be stepped over (never stepped on); anything this tall or taller is
-    # an obstacle for the soles and the body alike.
+    # Anything up to this high may be stepped over (never stepped on); anything taller is an
+    # obstacle for the soles and the body alike. A step of a footstep plan swings its sole at
+    # `step_over_apex_m`, higher by the footstep planner's swing clearance.
     step_over_height_m: float = 0.1
+    step_over_apex_m: float = 0.12
     sole_margin_m: float = 0.03  # the least gap kept between a planted sole and any obstacle
 
     def __post_init__(self) -> None:
         _check_positive("stepping", **msgspec.structs.asdict(self))
+        if self.step_over_apex_m <= self.step_over_height_m:
+            raise RobotSpecError(
+                f"stepping.step_over_apex_m={self.step_over_apex_m} must be above "
+                f"stepping.step_over_height_m={self.step_over_height_m}: the swing clears what "
+                "it steps over"
+            )
         if not self.step_width_min_m < self.step_width_m < self.step_width_max_m:
             raise RobotSpecError(
                 "stepping widths must satisfy step_width_min_m < step_width_m < "

@@ -36,14 +36,40 @@ The model, as published:
   capture point lies in the polygon of both feet: it then stands. It cannot stop dead:
   `stop_prediction` rolls the step-to-step map forward under a zero command and gives where
   it comes to rest and the farthest the CoM gets on the way.
+- **Footstep plans: the divergent component of motion** (Englsberger, Ott and Albu-Schäffer,
+  "Three-Dimensional Bipedal Walking Control Based on Divergent Component of Motion", IEEE
+  Transactions on Robotics 31(2), 2015; Englsberger, Ott, Roa, Albu-Schäffer and Hirzinger,
+  "Bipedal walking control based on Capture Point dynamics", IEEE/RSJ IROS 2011). `follow`
+  takes absolute soles (side, x, y, yaw) in walking order, as Digit's research controllers
+  do, and every touchdown lands exactly on the next one. The DCM (the capture point)
+  xi = c + v / w obeys xi' = w (xi - p). Reference: the centre of pressure at each stance
+  sole's centre f_i for a whole step; the DCM at the last touchdown is the midpoint of the
+  last two soles (captured: the walker stands), and backwards xi_eos[i-1] = f_i +
+  exp(-wT) (xi_eos[i] - f_i); during the step on f_i, xi_ref(t) = f_i + exp(w (t - T))
+  (xi_eos[i] - f_i). Feedback (the ankle strategy): p = f_i + (1 + k / w) (xi - xi_ref), so
+  the error decays as exp(-k t), clipped to the stance sole (less `cop_margin_m`, in its
+  frame). Held at the sole's edge d, the error obeys e' = w (e - d), so it is back to zero
+  within a step only if |e| <= d (1 - exp(-wT)) along each sole axis: a larger error at a
+  touchdown aborts the plan into the capture stop (`footstep_status`). Gait initiation from
+  standing: a constant centre of pressure in the support rectangle takes xi to the first
+  step's initial DCM (the shortest time from half a step for which it stays inside), then
+  single support on the foot that does not take the first step. The body turns at a constant
+  rate over each step to the mean heading of the two soles at touchdown. The swing foot
+  steps over: it rises vertically to `step_over_apex_m`, moves (position and yaw, linearly) only
+  at the apex, and comes down vertically onto its sole, so away from its lift-off and landing
+  footprints it is at the apex -- what the footstep planner checks the swept cells against.
+  Walking by velocity, `follow` takes over from the swing under way, which turns to its new
+  landing from where it is. A capture stop (or an obstacle pushing the robot off the plan)
+  aborts the plan; a swing under way still lands on its planned sole, and the capture stop
+  then runs until the walker stands.
 
-Gait: single-support steps of `step_period_s` (the robot's stepping limits,
-`RobotSpec.stepping`, like every step limit here) with instantaneous double support; gait
-initiation from standing shifts the centre of pressure onto the first swing foot (heel, when
-walking forward) until the CoM is on the sway orbit, then lifts it. The swing foot follows a
-raised-cosine arc to its (continuously re-planned) landing point with an apex of
-`swing_apex_m`. Sway, the one-step response delay and the stopping distance all come out of
-these dynamics; nothing is added.
+Gait (velocity mode; footstep plans as above): single-support steps of `step_period_s` (the
+robot's stepping limits, `RobotSpec.stepping`, like every step limit here) with instantaneous
+double support; gait initiation from standing shifts the centre of pressure onto the first
+swing foot (heel, when walking forward) until the CoM is on the sway orbit, then lifts it. The
+swing foot follows a raised-cosine arc to its (continuously re-planned) landing point with an
+apex of `swing_apex_m`. Sway, the one-step response delay and the stopping distance all come
+out of these dynamics; nothing is added.
 
 Frames: `map` (x east, y north, yaw CCW). Commands are body-frame (vx forward, vy left, wz).
 Time advances in ticks of a fixed `dt_s`; a step is a whole number of ticks, so runs repeat
@@ -53,6 +79,7 @@ to the bit.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Annotated, Literal, NamedTuple
 
 import msgspec
@@ -61,6 +88,7 @@ from proto.robot import DIGIT, RobotSpec
 
 Side = Literal["left", "right"]
 Mode = Literal["standing", "starting", "walking"]
+FootstepStatus = Literal["none", "executing", "done", "aborted"]
 Pos = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
 
@@ -79,6 +107,25 @@ class BipedConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     stand_gain_per_s: Pos = 4.0  # capture-point regulator while standing
     stand_margin_m: NonNeg = 0.01  # captured only with the capture point this far inside
     capture_margin_m: NonNeg = 0.015  # a foot lands at least this far outside the capture point
+    # Footstep plans: the DCM error decays as exp(-k t), k = this / step_period_s. Three per
+    # step leaves exp(-3) of an error after one step; more buys little, since a large error
+    # clips the centre of pressure to the sole's edge, the fastest recovery there is, and the
+    # tick loop (error factor 1 - (exp(w dt) - 1) k / w per tick) stays far from unstable.
+    dcm_gain_per_step: Pos = 3.0
+    cop_margin_m: NonNeg = 0.01  # the planned centre of pressure stays this far inside a sole
+
+
+class FootstepPlanError(ValueError):
+    """A footstep plan `Biped.follow` refuses: malformed, or a step beyond the limits."""
+
+
+class PlannedStep(NamedTuple):
+    """A sole of a footstep plan (map frame)."""
+
+    side: Side
+    x: float  # m, sole centre
+    y: float  # m
+    yaw: float  # rad
 
 
 class Footstep(NamedTuple):
@@ -114,6 +161,25 @@ def _wrap(a: float) -> float:
 
 def _clip(v: float, lo: float, hi: float) -> float:
     return lo if v < lo else hi if v > hi else v
+
+
+def _other(side: Side) -> Side:
+    return "left" if side == "right" else "right"
+
+
+def _smooth(u: float) -> float:
+    """0 to 1 with zero slope at both ends, u in [0, 1]."""
+    return (1 - math.cos(math.pi * u)) / 2
+
+
+def _mean_heading(a: float, b: float) -> float:
+    return math.atan2(math.sin(a) + math.sin(b), math.cos(a) + math.cos(b))
+
+
+# Of a step-over swing, the part spent rising vertically to the apex (as much again coming
+# down): the rest moves across at the apex.
+_LIFT_FRACTION = 0.2
+_LIMIT_TOL = 1e-9  # m, rad: a planner's step exactly at a limit passes its round-off
 
 
 class Biped:
@@ -157,6 +223,20 @@ class Biped:
         t0 = self.T / 2 - math.acosh((2 - big_c) * math.cosh(w * self.T / 2)) / w
         self.n_start = max(1, round(t1 / dt_s))
         self.k_first = min(self.n_step - 1, max(0, round(t0 / dt_s)))
+        # Footstep plans: the DCM reference's growth exp(w (t - T)) at each tick of a step, the
+        # feedback gain k (1/s), the centre of pressure's reach in a sole (forward, lateral
+        # half sizes, m) and the largest DCM error at a touchdown that reach takes back within
+        # the next step (module docstring), in the landing sole's frame.
+        self._ref_exp = [math.exp(w * (k * dt_s - self.T)) for k in range(self.n_step + 1)]
+        self.dcm_gain = c.dcm_gain_per_step / self.T
+        env = robot.envelope
+        self._cop_half = (
+            max(0.0, env.sole_length_m / 2 - c.cop_margin_m),
+            max(0.0, env.sole_width_m / 2 - c.cop_margin_m),
+        )
+        recover = 1 - 1 / self._expT
+        self.dcm_bound_m = (self._cop_half[0] * recover, self._cop_half[1] * recover)
+        self._n_lift = max(1, round(_LIFT_FRACTION * self.n_step))
         self.footsteps: list[Footstep] = []
         self.place(x, y, yaw)
 
@@ -181,6 +261,19 @@ class Biped:
         self.px, self.py = self.cx, self.cy  # centre of pressure (contact point)
         self._liftoff = self.feet["left"]
         self.target = self.feet["left"]  # swing foot's planned landing
+        # Footstep plans (`follow`): the plan, where it stands and why it stopped.
+        self.footstep_status: FootstepStatus = "none"
+        self.footstep_message = ""
+        self.dcm_error_m = (0.0, 0.0)  # at the last planned touchdown: forward, lateral (m)
+        self._plan: tuple[PlannedStep, ...] = ()
+        self._xi_eos: tuple[tuple[float, float], ...] = ()  # DCM at each planned touchdown
+        self._next = 0  # index of the next planned touchdown
+        self._plan_on = False  # the plan drives the walker (also a swing finishing after abort)
+        self._stopping = False  # an aborted plan's capture stop: held until standing
+        self._stopping_on_plan = False  # a stop asked for: the plan ends two steps on
+        self._swing_k0 = 0  # tick of the step at which the step-over swing left `_liftoff`
+        self._yaw0, self._yaw_td = self.yaw, self.yaw  # heading then, and at the touchdown
+        self._n_init = 0  # ticks of the plan's gait initiation
 
     @property
     def swing(self) -> Side:
@@ -189,6 +282,11 @@ class Biped:
     @property
     def time_s(self) -> float:
         return self.ticks * self.dt
+
+    @property
+    def steps_left(self) -> int:
+        """Planned touchdowns not yet made."""
+        return len(self._plan) - self._next
 
     def capture_point(self) -> tuple[float, float]:
         """Instantaneous capture point xi = CoM + v / w (map frame, m)."""
@@ -210,6 +308,13 @@ class Biped:
         a, t = self._liftoff, self.target
         self._liftoff = a._replace(x=a.x + dx, y=a.y + dy)
         self.target = t._replace(x=t.x + dx, y=t.y + dy)
+        if self._plan_on:
+            # The soles moved off the map positions of the plan: it cannot land on them any
+            # more. Its references move with the robot so the swing under way stays balanced.
+            self._plan = tuple(f._replace(x=f.x + dx, y=f.y + dy) for f in self._plan)
+            self._xi_eos = tuple((x + dx, y + dy) for x, y in self._xi_eos)
+            if self.footstep_status == "executing":
+                self._abort(f"pushed {math.hypot(dx, dy):.3f} m off the plan by an obstacle")
 
     # ------------------------------------------------------------------ the ALIP step map
     def _flow(self, x: float, L: float, ch: float, sh: float) -> tuple[float, float]:
@@ -305,7 +410,20 @@ class Biped:
     def step(self, cmd: tuple[float, float, float], capture: bool = False) -> Footstep | None:
         """Advance one tick under the body-frame command (vx, vy, wz), already within the
         robot's limits. `capture`: stop as fast as the dynamics allow (the watchdog's stop:
-        the setpoint drops to zero at once instead of ramping). Returns a touchdown, if any."""
+        the setpoint drops to zero at once instead of ramping). Returns a touchdown, if any.
+
+        With a footstep plan executing, `cmd` is ignored and the plan is walked; `capture`
+        stops it on planned soles (`_stop_on_plan`)."""
+        if self._plan_on:
+            if capture and self.footstep_status == "executing":
+                self._stop_on_plan()
+            if self._plan_on:
+                return self._plan_tick()
+        if self._stopping:
+            if self.mode == "standing":
+                self._stopping = False
+            else:
+                capture = True
         c, dt = self.config, self.dt
         self.ticks += 1
         if capture:
@@ -424,11 +542,331 @@ class Biped:
         self.px, self.py = mx + co * f - s * lat, my + s * f + co * lat
         self._pendulum(self.px, self.py)
 
+    # ------------------------------------------------------------------ footstep plans
+    def follow(self, steps: Sequence[tuple[str, float, float, float]]) -> None:
+        """Start walking the footstep plan `steps` (side "left" / "right", x, y (m), yaw (rad):
+        absolute soles in `map`, in walking order), replacing any plan. Standing, the first
+        step's foot swings first; walking, the next step is the plan's first step of the foot
+        swinging now (a swing under way turns to it), and earlier steps are skipped. Raises
+        `FootstepPlanError` (and changes nothing) for a malformed plan or a step beyond the
+        stepping limits from the sole it steps from (the first: the current stance sole)."""
+        plan, xi_eos, init = self._prepare(steps)
+        walking = self.mode == "walking"
+        # Valid: from here on the state changes.
+        self._plan, self._xi_eos, self._next = plan, xi_eos, 0
+        self.footstep_status, self.footstep_message = "executing", ""
+        self._stopping = self._stopping_on_plan = False
+        self.sp = (0.0, 0.0, 0.0)  # velocity mode resumes from rest after the plan
+        if walking:
+            # The swing under way turns to the plan from where it is, continuously; the body
+            # turns from its heading now.
+            self._liftoff = self.swing_foot()
+            self._swing_k0 = self.k
+            self._plan_on = True
+            self._aim()
+            return
+        # Both feet down (standing, or a gait initiation under way): start afresh.
+        assert init is not None
+        n_init, cop = init
+        self._plan_on = True
+        self.stance = _other(plan[0].side)
+        self.mode, self.k, self._n_init = "starting", 0, n_init
+        self.px, self.py = cop
+        self.wz = 0.0
+        self.target = FootPose(plan[0].x, plan[0].y, 0.0, plan[0].yaw)
+        self._liftoff = self.feet[self.swing]
+
+    def check_plan(self, steps: Sequence[tuple[str, float, float, float]]) -> None:
+        """Raise `FootstepPlanError` if `follow(steps)` would refuse the plan now; change
+        nothing either way."""
+        self._prepare(steps)
+
+    def _prepare(
+        self, steps: Sequence[tuple[str, float, float, float]]
+    ) -> tuple[
+        tuple[PlannedStep, ...],
+        tuple[tuple[float, float], ...],
+        tuple[int, tuple[float, float]] | None,
+    ]:
+        """The plan from the next step on, its DCMs and (standing) its gait initiation, or
+        `FootstepPlanError`; the state is left alone."""
+        plan = self._parse_plan(steps)
+        walking = self.mode == "walking"
+        if walking:
+            j = next((i for i, f in enumerate(plan) if f.side == self.swing), None)
+            if j is None:
+                raise FootstepPlanError(
+                    f"footstep plan has no {self.swing} step: the {self.swing} foot is swinging"
+                )
+            plan = plan[j:]
+        stance = _other(plan[0].side)
+        prev = self.feet[stance]
+        for i, f in enumerate(plan):
+            why = self._limit_breach(prev.x, prev.y, prev.yaw, f)
+            if why:
+                frm = f"step {i - 1}" if i else f"the {stance} sole now"
+                raise FootstepPlanError(f"footstep plan step {i} ({f.side}) from {frm}: {why}")
+            prev = FootPose(f.x, f.y, 0.0, f.yaw)
+        xi_eos, xi_ini = self._dcm_plan(self.feet[stance], plan)
+        return plan, xi_eos, None if walking else self._initiation(xi_ini)
+
+    @staticmethod
+    def _parse_plan(steps: Sequence[tuple[str, float, float, float]]) -> tuple[PlannedStep, ...]:
+        try:
+            items = list(steps)
+        except TypeError as exc:
+            raise FootstepPlanError(f"footstep plan must be a sequence of steps: {exc}") from exc
+        if not items:
+            raise FootstepPlanError("footstep plan is empty")
+        out: list[PlannedStep] = []
+        for i, item in enumerate(items):
+            try:
+                side, x, y, yaw = item
+                vals = (float(x), float(y), float(yaw))
+            except (TypeError, ValueError) as exc:
+                raise FootstepPlanError(
+                    f"footstep plan step {i} must be (side, x, y, yaw), got {item!r}"
+                ) from exc
+            if side not in ("left", "right"):
+                raise FootstepPlanError(
+                    f"footstep plan step {i}: side must be 'left' or 'right', got {side!r}"
+                )
+            if not all(math.isfinite(v) for v in vals):
+                raise FootstepPlanError(f"footstep plan step {i}: x, y, yaw must be finite")
+            if out and out[-1].side == side:
+                raise FootstepPlanError(
+                    f"footstep plan step {i}: two {side} steps in a row (the feet alternate)"
+                )
+            out.append(PlannedStep("left" if side == "left" else "right", *vals))
+        return tuple(out)
+
+    def _limit_breach(self, sx: float, sy: float, syaw: float, f: PlannedStep) -> str:
+        """Why sole `f` breaks the stepping limits from the stance sole (sx, sy, syaw), or ""."""
+        st = self.robot.stepping
+        co, s = math.cos(syaw), math.sin(syaw)
+        dx, dy = f.x - sx, f.y - sy
+        fwd, lat = co * dx + s * dy, -s * dx + co * dy
+        lat_own = lat if f.side == "left" else -lat  # towards its own side
+        turn = abs(_wrap(f.yaw - syaw))
+        if not -st.step_length_back_m - _LIMIT_TOL <= fwd <= st.step_length_max_m + _LIMIT_TOL:
+            return (
+                f"forward {fwd:.3f} m outside [-{st.step_length_back_m}, {st.step_length_max_m}] m"
+            )
+        if not st.step_width_min_m - _LIMIT_TOL <= lat_own <= st.step_width_max_m + _LIMIT_TOL:
+            return (
+                f"width {lat_own:.3f} m outside [{st.step_width_min_m}, "
+                f"{st.step_width_max_m}] m on its own side"
+            )
+        if turn > st.turn_per_step_max_rad + _LIMIT_TOL:
+            return f"turn {turn:.3f} rad above {st.turn_per_step_max_rad} rad"
+        return ""
+
+    def _dcm_plan(
+        self, f0: FootPose, plan: tuple[PlannedStep, ...]
+    ) -> tuple[tuple[tuple[float, float], ...], tuple[float, float]]:
+        """The DCM at each planned touchdown (backwards from the midpoint of the last two
+        soles) and at the start of the step on the stance sole `f0` (module docstring)."""
+        c = 1 / self._expT
+        soles = [(f0.x, f0.y), *((f.x, f.y) for f in plan)]
+        n = len(plan)
+        eos: list[tuple[float, float]] = [(0.0, 0.0)] * n
+        (ax, ay), (bx, by) = soles[-2], soles[-1]
+        eos[-1] = ((ax + bx) / 2, (ay + by) / 2)
+        for i in range(n - 1, 0, -1):  # step i stands on soles[i] and ends at eos[i]
+            fx, fy = soles[i]
+            eos[i - 1] = (fx + c * (eos[i][0] - fx), fy + c * (eos[i][1] - fy))
+        fx, fy = soles[0]
+        return tuple(eos), (fx + c * (eos[0][0] - fx), fy + c * (eos[0][1] - fy))
+
+    def _initiation(self, xi_ini: tuple[float, float]) -> tuple[int, tuple[float, float]]:
+        """Gait initiation: the ticks and the constant centre of pressure in the support
+        rectangle that take the capture point to `xi_ini`. About a fixed p, xi(t) - p =
+        exp(wt) (xi(0) - p), so p = xi(0) + (xi(0) - xi_ini) / (exp(wt) - 1): from half a step,
+        the shortest whole-tick time that keeps p inside (a longer time moves p towards xi(0),
+        which standing lies inside)."""
+        mx, my, h, hf, hl = self.support_box()
+        m = self.config.cop_margin_m
+        hf, hl = max(hf - m, hf / 2), max(hl - m, hl / 2)
+        co, s = math.cos(h), math.sin(h)
+        x0, y0 = self.capture_point()
+        ex, ey = x0 - xi_ini[0], y0 - xi_ini[1]
+        for n in range(max(1, self.n_step // 2), 20 * self.n_step + 1):
+            g = 1 / math.expm1(self.w * n * self.dt)
+            px, py = x0 + g * ex, y0 + g * ey
+            f, lat = co * (px - mx) + s * (py - my), -s * (px - mx) + co * (py - my)
+            if abs(f) <= hf and abs(lat) <= hl:
+                return n, (px, py)
+        raise FootstepPlanError(
+            "cannot start the footstep plan from this stance: the first step's initial capture "
+            "point is out of reach of a centre of pressure within the support of both feet"
+        )
+
+    def _aim(self) -> None:
+        """The swing's landing is the next planned sole; the body turns from its heading now
+        to the mean heading of the two soles at the touchdown."""
+        f = self._plan[self._next]
+        self.target = FootPose(f.x, f.y, 0.0, f.yaw)
+        self._yaw0 = self.yaw
+        self._yaw_td = _mean_heading(self.feet[self.stance].yaw, f.yaw)
+
+    def _stop_on_plan(self) -> None:
+        """A stop asked for while a plan executes: the plan ends with the swing under way and
+        the step after it (soles the planner checked), then the other foot squares up beside
+        the last at the nominal width; the DCM reference is planned anew to come to rest
+        between those two. Cheaper in steps than the velocity capture stop, which places the
+        feet wherever the pendulum needs them (perhaps on what the plan steps over); the
+        squaring sole is the one not checked against the map, half a stride behind the plan's
+        next. Before the first step (gait initiation), both feet are still down: a capture
+        stop there stands at once."""
+        if self._stopping_on_plan:
+            return
+        if self.mode != "walking":
+            self._abort("capture stop")
+            return
+        self._stopping_on_plan = True
+        self.footstep_message = "stopping on the plan"
+        keep = self._next + 2
+        plan = self._plan
+        if len(plan) <= keep + 1:
+            return  # it ends within three steps, squared up at its goal
+        last = plan[keep - 1]
+        side = _other(last.side)
+        w = self.robot.stepping.step_width_m * (1.0 if side == "left" else -1.0)
+        square = PlannedStep(
+            side, last.x - math.sin(last.yaw) * w, last.y + math.cos(last.yaw) * w, last.yaw
+        )
+        self._plan = (*plan[:keep], square)
+        # The DCMs from the step under way on depend only on the soles from it on.
+        self._xi_eos, _ = self._dcm_plan(self.feet[self.stance], self._plan)
+
+    def _abort(self, message: str) -> None:
+        """Stop walking the plan: a capture stop, held until the walker stands. A swing under
+        way still lands on its planned sole: it is on a step-over path the planner checked, a
+        new landing would sweep cells nobody checked, and the centre of pressure off the sole's
+        centre is not the point contact the one-step-ahead placement needs; the stop starts at
+        that touchdown, at most a step later, and `stop_prediction` follows it tick by tick."""
+        self.footstep_status, self.footstep_message = "aborted", message
+        self._stopping = True
+        if self.mode == "starting" or self.k == self._swing_k0 == 0:
+            self._hand_over()  # no swing under way: both feet are down
+
+    def _hand_over(self) -> None:
+        """The velocity controller takes over with both feet down: standing if captured,
+        else its capture stop, stepping from the stance foot."""
+        self._plan_on = False
+        if self._in_support(*self.capture_point(), self.config.stand_margin_m):
+            self.mode, self.wz, self.k = "standing", 0.0, 0
+            return
+        self.mode, self.k = "walking", 0
+        f = self.feet[self.stance]
+        self.px, self.py = f.x, f.y
+        self._liftoff = self.target = self.feet[self.swing]
+
+    def _plan_tick(self) -> Footstep | None:
+        """One tick of a footstep plan: gait initiation about a fixed centre of pressure, or
+        single support with the DCM feedback on the stance sole."""
+        self.ticks += 1
+        n = self.n_step
+        if self.mode == "starting":
+            self._pendulum(self.px, self.py)
+            self.k += 1
+            if self.k >= self._n_init:
+                self.mode, self.k, self._swing_k0 = "walking", 0, 0
+                self._liftoff = self.feet[self.swing]
+                self._aim()
+            return None
+        f = self.feet[self.stance]
+        xe, ye = self._xi_eos[self._next]
+        grow = self._ref_exp[self.k]
+        xi_x, xi_y = self.capture_point()
+        g = 1 + self.dcm_gain / self.w
+        dx = g * (xi_x - (f.x + grow * (xe - f.x)))
+        dy = g * (xi_y - (f.y + grow * (ye - f.y)))
+        co, s = math.cos(f.yaw), math.sin(f.yaw)
+        a, b = self._cop_half
+        df = _clip(co * dx + s * dy, -a, a)
+        dl = _clip(-s * dx + co * dy, -b, b)
+        self.px, self.py = f.x + co * df - s * dl, f.y + s * df + co * dl
+        self._pendulum(self.px, self.py)
+        self.k += 1
+        turn = _wrap(self._yaw_td - self._yaw0)
+        self.wz = turn / ((n - self._swing_k0) * self.dt)
+        if self.k < n:
+            self.yaw = _wrap(self._yaw0 + turn * (self.k - self._swing_k0) / (n - self._swing_k0))
+            return None
+        self.yaw = self._yaw_td
+        return self._plan_touchdown()
+
+    def _plan_touchdown(self) -> Footstep:
+        side, t = self.swing, self.target
+        self.feet[side] = t
+        step = Footstep(side, t.x, t.y, t.yaw, self.time_s)
+        self.footsteps.append(step)
+        xe, ye = self._xi_eos[self._next]
+        self._next += 1
+        self.stance, self.k, self._swing_k0 = side, 0, 0
+        self._liftoff = self.feet[self.swing]
+        # The DCM error the next step starts with, in the landing sole's frame.
+        xi_x, xi_y = self.capture_point()
+        co, s = math.cos(t.yaw), math.sin(t.yaw)
+        ef, el = co * (xi_x - xe) + s * (xi_y - ye), -s * (xi_x - xe) + co * (xi_y - ye)
+        self.dcm_error_m = (ef, el)
+        if self.footstep_status != "executing":
+            self._hand_over()  # the swing that finished after an abort
+            return step
+        if self.steps_left == 0:
+            if self._in_support(xi_x, xi_y, self.config.stand_margin_m):
+                self.footstep_status = "done"
+                self._plan_on = False
+                self.mode, self.wz = "standing", 0.0
+            else:
+                self._abort(
+                    "not captured at the last touchdown (the capture point is outside the "
+                    "support of the last two soles): capture stop"
+                )  # both feet are down: the abort hands over at once
+            return step
+        bf, bl = self.dcm_bound_m
+        if abs(ef) > bf or abs(el) > bl:
+            self._abort(
+                f"DCM error ({ef:+.3f}, {el:+.3f}) m (forward, lateral) at touchdown "
+                f"{self._next} is beyond what the {side} sole recovers in a step "
+                f"(±{bf:.3f}, ±{bl:.3f} m): capture stop"
+            )
+            return step
+        self._aim()
+        return step
+
+    def _step_over(self) -> FootPose:
+        """The step-over swing from `_liftoff` (left at tick `_swing_k0`, possibly in the air)
+        to the landing: up vertically to the apex, across at the apex (position and yaw
+        linear, as the planner sweeps them), down vertically onto the sole."""
+        a, b = self._liftoff, self.target
+        apex = self.robot.stepping.step_over_apex_m
+        m = self.n_step - self._swing_k0  # ticks from the lift-off to the touchdown
+        u = self.k - self._swing_k0
+        up = self._n_lift * max(0.0, apex - a.z) / apex
+        down = float(self._n_lift)
+        if up + down > m:  # a swing re-aimed late: no time to cross at the apex
+            up, down = up * m / (up + down), down * m / (up + down)
+        if u < up:
+            return FootPose(a.x, a.y, a.z + (apex - a.z) * _smooth(u / up), a.yaw)
+        if u > m - down:
+            return FootPose(b.x, b.y, apex * (1 - _smooth((u - (m - down)) / down)), b.yaw)
+        span = m - down - up
+        r = _smooth((u - up) / span) if span > 0 else 1.0
+        if r >= 1.0:
+            return FootPose(b.x, b.y, apex, b.yaw)
+        dyaw = _wrap(b.yaw - a.yaw)
+        return FootPose(a.x + (b.x - a.x) * r, a.y + (b.y - a.y) * r, apex, a.yaw + dyaw * r)
+
     # ------------------------------------------------------------------ outputs
     def swing_foot(self) -> FootPose:
-        """The swing foot now: a raised-cosine arc from lift-off to the planned landing."""
+        """The swing foot now: a raised-cosine arc from lift-off to the planned landing, or,
+        walking a footstep plan, the step-over profile (`_step_over`)."""
         if self.mode != "walking":
             return self.feet[self.swing]
+        if self._plan_on:
+            return self._step_over()
         phi = self.k / self.n_step
         a, b = self._liftoff, self.target
         s = (1 - math.cos(math.pi * phi)) / 2
@@ -446,7 +884,8 @@ class Biped:
 
     def capture_rollout(self) -> tuple[Biped, float]:
         """A copy of the model stepped under a capture stop (zero setpoint at once, the same
-        footstep controller) until it stands, and the farthest the CoM got on the way (m)."""
+        footstep controller; a footstep plan aborted) until it stands, and the farthest the
+        CoM got on the way (m)."""
         c0x, c0y = self.cx, self.cy
         sim = Biped.__new__(Biped)
         sim.__dict__.update(self.__dict__)
@@ -456,7 +895,9 @@ class Biped:
         zero = (0.0, 0.0, 0.0)
         budget = 40 * self.n_step  # ticks: a capture stop takes a few steps; this bounds it
         while budget > 0 and sim.mode != "standing":
-            if sim.mode == "walking":
+            # A footstep plan is aborted at the first tick (in the copy only: its state is
+            # rebound, never mutated) and its swing under way finishes tick by tick.
+            if sim.mode == "walking" and not sim._plan_on:
                 # Under a capture stop the setpoint is zero and the heading fixed, and the
                 # landing planned at the step's last tick depends only on the state then: the
                 # ticks before it are the pendulum alone, the same arithmetic as `step`

@@ -49,6 +49,7 @@ drift.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Annotated, NamedTuple
 
@@ -60,7 +61,7 @@ import numpy.typing as npt
 
 from proto.messages import WalkerKind
 from proto.robot import RobotSpec
-from sim.biped import Biped, BipedConfig, FootPose, Side, StopPrediction
+from sim.biped import Biped, BipedConfig, FootPose, FootstepPlanError, Side, StopPrediction
 from sim.rays import RayCaster, depth_points, lidar_points, rotate_yaw
 from sim.world import World, sole_outline
 
@@ -184,6 +185,10 @@ class WalkerState(NamedTuple):
     swing_y: float = 0.0
     swing_z: float = 0.0
     swing_yaw: float = 0.0
+    # The footstep plan (`Biped.footstep_status`): none | executing | done | aborted, and the
+    # planned touchdowns not yet made.
+    footstep_status: str = "none"
+    steps_left: int = 0
 
 
 def depth_rays(c: SimConfig) -> FloatArray:
@@ -393,6 +398,10 @@ class Simulator:
         self.footsteps: list[FootstepEvent] = []  # every touchdown so far (stepping)
         # The watchdog's capture stop: (sim time of the trip, the prediction made then).
         self.watchdog_stop: tuple[int, StopPrediction] | None = None
+        # A footstep plan waiting for the go (`follow_footsteps`), and why the last one that
+        # waited was refused when it came ("" = none was).
+        self._pending_plan: list[tuple[str, float, float, float]] | None = None
+        self.refused_plan = ""
         self._was_tripped = True
         self._quat = np.zeros(4)
         if self.stepping:
@@ -634,6 +643,37 @@ class Simulator:
         self._steps += 1
 
     # ------------------------------------------------------------------ stepping walker
+    def follow_footsteps(self, steps: Sequence[tuple[str, float, float, float]]) -> None:
+        """Walk the footstep plan `steps` (side "left" / "right", x, y (m), yaw (rad): absolute
+        soles in `map`, in walking order; `Biped.follow`), replacing any plan. While it
+        executes, any non-zero command lets it go on (the command itself is not tracked); a
+        zero command or a tripped watchdog stops it on its soles (`Biped.step` with capture).
+        A standing walker takes the plan up with the first non-zero command (a plan that comes
+        while the robot is held waits for the go). Once the plan is done (or a capture stop has
+        the walker standing), velocity commands drive it again -- unless the robot is on
+        footstep plans (`RobotSpec.command_interface`), which then stands. Raises
+        `sim.biped.FootstepPlanError` for a plan the walker refuses (nothing changes),
+        `SimConfigError` for the cylinder."""
+        b = self.biped
+        if b is None:
+            raise SimConfigError(
+                "follow_footsteps needs the stepping walker: the cylinder has no feet"
+            )
+        if b.mode == "standing" and b.footstep_status != "executing" and self._stopped():
+            b.check_plan(steps)
+            self._pending_plan = list(steps)
+            return
+        self._pending_plan = None
+        b.follow(steps)
+
+    def _stopped(self) -> bool:
+        """Whether the walker is told to stop: no command, a zero one, or a stale one."""
+        now_ns = self.start_ns + self._steps * self.step_ns
+        if self._cmd_ns is None or now_ns - self._cmd_ns > self._watchdog_ns:
+            return True
+        vx, vy, wz = self._cmd
+        return abs(vx) + abs(vy) + abs(wz) < 1e-9
+
     def _walk_step(self) -> None:
         b = self.biped
         assert b is not None
@@ -642,8 +682,25 @@ class Simulator:
         if tripped and not self._was_tripped and b.mode != "standing":
             self.watchdog_stop = (now_ns, b.stop_prediction())
         self._was_tripped = tripped
-        # A tripped watchdog makes a capture stop: no ramp, the footsteps that stop it soonest.
-        fs = b.step((0.0, 0.0, 0.0) if tripped else self._cmd, capture=tripped)
+        if self._pending_plan is not None and not self._stopped():
+            steps, self._pending_plan = self._pending_plan, None
+            try:
+                b.follow(steps)
+            except FootstepPlanError as exc:  # the stance has settled since it was checked
+                self.refused_plan = str(exc)
+        if b.footstep_status == "executing":
+            # A stop from the controller or the collision monitor is a zero command: with the
+            # watchdog, a capture stop; anything else walks the plan.
+            vx, vy, wz = self._cmd
+            stop = tripped or abs(vx) + abs(vy) + abs(wz) < 1e-9
+            fs = b.step(self._cmd, capture=stop)
+        else:
+            # A tripped watchdog makes a capture stop: no ramp, the footsteps that stop it
+            # soonest. A robot on footstep plans never walks by velocity: without a plan to
+            # execute it stands (its commands only say go or stop).
+            by_velocity = self.config.robot.command_interface == "velocity"
+            cmd = self._cmd if by_velocity and not tripped else (0.0, 0.0, 0.0)
+            fs = b.step(cmd, capture=tripped)
         self._steps += 1
         if fs is not None:
             self.footsteps.append(
@@ -760,6 +817,8 @@ class Simulator:
                 sw.y,
                 sw.z,
                 sw.yaw,
+                b.footstep_status,
+                b.steps_left,
             )
         p = self.pose()
         # The cylinder's setpoint ramps down at the acceleration limit: v^2 / 2a along v.

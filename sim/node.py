@@ -18,7 +18,12 @@ log line with its prediction. Listens to `CMD_VEL` (body-frame velocities; the
 watchdog stops the robot 0.5 s of simulated time after the last one), or with
 `command_from = "monitor"` to `MONITOR_CMD_VEL` (the same commands, gated by the collision
 monitor: the stack runs it so), and `GOTO` (a straight-line walk by the built-in walker; a
-non-zero command cancels it).
+non-zero command cancels it). A robot on footstep plans (`[robot] command_interface =
+"footsteps"`) also listens to `FOOTSTEP_CMD`: the walker lands on each plan's soles (a plan it
+cannot take -- malformed, or a first step out of reach of the feet -- is logged, counted as
+`refused_plans` and leaves it on the plan it had); velocity commands then only say go
+(non-zero) or stop (zero, or none for 0.5 s: a capture stop), and without a plan it stands.
+In lockstep a plan, like a command, is applied when the step's acknowledgements release it.
 
 Modes: `realtime` paces simulated time to the wall clock; `speed` runs `speed_factor` times
 faster (a huge factor = as fast as the machine allows); `lockstep` advances one control period
@@ -52,6 +57,7 @@ from proto.messages import (
     ContactEvent,
     ControllerStatus,
     Footstep,
+    FootstepPlan,
     Header,
     LaserScan,
     LockstepAck,
@@ -176,6 +182,10 @@ class SimNode:
         self.commands = 0
         self.barrier: Barrier | None = None
         self._cmds: dict[int, VelocityCommand] = {}  # lockstep: recent commands by seq
+        self._plans: dict[int, FootstepPlan] = {}  # lockstep: recent footstep plans by seq
+        self._plan_key = keys.FOOTSTEP_CMD.key(node.robot)
+        self._plan_seen: int | None = NONE_YET  # lockstep: the last plan seq taken up
+        self.refused_plans = 0
         cmd_topic = keys.MONITOR_CMD_VEL if cfg.command_from == "monitor" else keys.CMD_VEL
         self._cmd_key = cmd_topic.key(node.robot)
         self._prerun_cmd = NONE_YET  # lockstep: the last command released by the join
@@ -194,6 +204,8 @@ class SimNode:
             cmd_topic, self._on_cmd, mode="queue" if self.barrier is not None else "latest"
         )
         node.subscribe(keys.GOTO, self._on_goto, mode="queue")
+        if cfg.robot.command_interface == "footsteps":
+            node.subscribe(keys.FOOTSTEP_CMD, self._on_plan, mode="queue")
         node.values.update(
             sim_time_s=0.0,
             real_time_factor=0.0,
@@ -228,6 +240,52 @@ class SimNode:
         self._cmds[msg.header.seq] = msg  # applied when a step's acknowledgement releases it
         while len(self._cmds) > 64:
             self._cmds.pop(next(iter(self._cmds)))
+
+    def _on_plan(self, msg: FootstepPlan, key: str) -> None:
+        if self.barrier is None:
+            self._use_plan(msg)
+            return
+        self._plans[msg.header.seq] = msg  # applied when a step's acknowledgement releases it
+        while len(self._plans) > 16:
+            self._plans.pop(next(iter(self._plans)))
+
+    def _use_plan(self, msg: FootstepPlan) -> None:
+        try:
+            n = msg.sides.shape[0] if msg.sides.shape else 0
+            sides = msg.sides.to_numpy((n,))
+            poses = msg.poses.to_numpy((n, 3))
+            steps = [
+                ("left" if int(s) == 0 else "right", float(p[0]), float(p[1]), float(p[2]))
+                for s, p in zip(sides, poses, strict=True)
+            ]
+            self.sim.follow_footsteps(steps)
+        except ValueError as exc:
+            self.refused_plans += 1
+            self.node.values["refused_plans"] = float(self.refused_plans)
+            log.warning("refusing footstep plan %r: %s", msg.goal_id, exc)
+            return
+        self.node.values["footstep_plans"] = self.node.values.get("footstep_plans", 0.0) + 1
+
+    def _take_plan(self, step: int, want: int | None) -> None:
+        """Take up the footstep plan the step's answers release (seq `want`), if new."""
+        if want is None or want == NONE_YET:
+            return
+        if step == JOIN_STEP:
+            self._plan_seen = want  # sent before the run (none is, but never replay one)
+            return
+        if want == self._plan_seen:
+            return
+        self._plan_seen = want
+        node = self.node
+        deadline = time.monotonic() + 2.0
+        while want not in self._plans and time.monotonic() < deadline and not node.stopping:
+            node.spin_once(0.01)
+        plan = self._plans.get(want)
+        if plan is None:
+            if not node.stopping:
+                log.warning("lockstep: footstep plan %d was released but never came", want)
+            return
+        self._use_plan(plan)
 
     def _use_command(self, msg: VelocityCommand) -> None:
         moving = abs(msg.vx) + abs(msg.vy) + abs(msg.wz) > 1e-6
@@ -409,6 +467,8 @@ class SimNode:
                 swing_y=st.swing_y,
                 swing_z_m=max(0.0, st.swing_z),
                 swing_yaw=st.swing_yaw,
+                footstep_status=st.footstep_status,  # type: ignore[arg-type]
+                steps_left=st.steps_left,
             )
         )
 
@@ -493,6 +553,7 @@ class SimNode:
             log.info("lockstep: %s joined", ", ".join(b.participants))
             self.lockstep_pub.put(b.status(self.sim.time_ns, "running"))
         node.values["lockstep_failed"] = float(len(b.failed()))
+        self._take_plan(step, b.released.get(self._plan_key))
         self._take_command(step, b.released.get(self._cmd_key))
         node.values["lockstep_wait_ms"] = (time.monotonic() - t0) * 1e3
 

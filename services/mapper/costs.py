@@ -63,17 +63,18 @@ def steppable_cells(
     step_over_height_m: float,
     max_depth_m: float,
 ) -> BoolGrid:
-    """Occupied cells a footstep walker may cross: lower than `step_over_height_m` (heights
-    in m, float (H, W), the mapper's column tops) and within half of `max_depth_m` (plus half a
-    cell) of a cell that is not such a low cell, so a strip up to that deep, measured centre to
-    centre, qualifies and a wide low platform does not (its inside is too far from the floor
-    around it). Conservative for the centre of mass only: the footstep planner checks every
-    sole exactly."""
+    """Occupied cells a footstep walker may cross: no higher than `step_over_height_m`
+    (heights in m, float (H, W): the mapper's column tops, the top of the highest occupied
+    voxel, which whatever the column holds lies below) and within half of `max_depth_m` (plus
+    half a cell) of a cell that is not such a low cell, so a strip up to that deep, measured
+    centre to centre, qualifies and a wide low platform does not (its inside is too far from
+    the floor around it). Conservative for the centre of mass only: the footstep planner checks
+    every sole exactly."""
     occ = np.asarray(occupied, dtype=bool)
     h = np.asarray(heights_m, dtype=np.float32)
     if h.shape != occ.shape:
         raise CostParameterError(f"heights shape {h.shape} is not the grid's {occ.shape}")
-    low = occ & (h > 0.0) & (h < step_over_height_m - 1e-6)
+    low = occ & (h > 0.0) & (h <= step_over_height_m + 1e-6)  # float32 centimetres
     if not low.any():
         return low
     # Distance (cells, centre to centre) from each low cell to the nearest cell that is not low.

@@ -70,18 +70,6 @@ from services.runtime.service import service_main
 log = logging.getLogger("footpath.mapper")
 
 
-def voxel_layout(robot: RobotSpec) -> tuple[float, float]:
-    """The voxel band's floor and the voxel height (m) for `robot`: 5 cm and 5 cm for a walker
-    on velocity commands (a floor return never lands in the band); for one on footstep plans
-    the band starts 2 cm up, so a 3 cm cable is seen, in voxels that put a layer boundary at
-    the step-over height (2 cm + 2 x 4 cm = 10 cm by default), so a column's top tells a
-    steppable obstacle from a tall one."""
-    if robot.command_interface == "velocity":
-        return 0.05, 0.05
-    band_min = 0.02
-    return band_min, round((robot.stepping.step_over_height_m - band_min) / 2.0, 9)
-
-
 class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Settings of the mapper (`[mapper]` table)."""
 
@@ -118,10 +106,12 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     p_max: float = 0.97
     keep_before_hit_m: float = 0.1
     # Height band of the voxel grid (m above the floor): floor + epsilon up to the robot's top.
-    # 0 = derived from the robot (`voxel_layout`).
-    band_min_m: float = 0.0
+    # The band starts above the depth noise of floor returns, so the floor is never an
+    # obstacle; heights are voxel tops, so a voxel boundary at the step-over height (0.05 +
+    # 0.05 = 0.10 m) tells what a walker on footstep plans may step over from what it may not.
+    band_min_m: float = 0.05
     band_max_m: float = 0.0  # 0: the robot's height and one voxel more, in whole voxels
-    voxel_m: float = 0.0  # voxel height
+    voxel_m: float = 0.05  # voxel height
     graze_tol_m: float = 0.03  # rays this far over a top voxel's recorded surface spare it
     min_observed_voxels: int = 1  # fewer observed voxels (and no obstacle): column unknown
     # Moving obstacles (voxels.py, "Moving obstacles"): a voxel observed free (p <=
@@ -147,13 +137,6 @@ class MapperConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     # goes on from where the one before it stopped instead of from an empty map.
     restore_from_bus: bool = True
     restore_timeout_s: float = 1.0
-
-    def __post_init__(self) -> None:
-        band_min, voxel = voxel_layout(self.robot)
-        if self.band_min_m <= 0.0:
-            msgspec.structs.force_setattr(self, "band_min_m", band_min)
-        if self.voxel_m <= 0.0:
-            msgspec.structs.force_setattr(self, "voxel_m", voxel)
 
     def live_grid(self) -> VoxelGrid:
         """The empty live voxel grid these settings describe (raises ValueError if they

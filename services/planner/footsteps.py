@@ -6,8 +6,11 @@ the bottom, `origin` the map position of cell (0, 0)'s corner, axis-aligned), wi
 unknown mask. Each column is one of
 
 - free floor: height 0;
-- steppable: 0 < h < `step_over_height_m` -- may be stepped over, never stepped on;
-- obstacle: h >= `step_over_height_m`.
+- steppable: 0 < h <= `step_over_height_m` -- may be stepped over, never stepped on;
+- obstacle: h > `step_over_height_m`.
+
+Heights are upper bounds: the mapper's are voxel tops (a voxel [a, a + v) holds returns
+below a + v), so a column reported at the step-over height holds nothing that tall.
 
 Unknown cells and everything outside the grid are never a foothold.
 
@@ -25,10 +28,10 @@ Checks (numba kernels; the sole check exact, the swing and body checks conservat
   cell of the rectangle's bounding box is measured exactly (separating axes for overlap, else
   the least vertex-to-polygon distance, which is exact for two disjoint convex polygons).
 - **Swing.** The swing sole moves from its previous pose (the same side's last sole) to the new
-  one, position and yaw interpolated linearly; every cell under the swept sole must be lower
-  than `swing_apex_m - swing_clearance_m` (and known; heights compare to thresholds within
-  `HEIGHT_TOL_M`, float32 round-off): steppable strips can be swung over, tall
-  obstacles cannot. The sweep is sampled every `delta` (at most half a cell) of motion of any
+  one, position and yaw interpolated linearly; every cell under the swept sole must be no
+  higher than `step_over_apex_m - swing_clearance_m` (and known; heights compare to
+  thresholds within `HEIGHT_TOL_M`, float32 round-off): steppable strips can be swung over,
+  tall obstacles cannot. The sweep is sampled every `delta` (at most half a cell) of motion of any
   sole point, each sample grown by `delta / 2`, so the checked set contains every swept cell.
   The check assumes a step-over swing: the sole rises to its apex before it passes over those
   cells.
@@ -37,7 +40,7 @@ Checks (numba kernels; the sole check exact, the swing and body checks conservat
   [`step_width_min_m`, `step_width_max_m`] (so the feet never cross), and its yaw within
   `turn_per_step_max_rad` of the stance yaw.
 - **Body** (optional, `body_radius_m`): the midpoint of the two soles after each step keeps
-  that distance from every obstacle cell (h >= `step_over_height_m`), a conservative test on
+  that distance from every obstacle cell (h > `step_over_height_m`), a conservative test on
   the obstacle distance transform.
 
 Two planners:
@@ -775,15 +778,15 @@ class FootMap:
         self.heights_m, self.unknown = h, unk
         self.resolution_m = float(resolution_m)
         self.origin_xy = (float(origin_xy[0]), float(origin_xy[1]))
-        apex_limit = st.swing_apex_m - opt.swing_clearance_m
+        apex_limit = st.step_over_apex_m - opt.swing_clearance_m
         if apex_limit <= 0:
             raise InvalidRequest(
                 f"swing_clearance_m={opt.swing_clearance_m} leaves no swing height under the "
-                f"apex {st.swing_apex_m} m"
+                f"apex {st.step_over_apex_m} m"
             )
         self.sole_blocked = self._padded((h > 0.0) | unk, ring=1)
-        self.swing_blocked = self._padded((h >= apex_limit - HEIGHT_TOL_M) | unk, ring=1)
-        self.tall = self._padded(h >= st.step_over_height_m - HEIGHT_TOL_M, ring=0)
+        self.swing_blocked = self._padded((h > apex_limit + HEIGHT_TOL_M) | unk, ring=1)
+        self.tall = self._padded(h > st.step_over_height_m + HEIGHT_TOL_M, ring=0)
         self.sole_dt = self._dt(self.sole_blocked)
         self.swing_dt = self._dt(self.swing_blocked)
         self.tall_dt = self._dt(self.tall)
@@ -1026,7 +1029,7 @@ def _check_goal(fm: FootMap, left: Pose, goal: tuple[float, float, float | None]
         raise NoFootholds(f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is outside the map: no footholds")
     if (
         fm.unknown[cell]
-        or fm.heights_m[cell] >= fm.robot.stepping.step_over_height_m - HEIGHT_TOL_M
+        or fm.heights_m[cell] > fm.robot.stepping.step_over_height_m + HEIGHT_TOL_M
     ):
         raise NoFootholds(
             f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is on an obstacle or unknown cell: no footholds"

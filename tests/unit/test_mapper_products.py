@@ -68,14 +68,15 @@ def test_circles_and_messages_round_trip():
 
 
 def _room_with_strips() -> tuple[GridMap, np.ndarray]:
-    """A 4 x 3 m floor with a wall along its bottom, a cable (6 cm high, 10 cm deep), a low
-    platform (6 cm high, 1 m deep) and a tall step (12 cm high, 10 cm deep) across it."""
+    """A 4 x 3 m floor with a wall along its bottom, a cable (its column top at the step-over
+    height: what it holds is lower; 10 cm deep), a low platform (as high, 1 m deep) and a
+    tall step (15 cm, 10 cm deep) across it; heights are the mapper's voxel tops."""
     occ = np.zeros((60, 80), np.int8)
     h = np.zeros((60, 80), np.float32)
     occ[0:2, :], h[0:2, :] = 100, 1.66  # wall
-    occ[:, 20:22], h[:, 20:22] = 100, 0.06  # cable
-    occ[:, 40:60], h[:, 40:60] = 100, 0.06  # platform
-    occ[:, 70:72], h[:, 70:72] = 100, 0.14  # tall step
+    occ[:, 20:22], h[:, 20:22] = 100, 0.10  # cable
+    occ[:, 40:60], h[:, 40:60] = 100, 0.10  # platform
+    occ[:, 70:72], h[:, 70:72] = 100, 0.15  # tall step
     return GridMap(occupancy=occ, resolution_m=0.05), h
 
 
@@ -104,15 +105,3 @@ def test_a_footstep_walker_may_cross_a_cable_at_a_price_and_nothing_else():
     walking = MapperConfig(robot=DIGIT)
     c2 = build_costs(g, walking.safety(live=True), h)
     assert (c2[:, 20:22] == LETHAL_OBSTACLE).all()
-
-
-def test_a_footstep_walkers_voxels_tell_a_cable_from_a_tall_step():
-    """Velocity walking keeps the 5 cm band floor and voxels; on footstep plans the band starts
-    below a 3 cm cable and a voxel boundary falls at the step-over height, and explicit
-    settings still win."""
-    assert (MapperConfig().band_min_m, MapperConfig().voxel_m) == (0.05, 0.05)
-    feet = MapperConfig(robot=msgspec.structs.replace(DIGIT, command_interface="footsteps"))
-    assert feet.band_min_m < 0.03
-    layers = (DIGIT.stepping.step_over_height_m - feet.band_min_m) / feet.voxel_m
-    assert abs(layers - round(layers)) < 1e-9
-    assert MapperConfig(band_min_m=0.1, voxel_m=0.1).voxel_m == 0.1

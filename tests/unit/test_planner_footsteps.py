@@ -35,7 +35,7 @@ RES = 0.05
 ST = DIGIT.stepping
 ENV = DIGIT.envelope
 HL, HW = ENV.sole_length_m / 2, ENV.sole_width_m / 2
-APEX_LIMIT = ST.swing_apex_m - FootstepOptions().swing_clearance_m
+APEX_LIMIT = ST.step_over_apex_m - FootstepOptions().swing_clearance_m
 
 Pose = tuple[float, float, float]
 
@@ -152,11 +152,11 @@ def ref_admissible(
 
 
 def ref_swing_clear(heights: npt.NDArray[np.float32], a: Pose, b: Pose) -> bool:
-    """The swept sole (sampled every 5 mm of motion) touches no cell as tall as the apex limit."""
+    """The swept sole (sampled every 5 mm of motion) touches no cell above the apex limit."""
     dyaw = math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2]))
     travel = math.hypot(b[0] - a[0], b[1] - a[1]) + abs(dyaw) * math.hypot(HL, HW)
     n = max(2, math.ceil(travel / 0.005))
-    tall = np.argwhere(heights >= APEX_LIMIT - HEIGHT_TOL_M)
+    tall = np.argwhere(heights > APEX_LIMIT + HEIGHT_TOL_M)
     for s in np.linspace(0.0, 1.0, n + 1):
         pose = (a[0] + (b[0] - a[0]) * s, a[1] + (b[1] - a[1]) * s, a[2] + dyaw * s)
         near = _near(tall, pose, RES)
@@ -222,7 +222,7 @@ def test_the_stepping_limits_live_in_the_robot_table_with_the_walkers_values() -
         0.35,
         0.4,
     )
-    assert (ST.swing_apex_m, ST.step_over_height_m, ST.sole_margin_m) == (0.1, 0.1, 0.03)
+    assert (ST.step_over_apex_m, ST.step_over_height_m, ST.sole_margin_m) == (0.12, 0.1, 0.03)
 
 
 def test_stepping_limits_that_cannot_describe_a_gait_are_refused() -> None:
@@ -585,12 +585,14 @@ def test_plan_output_is_sides_poses_and_touchdown_times() -> None:
     assert plan.method == "lattice" and plan.cost > 0
 
 
-def test_a_swing_clears_a_low_strip_but_not_one_at_the_apex() -> None:
+def test_a_swing_clears_a_low_strip_but_not_one_above_the_apex_less_its_clearance() -> None:
     h = corridor(3.0)
-    h[1:-1, 30:33] = 0.07  # below the apex less the clearance (0.08 m)
+    # Heights are upper bounds (voxel tops): one at the apex less the clearance (0.10 m,
+    # the step-over height) holds nothing that tall, and is swung over.
+    h[1:-1, 30:33] = 0.10
     a, b = (1.3, 0.8, 0.0), (1.85, 0.8, 0.0)
     assert FootMap(h, RES).swing_clear(a, b) and ref_swing_clear(h, a, b)
-    h[1:-1, 30:33] = 0.08
+    h[1:-1, 30:33] = 0.11
     assert not FootMap(h, RES).swing_clear(a, b) and not ref_swing_clear(h, a, b)
     # A swing beside the strip, not over it, is clear whatever its height.
     assert FootMap(h, RES).swing_clear((0.5, 0.8, 0.0), (1.35, 0.8, 0.3))
