@@ -119,6 +119,11 @@ class FootstepPlanError(ValueError):
     """A footstep plan `Biped.follow` refuses: malformed, or a step beyond the limits."""
 
 
+# A plan taken up while walking is first walked this many steps on a copy: one the DCM
+# feedback cannot hold from the motion now is refused, and the plan under way goes on.
+FOLLOW_LOOKAHEAD_STEPS = 3
+
+
 class PlannedStep(NamedTuple):
     """A sole of a footstep plan (map frame)."""
 
@@ -548,8 +553,40 @@ class Biped:
         absolute soles in `map`, in walking order), replacing any plan. Standing, the first
         step's foot swings first; walking, the next step is the plan's first step of the foot
         swinging now (a swing under way turns to it), and earlier steps are skipped. Raises
-        `FootstepPlanError` (and changes nothing) for a malformed plan or a step beyond the
-        stepping limits from the sole it steps from (the first: the current stance sole)."""
+        `FootstepPlanError` (and changes nothing) for a malformed plan, a step beyond the
+        stepping limits from the sole it steps from (the first: the current stance sole), a
+        plan the walker cannot take up from its motion now (`FOLLOW_LOOKAHEAD_STEPS` walked in
+        a copy first: a replan that asks for a stop within a step, say), or any plan during
+        the velocity capture stop that follows an aborted one (until it stands)."""
+        if self._stopping:
+            raise FootstepPlanError(
+                "the walker is making a capture stop: a plan is taken once it stands"
+            )
+        if self.mode == "walking":
+            trial = self._copy()
+            trial._follow(steps)
+            for _ in range(FOLLOW_LOOKAHEAD_STEPS * self.n_step + 1):
+                if trial.footstep_status != "executing" or len(trial.footsteps) >= (
+                    FOLLOW_LOOKAHEAD_STEPS
+                ):
+                    break
+                trial.step((0.0, 0.0, 0.0))
+            if trial.footstep_status == "aborted":
+                raise FootstepPlanError(
+                    f"the walker cannot take this plan up from its motion now: "
+                    f"{trial.footstep_message}"
+                )
+        self._follow(steps)
+
+    def _copy(self) -> Biped:
+        """A copy to try things on: the original's state is rebound in it, never mutated."""
+        sim = Biped.__new__(Biped)
+        sim.__dict__.update(self.__dict__)
+        sim.feet = dict(self.feet)
+        sim.footsteps = []
+        return sim
+
+    def _follow(self, steps: Sequence[tuple[str, float, float, float]]) -> None:
         plan, xi_eos, init = self._prepare(steps)
         walking = self.mode == "walking"
         # Valid: from here on the state changes.

@@ -46,7 +46,7 @@ Checks (numba kernels; the sole check exact, the swing and body checks conservat
 Two planners:
 
 (a) `follow_path`: turns a CoM path and a start stance into steps that walk along it at the
-    nominal width, each as long as the limits allow; a step that fails a check is repaired
+    nominal width, each `follow_stride_m` long (the pace); a step that fails a check is repaired
     locally (shorter, or shifted sideways within the width limits); when no repair passes, (b)
     searches from the stance where following stopped to a stance `repair_ahead_m` further
     along the path (or to the goal), and following resumes from there.
@@ -194,7 +194,11 @@ class FootstepOptions:
     field_clearance_m: float = 0.25  # the path heuristic's cells this near an obstacle ...
     field_penalty: float = 3.0  # ... cost this many times more
     follow_shifts_m: tuple[float, ...] = (0.0, 0.03, -0.03, 0.06, -0.06, 0.1, -0.1)
-    follow_lengths: tuple[float, ...] = (1.0, 0.8, 0.6, 0.4, 0.25, 0.1)  # of the longest step
+    # Path following's stride (m, sole to sole along the path): the walking pace, stride per
+    # step period (0.25 m in 0.4 s: 0.63 m/s); its steps try these fractions of it in turn,
+    # and where none passes the lattice search may take any step the limits allow.
+    follow_stride_m: float = 0.25
+    follow_lengths: tuple[float, ...] = (1.0, 0.8, 0.6, 0.4, 0.25, 0.1)
     repair_ahead_m: float = 1.5  # path following: a failed step searches this far along
 
 
@@ -1027,10 +1031,7 @@ def _check_goal(fm: FootMap, left: Pose, goal: tuple[float, float, float | None]
     cell = fm.cell_of(goal[0], goal[1])
     if cell is None:
         raise NoFootholds(f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is outside the map: no footholds")
-    if (
-        fm.unknown[cell]
-        or fm.heights_m[cell] > fm.robot.stepping.step_over_height_m + HEIGHT_TOL_M
-    ):
+    if fm.unknown[cell] or fm.heights_m[cell] > fm.robot.stepping.step_over_height_m + HEIGHT_TOL_M:
         raise NoFootholds(
             f"goal ({goal[0]:.2f}, {goal[1]:.2f}) is on an obstacle or unknown cell: no footholds"
         )
@@ -1240,7 +1241,7 @@ def follow_path(
             opt_frac = opt.follow_lengths
         sign = 1.0 if swing == LEFT else -1.0
         for frac in opt_frac:
-            s_new = min(s_stance + frac * st.step_length_max_m, total)
+            s_new = min(s_stance + frac * min(opt.follow_stride_m, st.step_length_max_m), total)
             cx, cy = _along(pts, cum, s_new)
             hd = end_yaw if s_new >= total - 1e-9 else _heading(pts, cum, s_new, look)
             nyaw = sp[2] + max(

@@ -373,15 +373,22 @@ def test_every_plan_is_admissible_within_limits_and_reaches_the_goal(name: str) 
             )
 
 
-def test_path_following_walks_at_the_longest_step_and_nominal_width() -> None:
+def test_path_following_walks_at_its_stride_and_nominal_width() -> None:
     h = corridor(6.0)
     fm = FootMap(h, RES)
     left, right = stance_at(0.6, 0.8, 0.0)
     plan = follow_path(fm, np.array([[0.6, 0.8], [5.0, 0.8]]), left, right)
     assert plan.method == "follow"
     xs, ys = plan.steps["x"], plan.steps["y"]
-    # Each sole lands a full step length ahead of the stance sole until the end.
-    assert np.allclose(np.diff(xs)[:-2], ST.step_length_max_m)
+    # Each sole lands a stride ahead of the stance sole until the end.
+    assert np.allclose(np.diff(xs)[:-2], FootstepOptions().follow_stride_m)
+    long = follow_path(
+        FootMap(h, RES, options=FootstepOptions(follow_stride_m=1.0)),
+        np.array([[0.6, 0.8], [5.0, 0.8]]),
+        left,
+        right,
+    )
+    assert np.allclose(np.diff(long.steps["x"])[:-2], ST.step_length_max_m)  # at most the limit
     assert np.allclose(np.abs(np.diff(ys)), ST.step_width_m)
     assert plan.steps["x"][-1] == pytest.approx(5.0) and plan.steps["x"][-2] == pytest.approx(5.0)
 
@@ -399,8 +406,8 @@ def test_a_step_that_cannot_be_repaired_locally_is_searched_past_and_following_r
     xs = plan.steps["x"]
     assert xs.min() < 2.4 and xs[-1] == pytest.approx(5.0)
     assert not np.any((xs > 2.3) & (xs < 2.8) & (plan.steps["y"] > 0.4) & (plan.steps["y"] < 1.2))
-    # Following resumed: a full-length step again before the soles square up at the goal.
-    assert xs[-3] - xs[-4] == pytest.approx(ST.step_length_max_m)
+    # Following resumed: a stride again before the soles square up at the goal.
+    assert xs[-3] - xs[-4] == pytest.approx(FootstepOptions().follow_stride_m)
 
 
 def test_stepping_over_a_steppable_strip_puts_soles_either_side_and_swings_over() -> None:

@@ -623,3 +623,41 @@ def test_a_plan_waits_for_the_go_a_tripped_watchdog_stops_it_and_the_cylinder_ha
     cyl = Simulator(open_field(), SimConfig(walker="cylinder"))
     with pytest.raises(SimConfigError, match="no feet"):
         cyl.follow_footsteps(straight(10, 0.3))
+
+
+def test_a_replan_the_walker_cannot_take_up_from_its_motion_is_refused_and_the_plan_goes_on() -> (
+    None
+):
+    """Walking 0.45 m strides, a new plan that squares the feet up at once (a stop within a
+    step) is beyond what the DCM feedback holds: refused, typed, and the walker walks on
+    along the plan it had, touchdown for touchdown."""
+    plan = straight(24, 0.45)
+    b, ref = Biped(BipedConfig(), DT), Biped(BipedConfig(), DT)
+    b.follow(plan)
+    ref.follow(plan)
+    until_touchdowns(b, 6)
+    until_touchdowns(ref, 6)
+    for _ in range(12):  # well into the next swing
+        b.step((0.0, 0.0, 0.0))
+        ref.step((0.0, 0.0, 0.0))
+    stance = b.feet[b.stance]
+    sgn = 1.0 if b.swing == "left" else -1.0
+    square = (b.swing, stance.x, stance.y + sgn * ST.step_width_m, stance.yaw)
+    with pytest.raises(FootstepPlanError, match="cannot take this plan up"):
+        b.follow([square])
+    assert b.footstep_status == "executing"
+    assert run(b) == run(ref)
+
+
+def test_no_plan_is_taken_during_the_capture_stop_after_an_abort() -> None:
+    plan = straight(20, 0.3)
+    b = Biped(BipedConfig(), DT)
+    b.follow(plan)
+    until_touchdowns(b, 5)
+    b.shift(0.05, 0.0)  # an obstacle pushes the robot off its plan: aborted
+    assert b.footstep_status == "aborted"
+    with pytest.raises(FootstepPlanError, match="capture stop"):
+        b.follow(plan[6:])
+    for _ in range(round(6.0 / DT)):
+        b.step((0.0, 0.0, 0.0))
+    assert b.mode == "standing"

@@ -1,0 +1,89 @@
+"""Stepping over: the same mission on footstep plans and on velocity commands.
+
+The `threshold` world joins two rooms by a doorway with a cable protector across it (7 cm
+high, 12 cm deep) and by a long way round the end of the wall between them. On footstep plans
+(`[robot] command_interface = "footsteps"`) the mapper prices the protector as steppable, the
+planner lays soles on either side of it and the walker lands on them; on velocity commands the
+protector is an obstacle like any other and the robot walks round. Real processes under
+supervisord, in lockstep, live mapping; a contact with anything fails a mission.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from proto.robot import DIGIT
+from services.stack.mission import run_mission
+from sim.world import load_world, sole_outline
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
+
+DOOR_X_M = 6.0  # the wall between the rooms, and the protector across its doorway
+STRAIGHT_M = 8.0  # start (2, 1.8) to goal (10, 1.8) through the doorway
+
+
+def test_footstep_plans_step_over_the_protector_where_velocity_walks_round(
+    tmp_path: Path,
+) -> None:
+    feet = run_mission(
+        "threshold",
+        None,
+        lockstep=True,
+        run_dir=tmp_path / "footsteps",
+        convert_rrd=False,
+        timeout_s=400.0,
+        command_interface="footsteps",
+    )
+    assert feet.success, feet.reason
+    assert feet.contacts == 0
+    assert feet.command_interface == "footsteps"
+    # Through the doorway, not round: barely longer than the straight line.
+    assert feet.walked_length_m < STRAIGHT_M + 1.5, feet.walked_length_m
+    # No sole at touchdown touched anything, the protector included; the soles keep the
+    # planner's margin from the mapped cells, which cover the true geometry.
+    margin = DIGIT.stepping.sole_margin_m
+    assert feet.min_feet_clearance_m >= margin - 1e-3, (
+        feet.min_feet_clearance_m,
+        feet.min_feet_clearance_to,
+    )
+
+    walk = run_mission(
+        "threshold",
+        None,
+        lockstep=True,
+        run_dir=tmp_path / "velocity",
+        convert_rrd=False,
+        timeout_s=400.0,
+        command_interface="velocity",
+    )
+    assert walk.command_interface == "velocity"
+    # Detours or fails, and never by stepping on the protector.
+    assert walk.contacts == 0, walk.reason
+    if walk.success:
+        assert walk.walked_length_m > STRAIGHT_M + 3.0, walk.walked_length_m
+    print(
+        f"threshold: footsteps {feet.walked_length_m:.2f} m in {feet.time_s:.1f} s; "
+        f"velocity {'reached' if walk.success else walk.reason}, "
+        f"{walk.walked_length_m:.2f} m in {walk.time_s:.1f} s"
+    )
+
+
+def test_the_protector_is_between_the_soles_of_one_step() -> None:
+    """The world is what the test above says: the protector spans the doorway, lower than the
+    step-over height and shallower than a step can straddle."""
+    world = load_world("threshold")
+    st, env = DIGIT.stepping, DIGIT.envelope
+    boxes = world.boxes
+    i = int(np.argmin(np.abs(boxes[:, 0] - DOOR_X_M) + np.abs(boxes[:, 1] - 1.8)))
+    depth_m, height_m = 2 * boxes[i, 2], boxes[i, 5]
+    assert 0.03 <= height_m < st.step_over_height_m
+    assert depth_m + 2 * st.sole_margin_m + env.sole_length_m <= st.step_length_max_m
+    # A sole either side of it at the longest step touches nothing.
+    for x in (DOOR_X_M - st.step_length_max_m / 2, DOOR_X_M + st.step_length_max_m / 2):
+        d = world.distance_to_obstacles(
+            sole_outline(x, 1.8, 0.0, env.sole_length_m, env.sole_width_m)
+        )
+        assert d.min() >= st.sole_margin_m
