@@ -239,8 +239,12 @@ class World:
             ]
         return lo[0], lo[1], hi[0], hi[1]
 
-    def distance_to_obstacles(self, points: npt.ArrayLike) -> FloatArray:
-        """Exact planar distance (m) from each point (N, 2) to the nearest obstacle surface.
+    def distance_to_obstacles(
+        self, points: npt.ArrayLike, above_m: float | None = None
+    ) -> FloatArray:
+        """Exact planar distance (m) from each point (N, 2) to the nearest obstacle surface
+        (of the obstacles taller than `above_m`, if given: what a body passes over does not
+        count).
 
         Negative inside an obstacle (minus the depth to its nearest side); +inf in a world
         without obstacles.
@@ -248,21 +252,42 @@ class World:
         p = np.asarray(points, dtype=np.float64)
         if p.ndim != 2 or p.shape[1] != 2:
             raise ValueError(f"points must have shape (N, 2), got {p.shape}")
+        boxes, cylinders = self._taller(above_m)
         out = np.full(len(p), np.inf)
         chunk = max(1, 2_000_000 // max(1, self.obstacle_count))  # bound the (N, M) temporaries
         for i in range(0, len(p), chunk):
             q = p[i : i + chunk]
             out[i : i + chunk] = np.minimum(
-                _box_sdf(q, self.boxes).min(axis=1, initial=np.inf),
-                _cylinder_sdf(q, self.cylinders).min(axis=1, initial=np.inf),
+                _box_sdf(q, boxes).min(axis=1, initial=np.inf),
+                _cylinder_sdf(q, cylinders).min(axis=1, initial=np.inf),
             )
         return out
 
-    def nearest_obstacle(self, point: npt.ArrayLike) -> str:
-        """Name of the obstacle whose surface is nearest to `point` (x, y), "" if none."""
+    def _taller(self, above_m: float | None) -> tuple[FloatArray, FloatArray]:
+        if above_m is None:
+            return self.boxes, self.cylinders
+        return self.boxes[self.boxes[:, 5] > above_m], self.cylinders[
+            self.cylinders[:, 3] > above_m
+        ]
+
+    def nearest_obstacle(self, point: npt.ArrayLike, above_m: float | None = None) -> str:
+        """Name of the obstacle whose surface is nearest to `point` (x, y) (of those taller
+        than `above_m`, if given), "" if none."""
         q = np.asarray(point, dtype=np.float64).reshape(1, 2)
-        db = _box_sdf(q, self.boxes)[0] if len(self.boxes) else np.empty(0)
-        dc = _cylinder_sdf(q, self.cylinders)[0] if len(self.cylinders) else np.empty(0)
+        keep_b = np.ones(len(self.boxes), bool) if above_m is None else self.boxes[:, 5] > above_m
+        keep_c = (
+            np.ones(len(self.cylinders), bool)
+            if above_m is None
+            else self.cylinders[:, 3] > above_m
+        )
+        db = (
+            np.where(keep_b, _box_sdf(q, self.boxes)[0], np.inf) if len(self.boxes) else np.empty(0)
+        )
+        dc = (
+            np.where(keep_c, _cylinder_sdf(q, self.cylinders)[0], np.inf)
+            if len(self.cylinders)
+            else np.empty(0)
+        )
         if not (len(db) or len(dc)):
             return ""
         ib = int(np.argmin(db)) if len(db) else -1

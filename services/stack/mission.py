@@ -73,7 +73,8 @@ class MissionReport:
     path_length_m: float = 0.0  # planned path
     walked_length_m: float = 0.0
     # Least distance (m) from the walked trajectory (robot centre) to the world's true
-    # obstacle surfaces, and where it happened.
+    # obstacle surfaces, and where it happened; on footstep plans, to those taller than the
+    # step-over height (the body passes over what the soles step over).
     min_clearance_m: float = math.inf
     min_clearance_at: tuple[float, float] | None = None  # m, map frame
     min_clearance_to: str = ""  # the nearest obstacle's name there
@@ -296,7 +297,8 @@ def run_mission(
             report.wall_time_s = time.monotonic() - t_goal_wall
             if side is not None:
                 side.join(timeout_s)
-    _fill(report, watch, the_world)
+    step_over = stack_robot(stack_path).stepping.step_over_height_m
+    _fill(report, watch, the_world, step_over if report.command_interface == "footsteps" else None)
     if convert_rrd:
         report.rrd = launch.convert_to_rrd(Path(report.mcap), report.notes)
     report.notes.append(f"stack wall time {time.monotonic() - t_wall0:.1f} s")
@@ -318,7 +320,9 @@ def _send_goal_in_lockstep(node: Node, goal: PositionGoal, timeout_s: float) -> 
     node.lockstep_hold(False)
 
 
-def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
+def _fill(
+    report: MissionReport, watch: _Watch, world: Any, passes_over_m: float | None = None
+) -> None:
     assert watch.outcome is not None
     report.success, report.reason = watch.outcome
     report.walker = watch.walker
@@ -363,11 +367,11 @@ def _fill(report: MissionReport, watch: _Watch, world: Any) -> None:
         report.walked_length_m = (
             float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if len(xy) > 1 else 0.0
         )
-        d = world.distance_to_obstacles(xy)
+        d = world.distance_to_obstacles(xy, passes_over_m)
         i = int(np.argmin(d))
         report.min_clearance_m = float(d[i])
         report.min_clearance_at = (float(xy[i, 0]), float(xy[i, 1]))
-        report.min_clearance_to = world.nearest_obstacle(xy[i])
+        report.min_clearance_to = world.nearest_obstacle(xy[i], passes_over_m)
         report.final_distance_m = float(
             math.hypot(xy[-1, 0] - report.goal[0], xy[-1, 1] - report.goal[1])
         )

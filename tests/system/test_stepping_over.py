@@ -40,6 +40,9 @@ def test_footstep_plans_step_over_the_protector_where_velocity_walks_round(
     assert feet.success, feet.reason
     assert feet.contacts == 0
     assert feet.command_interface == "footsteps"
+    # The body keeps the margin (less the tracking allowance) from everything taller than
+    # what the soles step over.
+    assert feet.min_clearance_m >= DIGIT.safety_margin_m - 0.05, feet.min_clearance_to
     # Through the doorway, not round: barely longer than the straight line.
     assert feet.walked_length_m < STRAIGHT_M + 1.5, feet.walked_length_m
     # No sole at touchdown touched anything, the protector included; the soles keep the

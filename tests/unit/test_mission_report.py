@@ -75,3 +75,25 @@ def test_the_least_distance_to_a_person_is_taken_where_they_were_at_each_pose() 
     bare = MissionReport(True, "reached", "one_box", "astar", "default", (4.5, 2.5))
     _fill(bare, _Watch(goal_id="g", outcome=(True, "reached"), poses=watch.poses), world)
     assert math.isinf(bare.min_person_distance_m)
+
+
+def test_on_footstep_plans_the_centre_clearance_skips_what_the_soles_step_over() -> None:
+    """A walk across a 7 cm cable beside the crate: the centre passes over the cable, so its
+    clearance is to the crate (taller than the step-over height); without that height every
+    obstacle counts and the walk is inside the cable. The soles' clearance counts everything."""
+    world = parse_world(
+        WORLD + '[[box]]\nname = "cable"\ncenter = [0.5, 0.0]\nsize = [0.1, 2.0]\nheight = 0.07\n'
+    )
+    watch = _Watch(goal_id="g", outcome=(True, "reached"))
+    watch.poses += [(i, 0.1 * i, 0.5) for i in range(11)]  # (0, 0.5) .. (1, 0.5)
+    watch.footsteps.append(_step("left", 0.2, 0.5, 0.0))
+    over = MissionReport(True, "reached", "one_box", "astar", "default", (4.5, 2.5))
+    _fill(over, watch, world, passes_over_m=0.1)
+    assert over.min_clearance_to == "crate"
+    assert over.min_clearance_m == pytest.approx(1.0, abs=1e-9)  # from (1, 0.5) to x = 2
+    every = MissionReport(True, "reached", "one_box", "astar", "default", (4.5, 2.5))
+    _fill(every, watch, world)
+    assert every.min_clearance_to == "cable" and every.min_clearance_m < 0.0
+    # The sole at x = 0.2 ends 0.1 m ahead: 0.45 - 0.3 = 0.15 m from the cable, either way.
+    assert over.min_feet_clearance_m == every.min_feet_clearance_m == pytest.approx(0.15, abs=1e-9)
+    assert over.min_feet_clearance_to == "cable"
