@@ -1,11 +1,13 @@
 """Stepping over: the same mission on footstep plans and on velocity commands.
 
 The `threshold` world joins two rooms by a doorway with a cable protector across it (7 cm
-high, 12 cm deep) and by a long way round the end of the wall between them. On footstep plans
-(`[robot] command_interface = "footsteps"`) the mapper prices the protector as steppable, the
-planner lays soles on either side of it and the walker lands on them; on velocity commands the
-protector is an obstacle like any other and the robot walks round. Real processes under
-supervisord, in lockstep, live mapping; a contact with anything fails a mission.
+high, 12 cm deep) and by a long way round the end of the wall between them; `clutter` strews
+the middle of a room with 6 cm pucks and cables, leaving no way a wheel could take. On
+footstep plans (`[robot] command_interface = "footsteps"`) the mapper prices what is low and
+shallow enough as steppable, the planner lays every sole clear of it and the walker lands on
+them; on velocity commands all of it is an obstacle like any other, and the robot walks round
+(or, in the clutter, finds no way). Real processes under supervisord, in lockstep, live
+mapping; a contact with anything fails a mission.
 """
 
 from __future__ import annotations
@@ -21,15 +23,18 @@ from sim.world import load_world, sole_outline
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
 
-DOOR_X_M = 6.0  # the wall between the rooms, and the protector across its doorway
-STRAIGHT_M = 8.0  # start (2, 1.8) to goal (10, 1.8) through the doorway
+DOOR_X_M = 6.0  # threshold: the wall between the rooms, and the protector across its doorway
+# World, its start-to-goal straight line (m), and how velocity walking must end there: round
+# the long way (a detour at least this much longer), or with no way at all (None).
+WORLDS = [("threshold", 8.0, 3.0), ("clutter", 7.0, None)]
 
 
-def test_footstep_plans_step_over_the_protector_where_velocity_walks_round(
-    tmp_path: Path,
+@pytest.mark.parametrize(("world", "straight_m", "detour_m"), WORLDS)
+def test_footstep_plans_step_over_what_velocity_walking_must_go_round(
+    world: str, straight_m: float, detour_m: float | None, tmp_path: Path
 ) -> None:
     feet = run_mission(
-        "threshold",
+        world,
         None,
         lockstep=True,
         run_dir=tmp_path / "footsteps",
@@ -43,9 +48,9 @@ def test_footstep_plans_step_over_the_protector_where_velocity_walks_round(
     # The body keeps the margin (less the tracking allowance) from everything taller than
     # what the soles step over.
     assert feet.min_clearance_m >= DIGIT.safety_margin_m - 0.05, feet.min_clearance_to
-    # Through the doorway, not round: barely longer than the straight line.
-    assert feet.walked_length_m < STRAIGHT_M + 1.5, feet.walked_length_m
-    # No sole at touchdown touched anything, the protector included; the soles keep the
+    # Across, not round: barely longer than the straight line.
+    assert feet.walked_length_m < straight_m + 1.5, feet.walked_length_m
+    # No sole at touchdown touched anything, what it stepped over included; the soles keep the
     # planner's margin from the mapped cells, which cover the true geometry.
     margin = DIGIT.stepping.sole_margin_m
     assert feet.min_feet_clearance_m >= margin - 1e-3, (
@@ -54,7 +59,7 @@ def test_footstep_plans_step_over_the_protector_where_velocity_walks_round(
     )
 
     walk = run_mission(
-        "threshold",
+        world,
         None,
         lockstep=True,
         run_dir=tmp_path / "velocity",
@@ -63,12 +68,14 @@ def test_footstep_plans_step_over_the_protector_where_velocity_walks_round(
         command_interface="velocity",
     )
     assert walk.command_interface == "velocity"
-    # Detours or fails, and never by stepping on the protector.
-    assert walk.contacts == 0, walk.reason
-    if walk.success:
-        assert walk.walked_length_m > STRAIGHT_M + 3.0, walk.walked_length_m
+    assert walk.contacts == 0, walk.reason  # never by stepping on what it cannot step over
+    if detour_m is None:
+        assert not walk.success and "no_path" in walk.reason, walk.reason
+    else:
+        assert walk.success, walk.reason
+        assert walk.walked_length_m > straight_m + detour_m, walk.walked_length_m
     print(
-        f"threshold: footsteps {feet.walked_length_m:.2f} m in {feet.time_s:.1f} s; "
+        f"{world}: footsteps {feet.walked_length_m:.2f} m in {feet.time_s:.1f} s; "
         f"velocity {'reached' if walk.success else walk.reason}, "
         f"{walk.walked_length_m:.2f} m in {walk.time_s:.1f} s"
     )
