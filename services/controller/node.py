@@ -13,7 +13,11 @@ A robot on footstep plans (`RobotSpec.command_interface = "footsteps"`) walks on
 planner lays along the path, not on velocities: the controller streams every footstep plan of
 the path it follows to the walker (keys.FOOTSTEP_CMD, the planner's latest, planned from where
 the feet stand) and holds while it has none for that path or the latest is a failure (no
-footholds: the walker stops rather than step where no sole was checked). Its velocity
+footholds: the walker stops rather than step where no sole was checked). It watches the
+touchdowns (keys.FOOTSTEP) against the plans it streamed (the last `WATCHED_PLANS`: the
+walker may have refused the newest and walk on along the one before): one off every planned
+sole of its side by more than `DEVIATION_M` is counted (`footstep_deviations`) and logged, and the
+planner's next plan starts from where the feet are (it plans from the touchdowns). Its velocity
 commands still go out, gated as ever, and say go or stop: the walker executes the plan while
 they are non-zero and makes a capture stop on a zero one (from here, the safety gate or the
 collision monitor) as on a stale one.
@@ -33,15 +37,19 @@ from __future__ import annotations
 import functools
 import logging
 import time
+from collections import deque
 from collections.abc import Sequence
 
 import msgspec
+import numpy as np
+import numpy.typing as npt
 import zenoh
 
 from proto import keys
 from proto.messages import (
     ControllerStatus,
     CostGrid,
+    Footstep,
     FootstepPlan,
     GoalStatus,
     Header,
@@ -61,6 +69,11 @@ from services.runtime.node import Node
 from services.runtime.service import service_main
 
 log = logging.getLogger("footpath.controller")
+
+# A touchdown farther than this (m) from every planned sole of its side is off the plan; the
+# walker lands exactly on a plan it executes, so this only allows for float round-off.
+DEVIATION_M = 1e-3
+WATCHED_PLANS = 4
 
 
 class ControllerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -129,8 +142,13 @@ class ControllerNode:
         self.footsteps = cfg.robot.command_interface == "footsteps"
         self.plan: FootstepPlan | None = None
         self._streamed: tuple[int, int] | None = None
+        # The soles (sides, poses) of the plans streamed last, that touchdowns are checked on.
+        self._watched: deque[tuple[npt.NDArray[np.uint8], npt.NDArray[np.float64]]] = deque(
+            maxlen=WATCHED_PLANS
+        )
         if self.footsteps:
             self.steps_pub = node.publisher(keys.FOOTSTEP_CMD)
+            node.subscribe(keys.FOOTSTEP, self.on_touchdown, mode="queue", depth=64)
             node.subscribe(
                 keys.FOOTSTEP_PLAN, self.on_footstep_plan, mode="queue", depth=16,
                 fetch_latest=True,
@@ -187,6 +205,20 @@ class ControllerNode:
         self.plan = msg
         self._stream()
 
+    def on_touchdown(self, msg: Footstep, key: str) -> None:
+        if not self._watched or self.follower.path is None:
+            return
+        side = 0 if msg.side == "left" else 1
+        mine = np.concatenate([poses[sides == side] for sides, poses in self._watched])
+        off = float(np.min(np.hypot(mine[:, 0] - msg.x, mine[:, 1] - msg.y))) if len(mine) else 0.0
+        if not len(mine) or off > DEVIATION_M:
+            v = self.node.values
+            v["footstep_deviations"] = v.get("footstep_deviations", 0.0) + 1
+            log.warning(
+                "the %s sole touched down at (%.3f, %.3f), %.3f m from every planned one",
+                msg.side, msg.x, msg.y, off,
+            )  # fmt: skip
+
     def _refuse_plan(self, why: str) -> None:
         self.node.values["refused_inputs"] = self.node.values.get("refused_inputs", 0.0) + 1
         log.warning("ignoring %s", why)
@@ -206,6 +238,8 @@ class ControllerNode:
         if ident == self._streamed:
             return
         self._streamed = ident
+        n = plan.sides.shape[0]
+        self._watched.append((plan.sides.to_numpy((n,)), plan.poses.to_numpy((n, 3))))
         now = self.node.clock.now_ns()
         self.steps_pub.put(msgspec.structs.replace(plan, header=Header(stamp_ns=now)))
         self.node.values["footstep_plans"] = self.node.values.get("footstep_plans", 0.0) + 1

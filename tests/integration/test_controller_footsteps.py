@@ -3,8 +3,8 @@
 A stand-in planner publishes a path and footstep plans; the test plays the simulator's pose.
 The controller must hold the robot (zero commands) while it has no footstep plan for the path
 it follows, stream the plan for that path to the walker once it comes (keys.FOOTSTEP_CMD, the
-same soles), go (non-zero commands), hold again on a failed plan (no footholds), and keep
-running after a malformed plan.
+same soles), go (non-zero commands), count a touchdown off every planned sole, hold again on
+a failed plan (no footholds), and keep running after a malformed plan.
 """
 
 from __future__ import annotations
@@ -20,6 +20,8 @@ from proto import keys
 from proto.arrays import Array
 from proto.messages import (
     ControllerStatus,
+    Diagnostics,
+    Footstep,
     FootstepPlan,
     Header,
     Odometry,
@@ -134,6 +136,23 @@ def test_footstep_plans_are_streamed_and_gate_the_robot(
             streamed[-1].sides.to_numpy((None,)), plan.sides.to_numpy((None,))
         )
         assert streamed[-1].goal_id == "g1"
+        # Touchdowns are watched against the plan: one on a planned sole passes, one 5 cm off
+        # every planned sole of its side is counted.
+        diags: list[Diagnostics] = []
+        node.subscribe(keys.diagnostics("controller"), lambda m, k: diags.append(m), mode="queue")
+        touch = node.publisher(keys.FOOTSTEP)
+        support.wait_for(lambda: touch.has_subscribers, 10, "touchdown subscription")
+        x0, y0, yaw0 = plan.poses.to_numpy((None, 3))[0]
+        side0 = "left" if int(plan.sides.to_numpy((None,))[0]) == 0 else "right"
+        touch.put(Footstep(side=side0, x=float(x0), y=float(y0), yaw=float(yaw0)))
+        spin_until(lambda: len(diags) >= 2, 10.0, "no diagnostics")
+        assert diags[-1].values.get("footstep_deviations", 0.0) == 0.0
+        touch.put(Footstep(side=side0, x=float(x0) + 0.05, y=float(y0), yaw=float(yaw0)))
+        spin_until(
+            lambda: bool(diags) and diags[-1].values.get("footstep_deviations", 0.0) == 1.0,
+            10.0,
+            "the deviation was not counted",
+        )
         # A malformed plan is refused; the controller goes on with the plan it had.
         plan_pub.put(_plan("g1", 4, poses_shape=(3, 3)))
         n = len(streamed)
