@@ -55,6 +55,9 @@ from services.stack.supervise import Stack
 from sim.world import sole_outline
 
 MAX_LISTED_COLLISIONS = 50  # contact events listed in the report (all are counted)
+# Below this planar speed (m/s, between two poses) the robot counts as stopped: a standing
+# biped's centre sways by millimetres, a walking one's moves at tenths of a metre a second.
+STOPPED_MPS = 0.05
 
 
 @dataclass
@@ -99,6 +102,9 @@ class MissionReport:
     # this long in all, for the way to clear (s of simulated time).
     blocked: int = 0
     blocked_s: float = 0.0
+    # Simulated seconds between the goal and the end that the robot's centre moved slower
+    # than STOPPED_MPS: stopped or yielding, whatever for (a social-navigation metric).
+    stopped_s: float = 0.0
     final_distance_m: float = math.inf
     mcap: str = ""
     rrd: str = ""
@@ -362,6 +368,7 @@ def _fill(
     if watch.cross_track:
         report.cross_track_mean_m = float(np.mean(watch.cross_track))
         report.cross_track_max_m = float(np.max(watch.cross_track))
+    report.stopped_s = _stopped_s(watch.poses, watch.t_goal_ns, watch.t_end_ns)
     if watch.poses:
         xy = np.array([(x, y) for _, x, y in watch.poses])
         report.walked_length_m = (
@@ -396,6 +403,19 @@ def _fill(
         i = int(np.argmin(d))
         report.min_feet_clearance_m = float(d[i])
         report.min_feet_clearance_to = world.nearest_obstacle(pts[i])
+
+
+def _stopped_s(poses: Sequence[tuple[int, float, float]], t0_ns: int, t1_ns: int) -> float:
+    """Seconds within [t0, t1] (ns) spent between consecutive poses (stamp, x, y) that the
+    centre moved slower than STOPPED_MPS."""
+    p = np.array([(t, x, y) for t, x, y in poses if t0_ns <= t <= t1_ns], dtype=np.float64)
+    if len(p) < 2:
+        return 0.0
+    dt = np.diff(p[:, 0]) / 1e9
+    dist = np.hypot(np.diff(p[:, 1]), np.diff(p[:, 2]))
+    ok = dt > 0
+    slow = ok & (dist < STOPPED_MPS * np.where(ok, dt, 1.0))
+    return float(dt[slow].sum())
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -480,7 +500,7 @@ def _print(report: MissionReport) -> None:
         f"  walked {r.walked_length_m:.2f} m, min clearance {r.min_clearance_m:.3f} m "
         f"(true geometry; to {r.min_clearance_to or '-'})"
     )
-    print(f"  contacts {r.contacts}")
+    print(f"  contacts {r.contacts}, stopped {r.stopped_s:.1f} s, blocked {r.blocked_s:.1f} s")
     if r.footsteps:
         print(
             f"  {r.footsteps} footsteps, least sole clearance {r.min_feet_clearance_m:.3f} m "

@@ -97,3 +97,18 @@ def test_on_footstep_plans_the_centre_clearance_skips_what_the_soles_step_over()
     # The sole at x = 0.2 ends 0.1 m ahead: 0.45 - 0.3 = 0.15 m from the cable, either way.
     assert over.min_feet_clearance_m == every.min_feet_clearance_m == pytest.approx(0.15, abs=1e-9)
     assert over.min_feet_clearance_to == "cable"
+
+
+def test_the_time_stopped_counts_the_slow_intervals_between_goal_and_end() -> None:
+    world = parse_world(WORLD)
+    watch = _Watch(goal_id="g", outcome=(True, "reached"))
+    # 0.1 s poses: walking at 0.5 m/s for 1 s, standing (1 mm sway) for 2 s, walking 1 s.
+    t, x = 0, 0.0
+    for speed, n in ((0.5, 10), (0.01, 20), (0.5, 10)):
+        for _ in range(n):
+            watch.poses.append((t, x, -2.0))
+            t, x = t + 100_000_000, x + speed * 0.1
+    watch.t_goal_ns, watch.t_end_ns = 0, t
+    report = MissionReport(True, "reached", "one_box", "astar", "default", (4.5, 2.5))
+    _fill(report, watch, world)
+    assert report.stopped_s == pytest.approx(2.0, abs=1e-9)
