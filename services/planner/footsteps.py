@@ -98,6 +98,7 @@ from proto.messages import PathStatus
 from proto.robot import DIGIT, RobotSpec
 from services.planner.errors import InvalidRequest, PlanningError, StartInCollision, Timeout
 
+BACKTRACK_STEPS: Final = 4  # path following: how far back a failed repair may start again
 LEFT: Final = 0
 RIGHT: Final = 1
 SIDE_NAMES: Final = ("left", "right")
@@ -1221,6 +1222,9 @@ def follow_path(
             raise InvalidRequest(f"first must be LEFT ({LEFT}) or RIGHT ({RIGHT}), got {first}")
         swing = first
     seq: list[tuple[int, float, float, float]] = []
+    # Before each followed step: the steps so far, the soles, their progress, the swing side
+    # (a repair that finds no way from where following got stuck starts from one of these).
+    hist: list[tuple[int, dict[int, Pose], dict[int, float], int]] = []
     half_w = st.step_width_m / 2
     look = 0.3  # m: the heading ahead a sole aligns with
     at_end = 0  # steps taken with both soles at the path's end (squaring up)
@@ -1240,6 +1244,7 @@ def follow_path(
         else:
             opt_frac = opt.follow_lengths
         sign = 1.0 if swing == LEFT else -1.0
+        hist.append((len(seq), dict(feet), dict(s_feet), swing))
         for frac in opt_frac:
             s_new = min(s_stance + frac * min(opt.follow_stride_m, st.step_length_max_m), total)
             cx, cy = _along(pts, cum, s_new)
@@ -1266,7 +1271,26 @@ def follow_path(
         if not placed:
             # Search past the trouble to a stance on the path `repair_ahead_m` on (or to the
             # goal), then follow again from there.
-            rest, s_to = _repair(fm, pts, cum, feet, swing, s_stance, goal, look)
+            try:
+                rest, s_to = _repair(fm, pts, cum, feet, swing, s_stance, goal, look)
+            except (NoFootholds, Timeout):
+                # Following may have walked into a stance with no way on (a sole boxed in by
+                # clutter): search again from up to BACKTRACK_STEPS followed steps before.
+                hist.pop()  # this stance's own entry
+                for _ in range(min(BACKTRACK_STEPS, len(hist))):
+                    n, feet_then, s_then, swing_then = hist.pop()
+                    try:
+                        rest, s_to = _repair(
+                            fm, pts, cum, feet_then, swing_then, s_then[1 - swing_then], goal,
+                            look,
+                        )  # fmt: skip
+                    except (NoFootholds, Timeout):
+                        continue
+                    del seq[n:]
+                    feet, s_feet, swing = dict(feet_then), dict(s_then), swing_then
+                    break
+                else:
+                    raise
             searched += 1
             expansions += rest.expansions
             for r in rest.steps:
