@@ -603,3 +603,25 @@ def test_a_swing_clears_a_low_strip_but_not_one_above_the_apex_less_its_clearanc
     assert not FootMap(h, RES).swing_clear(a, b) and not ref_swing_clear(h, a, b)
     # A swing beside the strip, not over it, is clear whatever its height.
     assert FootMap(h, RES).swing_clear((0.5, 0.8, 0.0), (1.35, 0.8, 0.3))
+
+
+def test_path_following_backs_up_when_clutter_boxes_a_sole_in() -> None:
+    """Dense low clutter (the footstep bench's, 30 steps): following at its stride walks into
+    a stance with no step on, and the repair starts again from a few steps back instead of
+    failing; the plan is admissible throughout and reaches the goal."""
+    d = 29 * 0.44
+    h = corridor(d + 1.5, 2.4)
+    rng = np.random.default_rng(11)
+    for _ in range(round(d * 2.4 / 0.4)):
+        x, y = rng.uniform(1.0, d + 0.2), rng.uniform(0.2, 2.2)
+        if abs(x - (0.6 + d)) < 0.6:
+            continue
+        size = round(rng.uniform(0.1, 0.2) / RES)
+        i, j = round(y / RES), round(x / RES)
+        h[i : i + size, j : j + size] = rng.uniform(0.03, 0.06)
+    fm = FootMap(h, RES, options=FootstepOptions(weights=(1.5,)))
+    left, right = stance_at(0.6, 1.2, 0.0)
+    plan = follow_path(fm, np.array([[0.6, 1.2], [0.6 + d, 1.2]]), left, right, 0.0)
+    assert plan.method == "follow+lattice"
+    assert_plan_valid(h, plan, left, right)
+    assert plan.steps["x"][-1] == pytest.approx(0.6 + d, abs=0.1)
