@@ -369,8 +369,11 @@ def _fill(
         report.cross_track_mean_m = float(np.mean(watch.cross_track))
         report.cross_track_max_m = float(np.max(watch.cross_track))
     report.stopped_s = _stopped_s(watch.poses, watch.t_goal_ns, watch.t_end_ns)
-    if watch.poses:
-        xy = np.array([(x, y) for _, x, y in watch.poses])
+    # Up to the end: the poses collected after it (the watch spins on a moment of wall time)
+    # would make the figures depend on the machine's load.
+    poses = [p for p in watch.poses if watch.t_end_ns <= 0 or p[0] <= watch.t_end_ns]
+    if poses:
+        xy = np.array([(x, y) for _, x, y in poses])
         report.walked_length_m = (
             float(np.sum(np.hypot(*np.diff(xy, axis=0).T))) if len(xy) > 1 else 0.0
         )
@@ -385,7 +388,7 @@ def _fill(
     # People who give way to the robot keep their own time, so where they were comes from the
     # simulator's states, each paired with the pose of the same stamp (poses come at a
     # multiple of the states' rate).
-    pose_at = {t: (x, y) for t, x, y in watch.poses}
+    pose_at = {t: (x, y) for t, x, y in poses}
     for stamp, persons in watch.people:
         at = pose_at.get(stamp)
         if at is None:

@@ -112,3 +112,15 @@ def test_the_time_stopped_counts_the_slow_intervals_between_goal_and_end() -> No
     report = MissionReport(True, "reached", "one_box", "astar", "default", (4.5, 2.5))
     _fill(report, watch, world)
     assert report.stopped_s == pytest.approx(2.0, abs=1e-9)
+
+
+def test_poses_after_the_end_do_not_count() -> None:
+    """The watch collects a moment more of poses after the outcome; the figures stop at it."""
+    world = parse_world(WORLD)
+    watch = _Watch(goal_id="g", outcome=(True, "reached"))
+    watch.poses += [(i * 100_000_000, 0.1 * i, -2.0) for i in range(21)]  # 0 .. 2 m
+    watch.t_goal_ns, watch.t_end_ns = 0, 1_000_000_000  # reached at 1 s, at x = 1 m
+    report = MissionReport(True, "reached", "one_box", "astar", "default", (1.0, -2.0))
+    _fill(report, watch, world)
+    assert report.walked_length_m == pytest.approx(1.0, abs=1e-9)
+    assert report.final_distance_m == pytest.approx(0.0, abs=1e-9)
