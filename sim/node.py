@@ -45,7 +45,7 @@ import math
 import sys
 import time
 from collections.abc import Sequence
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 import msgspec
 
@@ -78,6 +78,7 @@ from sim.core import NS_PER_S, SimConfig, SimConfigError, Simulator
 from sim.walker import GotoTarget, GotoWalker, WalkerConfig
 from sim.world import InvalidWorld, load_world
 
+M = TypeVar("M", VelocityCommand, FootstepPlan)  # a command held for a lockstep release
 log = logging.getLogger("footpath.sim")
 Pos = Annotated[float, msgspec.Meta(gt=0.0)]
 Mode = Literal["realtime", "speed", "lockstep"]
@@ -117,6 +118,14 @@ class SimNodeConfig(SimConfig, frozen=True, kw_only=True, forbid_unknown_fields=
     # Whose velocity commands move the robot: the controller's own, or the collision
     # monitor's gated copies of them (the stack file's choice, where it runs the monitor).
     command_from: Literal["controller", "monitor"] = "controller"
+
+
+def _hold(held: dict[int, M], msg: M, most: int) -> None:
+    """Keep `msg` by its sequence number until a lockstep step's acknowledgement releases it,
+    with the `most` latest only."""
+    held[msg.header.seq] = msg
+    while len(held) > most:
+        held.pop(next(iter(held)))
 
 
 def _period_ns(rate_hz: float, name: str, base_ns: int) -> int:
@@ -236,18 +245,14 @@ class SimNode:
         self.node.values["commands"] = float(self.commands)
         if self.barrier is None:
             self._use_command(msg)
-            return
-        self._cmds[msg.header.seq] = msg  # applied when a step's acknowledgement releases it
-        while len(self._cmds) > 64:
-            self._cmds.pop(next(iter(self._cmds)))
+        else:
+            _hold(self._cmds, msg, 64)
 
     def _on_plan(self, msg: FootstepPlan, key: str) -> None:
         if self.barrier is None:
             self._use_plan(msg)
-            return
-        self._plans[msg.header.seq] = msg  # applied when a step's acknowledgement releases it
-        while len(self._plans) > 16:
-            self._plans.pop(next(iter(self._plans)))
+        else:
+            _hold(self._plans, msg, 16)
 
     def _use_plan(self, msg: FootstepPlan) -> None:
         try:

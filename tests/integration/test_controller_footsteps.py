@@ -21,6 +21,7 @@ from proto.arrays import Array
 from proto.messages import (
     ControllerStatus,
     Diagnostics,
+    FootSide,
     Footstep,
     FootstepPlan,
     Header,
@@ -143,7 +144,7 @@ def test_footstep_plans_are_streamed_and_gate_the_robot(
         touch = node.publisher(keys.FOOTSTEP)
         support.wait_for(lambda: touch.has_subscribers, 10, "touchdown subscription")
         x0, y0, yaw0 = plan.poses.to_numpy((None, 3))[0]
-        side0 = "left" if int(plan.sides.to_numpy((None,))[0]) == 0 else "right"
+        side0: FootSide = "left" if int(plan.sides.to_numpy((None,))[0]) == 0 else "right"
         touch.put(Footstep(side=side0, x=float(x0), y=float(y0), yaw=float(yaw0)))
         spin_until(lambda: len(diags) >= 2, 10.0, "no diagnostics")
         assert diags[-1].values.get("footstep_deviations", 0.0) == 0.0

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from proto.robot import DIGIT
-from services.stack.mission import run_mission
+from proto.robot import DIGIT, CommandInterface
+from services.stack.mission import MissionReport, run_mission
 from sim.world import load_world, sole_outline
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(900)]
@@ -29,19 +29,23 @@ DOOR_X_M = 6.0  # threshold: the wall between the rooms, and the protector acros
 WORLDS = [("threshold", 8.0, 3.0), ("clutter", 7.0, None)]
 
 
+def _mission(world: str, interface: CommandInterface, tmp_path: Path) -> MissionReport:
+    return run_mission(
+        world,
+        None,
+        lockstep=True,
+        run_dir=tmp_path / interface,
+        convert_rrd=False,
+        timeout_s=400.0,
+        command_interface=interface,
+    )
+
+
 @pytest.mark.parametrize(("world", "straight_m", "detour_m"), WORLDS)
 def test_footstep_plans_step_over_what_velocity_walking_must_go_round(
     world: str, straight_m: float, detour_m: float | None, tmp_path: Path
 ) -> None:
-    feet = run_mission(
-        world,
-        None,
-        lockstep=True,
-        run_dir=tmp_path / "footsteps",
-        convert_rrd=False,
-        timeout_s=400.0,
-        command_interface="footsteps",
-    )
+    feet = _mission(world, "footsteps", tmp_path)
     assert feet.success, feet.reason
     assert feet.contacts == 0
     assert feet.command_interface == "footsteps"
@@ -58,15 +62,7 @@ def test_footstep_plans_step_over_what_velocity_walking_must_go_round(
         feet.min_feet_clearance_to,
     )
 
-    walk = run_mission(
-        world,
-        None,
-        lockstep=True,
-        run_dir=tmp_path / "velocity",
-        convert_rrd=False,
-        timeout_s=400.0,
-        command_interface="velocity",
-    )
+    walk = _mission(world, "velocity", tmp_path)
     assert walk.command_interface == "velocity"
     assert walk.contacts == 0, walk.reason  # never by stepping on what it cannot step over
     if detour_m is None:

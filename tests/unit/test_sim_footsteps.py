@@ -682,7 +682,7 @@ def test_a_walker_knocked_past_its_reach_falls_stays_down_and_the_fall_is_a_cont
         sim.advance(sim.step_ns)
         if b.mode == "fallen":
             break
-    assert b.mode == "fallen" and b.footstep_status == "aborted"  # (the DCM error, first)
+    assert b.mode == "fallen" and str(b.footstep_status) == "aborted"  # (the DCM error, first)
     at = (b.cx, b.cy)
     for _ in range(100):
         sim.set_command(0.3, 0.0, 0.0)
