@@ -87,11 +87,7 @@ import msgspec
 from proto.robot import DIGIT, RobotSpec
 
 Side = Literal["left", "right"]
-Mode = Literal["standing", "starting", "walking", "fallen"]
-# The centre of mass this far (m, planar) from the stance sole (from the feet's midpoint when
-# both are down) is far past any leg's reach (about 0.4 m at this height): the walker has
-# fallen, and lies where it fell.
-FALL_DISTANCE_M = 1.0
+Mode = Literal["standing", "starting", "walking"]
 FootstepStatus = Literal["none", "executing", "done", "aborted"]
 Pos = Annotated[float, msgspec.Meta(gt=0.0)]
 NonNeg = Annotated[float, msgspec.Meta(ge=0.0)]
@@ -417,27 +413,6 @@ class Biped:
 
     # ------------------------------------------------------------------ update
     def step(self, cmd: tuple[float, float, float], capture: bool = False) -> Footstep | None:
-        """Advance one tick (`_step`); a walker whose centre of mass has left every leg's
-        reach (FALL_DISTANCE_M) has fallen: it stays down, still, and any plan is aborted."""
-        if self.mode == "fallen":
-            self.ticks += 1
-            return None
-        fs = self._step(cmd, capture)
-        if self.mode == "walking":
-            f = self.feet[self.stance]
-            bx, by = f.x, f.y
-        else:
-            lf, rf = self.feet["left"], self.feet["right"]
-            bx, by = (lf.x + rf.x) / 2, (lf.y + rf.y) / 2
-        if math.hypot(self.cx - bx, self.cy - by) > FALL_DISTANCE_M:
-            self.mode, self.vx, self.vy, self.wz = "fallen", 0.0, 0.0, 0.0
-            self.sp = (0.0, 0.0, 0.0)
-            self._plan_on = self._stopping = False
-            if self.footstep_status == "executing":
-                self.footstep_status, self.footstep_message = "aborted", "fallen"
-        return fs
-
-    def _step(self, cmd: tuple[float, float, float], capture: bool = False) -> Footstep | None:
         """Advance one tick under the body-frame command (vx, vy, wz), already within the
         robot's limits. `capture`: stop as fast as the dynamics allow (the watchdog's stop:
         the setpoint drops to zero at once instead of ramping). Returns a touchdown, if any.

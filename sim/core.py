@@ -982,11 +982,7 @@ class Simulator:
         return out[:kept]
 
     def contacts(self) -> list[Contact]:
-        """Current contacts between the robot (any part) and obstacles; a stepping walker that
-        has fallen (`Biped.step`) lies on the floor, a contact of its pelvis with it."""
-        b = self.biped
-        if b is not None and b.mode == "fallen":
-            return [Contact(x=b.cx, y=b.cy, other="floor", depth_m=0.0, part="pelvis", z=0.0)]
+        """Current contacts between the robot (any part) and obstacles."""
         if not self._contacts_possible:
             return []  # far from every obstacle: the collision pass was skipped
         d = self._data

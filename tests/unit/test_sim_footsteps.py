@@ -661,33 +661,3 @@ def test_no_plan_is_taken_during_the_capture_stop_after_an_abort() -> None:
     for _ in range(round(6.0 / DT)):
         b.step((0.0, 0.0, 0.0))
     assert b.mode == "standing"
-
-
-def test_a_walker_knocked_past_its_reach_falls_stays_down_and_the_fall_is_a_contact() -> None:
-    """Shoved at 4 m/s the pendulum runs away from every foot: the plan is aborted, the walker
-    falls, lies still where it fell instead of flying off, and the simulator reports it
-    as a contact of the pelvis with the floor."""
-    sim = Simulator(open_field(), SimConfig(walker="stepping"))
-    b = sim.biped
-    assert b is not None
-    sim.set_command(0.3, 0.0, 0.0)
-    sim.follow_footsteps(straight(20, 0.3))
-    for _ in range(60):
-        sim.set_command(0.3, 0.0, 0.0)
-        sim.advance(sim.step_ns)
-    assert b.footstep_status == "executing" and sim.contacts() == []
-    b.vx = 4.0
-    for _ in range(300):
-        sim.set_command(0.3, 0.0, 0.0)
-        sim.advance(sim.step_ns)
-        if b.mode == "fallen":
-            break
-    assert b.mode == "fallen" and str(b.footstep_status) == "aborted"  # (the DCM error, first)
-    at = (b.cx, b.cy)
-    for _ in range(100):
-        sim.set_command(0.3, 0.0, 0.0)
-        sim.advance(sim.step_ns)
-    assert (b.cx, b.cy) == at and (b.vx, b.vy) == (0.0, 0.0)
-    (fall,) = sim.contacts()
-    assert (fall.part, fall.other) == ("pelvis", "floor")
-    assert (fall.x, fall.y) == at
