@@ -73,8 +73,9 @@ Two planners:
 
 Failures are the planner's typed errors (`services.planner.errors`): `NoFootholds` (`reason`
 and `status` "no_footholds") when no footstep sequence exists (the goal on an obstacle,
-enclosed, or the lattice exhausted), `StartSoleNotAdmissible` when a start sole itself fails
-the check, `Timeout` when the expansion budget runs out first.
+enclosed, or the lattice exhausted), `StartSoleNotAdmissible` when a start sole itself is on
+a blocked cell (planted soles need no margin: `_check_start`), `Timeout` when the expansion
+budget runs out first.
 
 Output: `FootstepPlan.steps`, a structured array (`STEP_DTYPE`): side (0 left, 1 right), x, y
 (m, map frame, sole centre), yaw (rad) and time_s (the touchdown of step i, 1-based, at
@@ -129,7 +130,7 @@ class NoFootholds(PlanningError):  # noqa: N818 (typed failures, named as docs/d
 
 
 class StartSoleNotAdmissible(StartInCollision):
-    """A start sole is on (or within the sole margin of) a steppable, obstacle or unknown cell."""
+    """A start sole is on a steppable, obstacle or unknown cell."""
 
     reason: ClassVar[str] = "start_sole_not_admissible"
 
@@ -862,6 +863,14 @@ class FootMap:
             )
         )
 
+    def sole_clear(self, x: float, y: float, yaw: float) -> bool:
+        """The sole check without the margin: no steppable, obstacle or unknown cell touches
+        the sole's rectangle."""
+        p = self.prm
+        return bool(
+            _rect_clear(self.sole_blocked, self.sole_dt, p, x, y, yaw, p[P_HL], p[P_HW], 0.0)
+        )
+
     def swing_clear(self, a: tuple[float, float, float], b: tuple[float, float, float]) -> bool:
         """Whether the sole swept from pose a to pose b (x, y, yaw) swings over no tall cell."""
         return bool(_swing_clear(self.swing_blocked, self.swing_dt, self.prm, *a, *b))
@@ -1018,11 +1027,14 @@ def _plan_cost(
 
 
 def _check_start(fm: FootMap, left: Pose, right: Pose) -> None:
+    """The soles planted now must touch nothing; the margin is for landings. They were
+    checked with it against the map of their time, and what the map has learnt since (a cable
+    seen only now) may lie nearer than the margin: the robot must still step away from it."""
     for name, pose in (("left", left), ("right", right)):
-        if not fm.sole_admissible(*pose):
+        if not fm.sole_clear(*pose):
             raise StartSoleNotAdmissible(
                 f"start {name} sole at ({pose[0]:.3f}, {pose[1]:.3f}, {pose[2]:.3f}) is not "
-                "admissible: on or within the sole margin of a steppable, obstacle or unknown cell"
+                "admissible: on a steppable, obstacle or unknown cell"
             )
 
 

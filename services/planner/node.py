@@ -68,6 +68,7 @@ from services.planner.plan import (
     PlanOutcome,
     circle_path_safe,
     grid_path_safe,
+    path_prefix,
     plan_astar,
     plan_circles,
     remaining_path,
@@ -106,6 +107,11 @@ class PlannerConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fi
     # in a corridor), as Nav2's navigator waits and retries before it aborts. 0 = fail at once.
     blocked_patience_s: float = 10.0
     footsteps: bool = True  # plan the footsteps along every path (needs keys.HEIGHT)
+    # A robot on footstep plans walks the first this many metres of the path's rest, planned
+    # again on every height grid: what lies farther may not be mapped yet (columns not seen
+    # count as floor), and a walker that cannot take a replan up stops where its plan ends,
+    # on soles planned near where the sensors look, never far out on an old map.
+    footstep_horizon_m: float = 2.5
     robot: RobotSpec = msgspec.field(default_factory=RobotSpec)  # soles and step limits
 
 
@@ -509,6 +515,8 @@ class PlannerNode:
                 )
             left, right, first = self._start_stance()
             wp = remaining_path(path.waypoints.to_numpy((None, 2)), (self.pose.x, self.pose.y))
+            if self.cfg.robot.command_interface == "footsteps":
+                wp = path_prefix(wp, self.cfg.footstep_horizon_m)
             plan = follow_path(self._footmap, wp, left, right, first=first)
             steps = plan.steps
             msg = FootstepPlanMsg(

@@ -251,6 +251,23 @@ def usable_circles(msg: CircleSet) -> bool:
     return bool(np.isfinite(centers).all() and np.isfinite(radii).all() and (radii >= 0).all())
 
 
+def path_prefix(waypoints: npt.ArrayLike, length_m: float) -> npt.NDArray[np.float64]:
+    """The first `length_m` of a polyline (N, 2) m, cut inside the segment where it ends
+    (the whole path if shorter)."""
+    p = np.asarray(waypoints, np.float64).reshape(-1, 2)
+    if len(p) < 2:
+        return p
+    seg = np.hypot(*np.diff(p, axis=0).T)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    if cum[-1] <= length_m:
+        return p
+    k = int(np.searchsorted(cum, length_m, side="right"))  # the cut lies in segment k - 1
+    t = (length_m - cum[k - 1]) / seg[k - 1] if seg[k - 1] > 0 else 0.0
+    if t <= 1e-12:
+        return p[:k]  # it ends on a vertex
+    return np.vstack([p[:k], p[k - 1] + t * (p[k] - p[k - 1])])
+
+
 def remaining_path(
     waypoints: npt.NDArray[np.float64], position: tuple[float, float]
 ) -> npt.NDArray[np.float64]:

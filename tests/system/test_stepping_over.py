@@ -54,13 +54,10 @@ def test_footstep_plans_step_over_what_velocity_walking_must_go_round(
     assert feet.min_clearance_m >= DIGIT.safety_margin_m - 0.05, feet.min_clearance_to
     # Across, not round: barely longer than the straight line.
     assert feet.walked_length_m < straight_m + 1.5, feet.walked_length_m
-    # No sole at touchdown touched anything, what it stepped over included; the soles keep the
-    # planner's margin from the mapped cells, which cover the true geometry.
-    margin = DIGIT.stepping.sole_margin_m
-    assert feet.min_feet_clearance_m >= margin - 1e-3, (
-        feet.min_feet_clearance_m,
-        feet.min_feet_clearance_to,
-    )
+    # No sole at touchdown touched anything, what it stepped over included. (Planned soles
+    # keep the sole margin from the map of their time; one planted before a nearby thing was
+    # seen may find it nearer than the margin, never under it.)
+    assert feet.min_feet_clearance_m > 0.0, (feet.min_feet_clearance_m, feet.min_feet_clearance_to)
 
     walk = _mission(world, "velocity", tmp_path)
     assert walk.command_interface == "velocity"

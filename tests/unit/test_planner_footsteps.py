@@ -30,6 +30,7 @@ from services.planner.footsteps import (
     search_lattice,
     stance_at,
 )
+from services.planner.plan import path_prefix
 
 RES = 0.05
 ST = DIGIT.stepping
@@ -501,6 +502,20 @@ def test_a_start_sole_on_a_steppable_cell_is_refused() -> None:
         follow_path(fm, np.array([[0.6, 0.8], [3.0, 0.8]]), left, right)
 
 
+def test_a_planted_sole_within_the_margin_of_a_cell_seen_since_may_step_away() -> None:
+    """A cable mapped only after the sole landed, 1-2 cm from it (inside the 3 cm margin but
+    not under it): the plan starts from there, and every new sole keeps the margin."""
+    h = corridor(4.0)
+    h[20:22, 10:14] = 0.04  # y in [1.0, 1.1]: 1 cm beside the left sole's edge (y <= 0.99)
+    fm = FootMap(h, RES)
+    left, right = stance_at(0.6, 0.8, 0.0)
+    assert not fm.sole_admissible(*left) and fm.sole_clear(*left)
+    plan = follow_path(fm, np.array([[0.6, 0.8], [3.0, 0.8]]), left, right)
+    assert all(
+        fm.sole_admissible(float(s["x"]), float(s["y"]), float(s["yaw"])) for s in plan.steps
+    )
+
+
 # ---------------------------------------------------------------------------------- optimality
 def dijkstra(
     fm: FootMap, left: Pose, right: Pose, goal: tuple[float, float, float | None]
@@ -625,3 +640,11 @@ def test_path_following_backs_up_when_clutter_boxes_a_sole_in() -> None:
     assert plan.method == "follow+lattice"
     assert_plan_valid(h, plan, left, right)
     assert plan.steps["x"][-1] == pytest.approx(0.6 + d, abs=0.1)
+
+
+def test_a_path_prefix_is_cut_at_its_length() -> None:
+    p = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 2.0]])
+    np.testing.assert_allclose(path_prefix(p, 2.0), np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]))
+    np.testing.assert_allclose(path_prefix(p, 1.0), np.array([[0.0, 0.0], [1.0, 0.0]]))  # a vertex
+    np.testing.assert_allclose(path_prefix(p, 0.25), np.array([[0.0, 0.0], [0.25, 0.0]]))
+    assert path_prefix(p, 9.0) is not None and np.array_equal(path_prefix(p, 9.0), p)
