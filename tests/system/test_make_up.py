@@ -25,7 +25,7 @@ def test_make_up_walks_to_the_default_goal_and_make_down_stops_it() -> None:
         start_new_session=True,
     )
     lines: list[str] = []
-    reached = False
+    reached = stopped = False
     try:
         assert up.stdout is not None
         deadline = time.monotonic() + 240
@@ -43,12 +43,17 @@ def test_make_up_walks_to_the_default_goal_and_make_down_stops_it() -> None:
         down = subprocess.run(
             ["make", "down"], cwd=ROOT, capture_output=True, text=True, timeout=60, check=False
         )
-        assert down.returncode == 0, down.stdout + down.stderr
+        stopped = down.returncode == 0
+        assert stopped, down.stdout + down.stderr
         rest = up.communicate(timeout=60)[0].decode(errors="replace")
         assert up.returncode == 0, rest
         run_dir = Path(next(ln.split("run folder ", 1)[1] for ln in lines if "run folder " in ln))
         assert (run_dir / "recording.mcap").stat().st_size > 0
     finally:
+        if not stopped:
+            # The stack's supervisor runs in its own session: killing `make up` leaves it (and
+            # the router on the stack's port) running for whatever comes next. Take it down.
+            subprocess.run(["make", "down"], cwd=ROOT, capture_output=True, timeout=60, check=False)
         if up.poll() is None:
             os.killpg(up.pid, signal.SIGKILL)
             up.wait()
