@@ -921,19 +921,16 @@ class Biped:
 
     def capture_rollout(self) -> tuple[Biped, float]:
         """A copy of the model stepped under a capture stop (zero setpoint at once, the same
-        footstep controller; a footstep plan aborted) until it stands, and the farthest the
-        CoM got on the way (m)."""
+        footstep controller; a footstep plan stopped on its soles) until it stands, and the
+        farthest the CoM got on the way (m)."""
         c0x, c0y = self.cx, self.cy
-        sim = Biped.__new__(Biped)
-        sim.__dict__.update(self.__dict__)
-        sim.feet = dict(self.feet)
-        sim.footsteps = []
+        sim = self._copy()
         far = 0.0
         zero = (0.0, 0.0, 0.0)
         budget = 40 * self.n_step  # ticks: a capture stop takes a few steps; this bounds it
         while budget > 0 and sim.mode != "standing":
-            # A footstep plan is aborted at the first tick (in the copy only: its state is
-            # rebound, never mutated) and its swing under way finishes tick by tick.
+            # A footstep plan is stopped on its soles at the first tick (in the copy only: its
+            # state is rebound, never mutated) and walked tick by tick to its end.
             if sim.mode == "walking" and not sim._plan_on:
                 # Under a capture stop the setpoint is zero and the heading fixed, and the
                 # landing planned at the step's last tick depends only on the state then: the

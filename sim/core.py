@@ -668,9 +668,14 @@ class Simulator:
 
     def _stopped(self) -> bool:
         """Whether the walker is told to stop: no command, a zero one, or a stale one."""
-        now_ns = self.start_ns + self._steps * self.step_ns
-        if self._cmd_ns is None or now_ns - self._cmd_ns > self._watchdog_ns:
-            return True
+        return self._tripped(self.start_ns + self._steps * self.step_ns) or self._zero_cmd()
+
+    def _tripped(self, now_ns: int) -> bool:
+        """The watchdog: no command yet, or the last one older than its timeout."""
+        return self._cmd_ns is None or now_ns - self._cmd_ns > self._watchdog_ns
+
+    def _zero_cmd(self) -> bool:
+        """A stop from the controller or the collision monitor."""
         vx, vy, wz = self._cmd
         return abs(vx) + abs(vy) + abs(wz) < 1e-9
 
@@ -678,22 +683,19 @@ class Simulator:
         b = self.biped
         assert b is not None
         now_ns = self.start_ns + self._steps * self.step_ns
-        tripped = self._cmd_ns is None or now_ns - self._cmd_ns > self._watchdog_ns
+        tripped = self._tripped(now_ns)
         if tripped and not self._was_tripped and b.mode != "standing":
             self.watchdog_stop = (now_ns, b.stop_prediction())
         self._was_tripped = tripped
-        if self._pending_plan is not None and not self._stopped():
+        if self._pending_plan is not None and not (tripped or self._zero_cmd()):
             steps, self._pending_plan = self._pending_plan, None
             try:
                 b.follow(steps)
             except FootstepPlanError as exc:  # the stance has settled since it was checked
                 self.refused_plan = str(exc)
         if b.footstep_status == "executing":
-            # A stop from the controller or the collision monitor is a zero command: with the
-            # watchdog, a capture stop; anything else walks the plan.
-            vx, vy, wz = self._cmd
-            stop = tripped or abs(vx) + abs(vy) + abs(wz) < 1e-9
-            fs = b.step(self._cmd, capture=stop)
+            # A zero command or the watchdog stops the plan on its soles; anything else walks it.
+            fs = b.step(self._cmd, capture=tripped or self._zero_cmd())
         else:
             # A tripped watchdog makes a capture stop: no ramp, the footsteps that stop it
             # soonest. A robot on footstep plans never walks by velocity: without a plan to
